@@ -123,6 +123,7 @@ class SPAARS(SAC):
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.plateau_detector = RNDPlateauDetector(tau=plateau_tau, window=plateau_window, ema_coef=plateau_ema)
         self.bc_loss_ema: float | None = None
+        self.dataset_metadata: dict[str, Any] | None = None  # of the offline data in the buffer, for the run's records
         self.phase_start = 0
         self.phase_log: list[tuple[int, int, str]] = []
         self._rollout_stats: dict[str, list[float]] = {}
@@ -200,6 +201,7 @@ class SPAARS(SAC):
         buffer = self.replay_buffer
         assert isinstance(buffer, ReplayBuffer) and buffer.n_envs == 1, "offline data seeds a single-env replay buffer"
         dataset.check_spaces(self.observation_space, self.action_space, what="SPAARS's env")
+        self.dataset_metadata = dict(dataset.metadata)
         n = min(dataset.n_transitions, buffer.buffer_size - buffer.pos)
         rows = slice(buffer.pos, buffer.pos + n)
         buffer.observations[rows, 0] = dataset["observations"][:n]
