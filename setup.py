@@ -24,6 +24,12 @@ setup(
         "numpy>=1.24",
         "tqdm>=4.60",
         "pyyaml>=6",
+        "optuna>=3",
+        "pandas>=2",  # rl-zoo3 -optimize writes its trial report through optuna's dataframe
+        # enjoy.py --record (SB3's VecVideoRecorder writes mp4 through moviepy) and sb3_spaars.plot
+        "moviepy>=1.0",
+        "matplotlib>=3.5",
+        "tensorboard>=2.9",  # --tensorboard-log
     ],
     extras_require={"test": ["pytest>=7"]},
 )

@@ -37,6 +37,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_spaars
+from sb3_spaars.callbacks import GateRate
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, constructor_kwargs, load_hyperparams
@@ -91,6 +92,7 @@ class BenchmarkCallback(BaseCallback):
         self.env_steps, self.next_eval, self.falls, self.worst_return = 0, 0, 0, float("inf")
         self.executed: list[tuple[np.ndarray, np.ndarray]] = []
         self.clock, self.steps_at_clock = time.perf_counter(), 0
+        self.gate_rate = GateRate()
 
     def _on_training_start(self) -> None:
         with self.csv_path.open("w", newline="") as f:
@@ -127,7 +129,6 @@ class BenchmarkCallback(BaseCallback):
         speed = (self.env_steps - self.steps_at_clock) / elapsed if self.env_steps > self.steps_at_clock else float("nan")
         mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.eval_episodes, deterministic=True)
         model = self.model
-        rollout = getattr(model, "_rollout_stats", {}) or {}
         row = {
             "step": self.env_steps,
             "normalized": float(sb3_spaars.get_normalized_score(self.task, mean)),
@@ -139,7 +140,7 @@ class BenchmarkCallback(BaseCallback):
             "steps_per_s": speed,
             "phase": getattr(model, "phase", ""),
             "alpha": getattr(model, "alpha", ""),
-            "gate_fire_rate": float(np.mean(rollout["gate_fire_rate"])) if rollout.get("gate_fire_rate") else "",
+            "gate_fire_rate": self.gate_rate.read(model),
         }
         with self.csv_path.open("a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in COLUMNS])

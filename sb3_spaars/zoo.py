@@ -24,6 +24,7 @@ from rl_zoo3.utils import get_wrapper_class
 from stable_baselines3.common.callbacks import EvalCallback
 
 import sb3_spaars
+from sb3_spaars.callbacks import InternalsCSVCallback
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
 from sb3_spaars.spaars import SPAARS
 
@@ -163,6 +164,9 @@ def _patch_experiment_manager() -> None:
         record = dataset_record(model, self.env_name.gym_id)
         Path(self.params_path).mkdir(parents=True, exist_ok=True)
         (Path(self.params_path) / "dataset.json").write_text(json.dumps(record, indent=2, default=_jsonable))
+        if isinstance(model, SPAARS):
+            every = max(1, min(1000, self.n_timesteps // 100))  # ~100 rows per run, at most one per 1000 steps
+            self.callbacks.append(InternalsCSVCallback(str(Path(self.save_path) / "internals.csv"), every=every))
         learn(self, model)
 
     ExperimentManager.read_hyperparameters = read_hyperparameters

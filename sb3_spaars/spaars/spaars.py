@@ -127,6 +127,7 @@ class SPAARS(SAC):
         self.phase_start = 0
         self.phase_log: list[tuple[int, int, str]] = []
         self._rollout_stats: dict[str, list[float]] = {}
+        self.gate_tally = np.zeros(2, dtype=np.int64)  # (decisions for pi_raw, decisions) since construction
         if _init_setup_model:
             model = self._resolve_skill_model(skill_model, task_id, skill_kwargs or {})
             model.check_spaces(self.observation_space, self.action_space, what="the env")
@@ -262,6 +263,7 @@ class SPAARS(SAC):
             distance = (self.policy.to_env_scale(out.action) - self.policy.to_env_scale(out.a_z)).norm(dim=-1)
             stats.setdefault("manifold_distance", []).append(float(distance.mean()))
         if out.gate is not None:
+            self.gate_tally += (int(out.gate.sum()), out.gate.numel())
             stats.setdefault("gate_fire_rate", []).append(float(out.gate.float().mean()))
             stats.setdefault("a_exploit", []).extend(out.advantage.cpu().tolist())
             stats.setdefault("sigma_raw", []).append(float(out.sigma_raw.mean()))

@@ -1,0 +1,195 @@
+"""Learning curves and SPAARS internals from training logs, as PNG:
+
+    python -m sb3_spaars.plot LOGDIR [-o OUTDIR]
+
+LOGDIR may hold rl-zoo3 run folders (``<algo>/<task>_<id>/evaluations.npz``, plus ``internals.csv`` for SPAARS
+runs) and/or benchmark CSVs (``<task>/<method>/seed<k>.csv`` from ``python -m benchmarks.run``). Runs are grouped
+by (task, method); each group is drawn as its mean normalized score against env steps with a 95% confidence band
+(Student t over runs, on the steps all its runs share). Writes ``<OUTDIR>/curves_<task>.png`` and, where SPAARS
+runs are found, ``<OUTDIR>/internals_<task>.png`` (alpha, phase, gate firing rate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import sb3_spaars
+
+INTERNAL_KEYS = ("alpha", "phase", "gate_fire_rate")
+
+
+@dataclass
+class Run:
+    """One training run's evaluation curve (normalized score at env steps) and its SPAARS internals over time."""
+
+    task: str
+    method: str
+    name: str
+    steps: np.ndarray
+    normalized: np.ndarray
+    internals: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    columns = rows[0].keys() if rows else []
+    return {c: np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows]) for c in columns}
+
+
+def _internals(table: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for key in INTERNAL_KEYS:
+        if key in table and np.isfinite(table[key]).any():
+            keep = np.isfinite(table[key])
+            out[key] = (table["step"][keep], table[key][keep])
+    return out
+
+
+def load_runs(logdir: str | Path) -> list[Run]:
+    """Every run found under ``logdir`` (benchmark CSVs and rl-zoo3 run folders)."""
+    logdir = Path(logdir)
+    runs = []
+    for path in sorted(logdir.rglob("*.csv")):
+        if path.name == "internals.csv" or len(path.parts) < 3:
+            continue
+        with path.open() as f:
+            header = f.readline().strip().split(",")
+        if "step" not in header or "normalized" not in header:
+            continue
+        table = _read_csv(path)
+        task, method = path.parent.parent.name, path.parent.name
+        runs.append(Run(task, method, f"{method}/{path.stem}", table["step"], table["normalized"], _internals(table)))
+    for path in sorted(logdir.rglob("evaluations.npz")):
+        folder = path.parent
+        task = re.sub(r"_\d+$", "", folder.name)
+        if task not in sb3_spaars.TASKS:
+            continue
+        data = np.load(path)
+        returns = data["results"].mean(axis=1)
+        internals_path = folder / "internals.csv"
+        internals = _internals(_read_csv(internals_path)) if internals_path.is_file() else {}
+        runs.append(Run(task, folder.parent.name, folder.name, data["timesteps"].astype(float),
+                        np.asarray(sb3_spaars.get_normalized_score(task, returns), dtype=float), internals))
+    return runs
+
+
+# Student t's 97.5% quantile by degrees of freedom (two-sided 95%); 1.96 beyond the table.
+T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over runs (axis 0) and the half-width of its 95% Student-t interval (0 for a single run)."""
+    values = np.asarray(curves, dtype=float)
+    mean = values.mean(axis=0)
+    n = values.shape[0]
+    if n < 2:
+        return mean, np.zeros_like(mean)
+    t = T_975[n - 2] if n - 1 <= len(T_975) else 1.96
+    return mean, t * values.std(axis=0, ddof=1) / np.sqrt(n)
+
+
+def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(steps, mean, 95% half-width) of runs' normalized scores, on the evaluation steps every run reached."""
+    steps = runs[0].steps
+    for run in runs[1:]:
+        steps = np.intersect1d(steps, run.steps)
+    curves = [np.interp(steps, run.steps, run.normalized) for run in runs]
+    mean, half = confidence_band(curves)
+    return steps, mean, half
+
+
+def plot_curves(runs: list[Run], task: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[run.method].append(run)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for method, members in sorted(groups.items()):
+        steps, mean, half = aggregate(members)
+        ax.plot(steps, mean, label=f"{method} (n={len(members)})")
+        ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+    ax.set(xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_internals(runs: list[Run], task: str, path: Path) -> Path | None:
+    runs = [r for r in runs if r.internals]
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(INTERNAL_KEYS), 1, figsize=(7, 7), sharex=True)
+    for ax, key in zip(axes, INTERNAL_KEYS):
+        for run in runs:
+            if key in run.internals:
+                ax.plot(*run.internals[key], label=run.name, drawstyle="steps-post" if key == "phase" else "default")
+        ax.set_ylabel(key.replace("_", " "))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(f"{task}: SPAARS internals")
+    axes[-1].set_xlabel("environment steps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_logdir(logdir: str | Path, outdir: str | Path | None = None) -> list[Path]:
+    """Draw every task found under ``logdir``; returns the PNGs written."""
+    runs = load_runs(logdir)
+    if not runs:
+        raise FileNotFoundError(
+            f"No runs under {logdir}: expected rl-zoo3 run folders with evaluations.npz (train.py with --eval-freq > 0) "
+            "or benchmark CSVs from `python -m benchmarks.run`."
+        )
+    outdir = Path(outdir) if outdir is not None else Path(logdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task in sorted({r.task for r in runs}):
+        task_runs = [r for r in runs if r.task == task]
+        written.append(plot_curves(task_runs, task, outdir / f"curves_{task}.png"))
+        internals = plot_internals(task_runs, task, outdir / f"internals_{task}.png")
+        if internals is not None:
+            written.append(internals)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_spaars.plot", description=__doc__.split("\n")[0])
+    parser.add_argument("logdir")
+    parser.add_argument("-o", "--outdir", default=None, help="where the PNGs go (default: LOGDIR)")
+    args = parser.parse_args(argv)
+    try:
+        paths = plot_logdir(args.logdir, args.outdir)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
