@@ -62,6 +62,8 @@ class Method:
 
 METHODS = {
     "sac": Method("sac", "sac.yml"),
+    "rlpd": Method("rlpd", "rlpd.yml"),
+    "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
@@ -151,6 +153,18 @@ class BenchmarkCallback(BaseCallback):
         self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
 
 
+def dataset_provenance(dataset: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The generator's provenance record of a dataset (from its Minari metadata on disk), or what is known without it."""
+    if not dataset:
+        return None
+    metadata = Path(str(dataset.get("path", ""))) / "data" / "metadata.json"
+    if metadata.is_file():
+        record = json.loads(metadata.read_text()).get("sb3_spaars")
+        if record:
+            return record
+    return {"source": dataset.get("source"), "dataset_id": dataset.get("dataset_id")}
+
+
 def run_paths(out: Path, task: str, method: str, seed: int) -> tuple[Path, Path]:
     folder = out / task / method
     return folder / f"seed{seed}.csv", folder / f"seed{seed}.json"
@@ -200,6 +214,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
                 f"--eval-every {eval_every} --eval-episodes {eval_episodes}",
         hyperparams={k: repr(v) for k, v in hyperparams.items()}, skill_model=str(skill_path),
         skill_model_dataset=skill_model.train_report.get("dataset"),
+        dataset_provenance=dataset_provenance(dataset or skill_model.train_report.get("dataset")),
         replay_buffer_dataset={k: v for k, v in dataset.items() if k != "minari_metadata"} if dataset else None,
         phase_log=getattr(model, "phase_log", None),
     )

@@ -4,8 +4,10 @@ from sb3_spaars.tasks import TASKS, get_normalized_score, get_task, register_tas
 
 register_tasks()
 
+from sb3_spaars.iql import IQL  # noqa: E402
+from sb3_spaars.rlpd import RLPD  # noqa: E402
 from sb3_spaars.spaars import SPAARS  # noqa: E402  (after the tasks are registered)
 from sb3_spaars.wrappers import LatentActionWrapper  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["SPAARS", "TASKS", "LatentActionWrapper", "get_normalized_score", "get_task", "register_tasks"]
+__all__ = ["IQL", "RLPD", "SPAARS", "TASKS", "LatentActionWrapper", "get_normalized_score", "get_task", "register_tasks"]

@@ -26,10 +26,14 @@ from stable_baselines3.common.callbacks import EvalCallback
 import sb3_spaars
 from sb3_spaars.callbacks import InternalsCSVCallback
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
+from sb3_spaars.iql import IQL
+from sb3_spaars.rlpd import RLPD
 from sb3_spaars.spaars import SPAARS
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 ALGOS["spaars_sac"] = SPAARS
+ALGOS["rlpd"] = RLPD
+ALGOS["iql"] = IQL
 HYPERPARAMS_SAMPLER["spaars_sac"] = sample_spaars_params
 HYPERPARAMS_CONVERTER["spaars_sac"] = convert_spaars_params
 

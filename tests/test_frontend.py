@@ -47,7 +47,7 @@ def zoo(script, *args, cwd, check=True):
 
 def test_every_shipped_yaml_entry_passes_the_key_check():
     for conf in HYPERPARAMS_DIR.glob("*.yml"):
-        algo = "sac" if conf.stem in ("sac", "latent_sac") else "spaars_sac"
+        algo = {"latent_sac": "sac", "spaars_gate": "spaars_sac"}.get(conf.stem, conf.stem)
         for task in yaml.safe_load(conf.read_text()):
             if task in sb3_spaars.TASKS:
                 load_hyperparams(algo, task, conf)

@@ -14,49 +14,13 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor
 from torch import nn
 
+from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.rnd import RND
 from sb3_spaars.skills.base import SkillModel, mlp
 from sb3_spaars.spaars.equations import blend_action, exploitation_advantage, gate_fires
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 VARIANTS = ("schedule", "gate")
-
-
-class EnsembleCritic(nn.Module):
-    """K Q-networks Q_k(s, a) evaluated in one batched pass (stacked weights, no Python loop over members).
-
-    :param obs_dim: observation size.
-    :param action_dim: action size.
-    :param n_critics: K.
-    :param net_arch: hidden sizes of each member.
-    """
-
-    def __init__(self, obs_dim: int, action_dim: int, n_critics: int, net_arch: list[int]) -> None:
-        super().__init__()
-        sizes = [obs_dim + action_dim, *net_arch, 1]
-        self.n_critics = n_critics
-        self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialization, per member
-            self.weights.append(nn.Parameter(th.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(th.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
-
-    def forward(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
-        """``(K, B)`` Q-values, or ``(len(members), B)`` for a subset of the members (only those are computed)."""
-        n = self.n_critics if members is None else len(members)
-        x = th.cat([obs.float(), actions.float()], dim=-1).unsqueeze(0).expand(n, -1, -1)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            if members is not None:
-                w, b = w[members], b[members]
-            x = th.baddbmm(b, x, w)
-            if i < last:
-                x = th.relu(x)
-        return x.squeeze(-1)
-
-    def set_training_mode(self, mode: bool) -> None:
-        self.train(mode)
 
 
 class LatentActor(nn.Module):

@@ -16,6 +16,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.callbacks import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
+from sb3_spaars.common.offline_buffer import fill_replay_buffer, resolve_offline_data
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.equations import actor_q_value, bc_loss, bc_std_nll, ensemble_target, sample_members
 from sb3_spaars.spaars.policies import VARIANTS, SPAARSPolicy
@@ -134,12 +135,9 @@ class SPAARS(SAC):
             self.policy_kwargs["skill_model_spec"] = {"kind": model.kind, "config": model.config, "train_report": model.train_report}
             self._setup_model()
             self.policy.set_skill_model(model)
-            if offline_data is True:
-                from sb3_spaars.data import load_dataset
-
-                offline_data = load_dataset(self._task_id(task_id))
-            if offline_data is not None and offline_data is not False:
-                self.add_offline_data(offline_data)
+            dataset = resolve_offline_data(offline_data, self._task_id(task_id) if offline_data is True else task_id)
+            if dataset is not None:
+                self.add_offline_data(dataset)
 
     # -- construction ---------------------------------------------------------------------------------------
     def _resolve_skill_model(self, skill_model: Any, task_id: str | None, skill_kwargs: dict[str, Any]) -> SkillModel:
@@ -199,22 +197,9 @@ class SPAARS(SAC):
 
     def add_offline_data(self, dataset: Any) -> None:
         """Seed the replay buffer with an offline dataset's transitions (actions rescaled to [-1, 1])."""
-        buffer = self.replay_buffer
-        assert isinstance(buffer, ReplayBuffer) and buffer.n_envs == 1, "offline data seeds a single-env replay buffer"
         dataset.check_spaces(self.observation_space, self.action_space, what="SPAARS's env")
+        fill_replay_buffer(self.replay_buffer, dataset, self.action_space)  # type: ignore[arg-type]
         self.dataset_metadata = dict(dataset.metadata)
-        n = min(dataset.n_transitions, buffer.buffer_size - buffer.pos)
-        rows = slice(buffer.pos, buffer.pos + n)
-        buffer.observations[rows, 0] = dataset["observations"][:n]
-        buffer.next_observations[rows, 0] = dataset["next_observations"][:n]
-        buffer.actions[rows, 0] = self.policy.scale_action(np.clip(dataset["actions"][:n], self.action_space.low, self.action_space.high))
-        buffer.rewards[rows, 0] = dataset["rewards"][:n]
-        # A timeout is not a terminal: SB3 stores it as done with timeout set, which bootstraps through it.
-        buffer.dones[rows, 0] = dataset["terminals"][:n] | dataset["timeouts"][:n]
-        buffer.timeouts[rows, 0] = dataset["timeouts"][:n] & ~dataset["terminals"][:n]
-        buffer.pos += n
-        buffer.full = buffer.full or buffer.pos == buffer.buffer_size
-        buffer.pos %= buffer.buffer_size
 
     # -- curriculum state -------------------------------------------------------------------------------------
     @property

@@ -1,0 +1,131 @@
+"""Summarize the benchmark runs into ``benchmarks/RESULTS.md`` and learning-curve PNGs:
+
+    python -m benchmarks.report [--runs benchmarks/results/runs] [--out benchmarks/RESULTS.md]
+
+Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 95% Student-t CI over seeds), the
+offline-to-online dip (lowest evaluation minus the first), training falls in the first 100k steps, env-steps/s,
+and how many seeds reached each budget. Cells no finished run reaches are left as "not run". Curves go to
+``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.run import METHODS, RESULTS_DIR, dataset_provenance
+from sb3_spaars.plot import confidence_band, load_runs, plot_curves
+
+BUDGETS = (50_000, 100_000, 300_000)
+
+
+def value_at(run, step: int) -> float:
+    """The evaluation at ``step`` (the last one at or before it, if the run evaluated in between); NaN if not reached."""
+    if run.steps.max() < step:
+        return float("nan")
+    return float(run.normalized[run.steps <= step][-1])
+
+
+def cell(values: list[float]) -> str:
+    values = [v for v in values if np.isfinite(v)]
+    if not values:
+        return "not run"
+    mean, half = confidence_band(np.array(values)[:, None])
+    return f"{mean[0]:.1f} +/- {half[0]:.1f} (n={len(values)})" if len(values) > 1 else f"{mean[0]:.1f} (n=1)"
+
+
+def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
+    path = runs_dir / task / method / f"{seed_name}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def column(runs_dir: Path, task: str, method: str, name: str, seed_name: str) -> np.ndarray:
+    import csv
+
+    with (runs_dir / task / method / f"{seed_name}.csv").open() as f:
+        return np.array([float(r[name]) if r[name] not in ("", "nan") else np.nan for r in csv.DictReader(f)])
+
+
+def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> list[str]:
+    lines = [f"## {task}", ""]
+    metas = {r.name: run_meta(runs_dir, task, r.method, r.name.split("/")[1]) for r in runs}
+    finished = [m for m in metas.values() if m.get("status") == "finished"]
+    provenance = next((m.get("dataset_provenance") for m in finished if m.get("dataset_provenance")), None)
+    if provenance is None:  # runs from before the JSON carried it, or none finished yet: the generated dataset's own record
+        from sb3_spaars.data.minari_source import minari_dataset_path
+        from sb3_spaars.tasks import get_task
+
+        provenance = dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
+    if provenance and "protocol" in provenance:
+        lines.append(f"Dataset: `{provenance.get('task_id', task)}` {provenance['protocol']} ({provenance.get('dataset_transitions')} "
+                     f"transitions, {provenance.get('dataset_episodes')} episodes, mean episode return "
+                     f"{provenance.get('dataset_episode_return_mean', float('nan')):.1f} = "
+                     f"{provenance.get('dataset_normalized_score', float('nan')):.1f} normalized; behaviour policy stochastic return "
+                     f"{provenance.get('behavior_stochastic_return_mean', float('nan')):.1f} = "
+                     f"{provenance.get('behavior_normalized_score', float('nan')):.1f} normalized; generated at commit "
+                     f"{str(provenance.get('commit'))[:7]}, `{provenance.get('command')}`).")
+    elif provenance:
+        lines.append(f"Dataset: {provenance}.")
+    commits = sorted({str(m.get("commit"))[:12] for m in finished})
+    lines += ["", f"Runs' commits: {', '.join(commits) or 'none finished'}. Deterministic evaluation, "
+                  f"{finished[0].get('eval_episodes') if finished else '?'} episodes every "
+                  f"{finished[0].get('eval_every') if finished else '?'} env steps; D4RL normalized scores.", ""]
+    header = "| method | step 0 | 50k | 100k | 300k | dip (min - first) | falls, first 100k | env-steps/s | seeds |"
+    lines += [header, "|---" * (header.count("|") - 1) + "|"]
+    for method in METHODS:
+        members = [r for r in runs if r.method == method]
+        if not members:
+            lines.append(f"| {method} | not run | not run | not run | not run | - | - | - | 0 |")
+            continue
+        seeds = [r.name.split("/")[1] for r in members]
+        falls, speeds = [], []
+        for r, seed in zip(members, seeds):
+            steps, fall = r.steps, column(runs_dir, task, method, "falls", seed)
+            falls.append(float(fall[steps <= 100_000][-1]) if (steps >= 100_000).any() else float("nan"))
+            speed, gaps = column(runs_dir, task, method, "steps_per_s", seed)[1:], np.diff(steps)
+            keep = np.isfinite(speed) & (speed > 0)
+            # Total steps over total training time, so a fast uniform warm-up does not dominate a mean of rates.
+            speeds.append(float(gaps[keep].sum() / (gaps[keep] / speed[keep]).sum()) if keep.any() else float("nan"))
+        done = [r for r in members if metas[r.name].get("status") == "finished"]
+        row = [method, cell([value_at(r, 0) for r in members])]
+        row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
+        row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
+        row.append(cell(falls))
+        row.append(cell(speeds))
+        row.append(f"{len(done)} finished" + (f", {len(members) - len(done)} running" if len(members) > len(done) else ""))
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", f"![{task}]({curves_link})", ""]
+    return lines
+
+
+def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
+    runs = load_runs(runs_dir)
+    (out.parent / "results").mkdir(parents=True, exist_ok=True)
+    tasks = sorted({r.task for r in runs})
+    lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
+    for task in tasks:
+        task_runs = [r for r in runs if r.task == task]
+        png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png")
+        lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.report", description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=Path, default=RESULTS_DIR)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/RESULTS.md"))
+    parser.add_argument("--preamble", type=Path, default=Path("benchmarks/results/preamble.md"),
+                        help="markdown put above the tables (method settings, what was tuned, findings)")
+    args = parser.parse_args(argv)
+    preamble = args.preamble.read_text().strip() if args.preamble.is_file() else ""
+    print(write_report(args.runs, args.out, preamble))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""An ensemble of K Q-networks evaluated in one batched pass."""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+from torch import nn
+
+
+class EnsembleCritic(nn.Module):
+    """K Q-networks Q_k(s, a) with stacked weights (no Python loop over members).
+
+    :param obs_dim: observation size.
+    :param action_dim: action size.
+    :param n_critics: K.
+    :param net_arch: hidden sizes of each member.
+    :param layer_norm: LayerNorm after every hidden layer (RLPD's critic), each member with its own affine.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, n_critics: int, net_arch: list[int], layer_norm: bool = False) -> None:
+        super().__init__()
+        sizes = [obs_dim + action_dim, *net_arch, 1]
+        self.n_critics, self.layer_norm = n_critics, layer_norm
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialization, per member
+            self.weights.append(nn.Parameter(th.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(th.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
+        self.norm_scales = nn.ParameterList([nn.Parameter(th.ones(n_critics, 1, h)) for h in net_arch] if layer_norm else [])
+        self.norm_shifts = nn.ParameterList([nn.Parameter(th.zeros(n_critics, 1, h)) for h in net_arch] if layer_norm else [])
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
+        """``(K, B)`` Q-values, or ``(len(members), B)`` for a subset of the members (only those are computed)."""
+        n = self.n_critics if members is None else len(members)
+        x = th.cat([obs.float(), actions.float()], dim=-1).unsqueeze(0).expand(n, -1, -1)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if members is not None:
+                w, b = w[members], b[members]
+            x = th.baddbmm(b, x, w)
+            if i < last:
+                if self.layer_norm:
+                    scale, shift = self.norm_scales[i], self.norm_shifts[i]
+                    if members is not None:
+                        scale, shift = scale[members], shift[members]
+                    x = nn.functional.layer_norm(x, x.shape[-1:]) * scale + shift
+                x = th.relu(x)
+        return x.squeeze(-1)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.train(mode)

@@ -1,0 +1,59 @@
+"""Offline datasets inside SB3 replay buffers: how SPAARS, RLPD and IQL see the task's data."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+
+
+def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.Box) -> int:
+    """Append a dataset's transitions to a single-env buffer (actions rescaled to [-1, 1], as SB3 stores them).
+
+    Returns how many were written (at most the free space, the buffer never wraps onto its own start here).
+    """
+    assert buffer.n_envs == 1, "offline data fills a single-env replay buffer"
+    n = min(dataset.n_transitions, buffer.buffer_size - buffer.pos)
+    rows = slice(buffer.pos, buffer.pos + n)
+    low, high = action_space.low, action_space.high
+    actions = np.clip(dataset["actions"][:n], low, high)
+    buffer.observations[rows, 0] = dataset["observations"][:n]
+    buffer.next_observations[rows, 0] = dataset["next_observations"][:n]
+    buffer.actions[rows, 0] = 2.0 * (actions - low) / (high - low) - 1.0
+    buffer.rewards[rows, 0] = dataset["rewards"][:n]
+    # A timeout is not a terminal: SB3 stores it as done with timeout set, which bootstraps through it.
+    buffer.dones[rows, 0] = dataset["terminals"][:n] | dataset["timeouts"][:n]
+    buffer.timeouts[rows, 0] = dataset["timeouts"][:n] & ~dataset["terminals"][:n]
+    buffer.pos += n
+    buffer.full = buffer.full or buffer.pos == buffer.buffer_size
+    buffer.pos %= buffer.buffer_size
+    return n
+
+
+def offline_replay_buffer(dataset: Any, observation_space: spaces.Space, action_space: spaces.Box, device: Any = "cpu") -> ReplayBuffer:
+    """A replay buffer holding exactly the dataset (RLPD's offline half of every batch)."""
+    buffer = ReplayBuffer(dataset.n_transitions, observation_space, action_space, device=device, n_envs=1,
+                          handle_timeout_termination=True)
+    fill_replay_buffer(buffer, dataset, action_space)
+    return buffer
+
+
+def resolve_offline_data(offline_data: Any, task_id: str | None) -> Any:
+    """``True`` -> the task's dataset (:func:`sb3_spaars.data.load_dataset`); ``None`` / ``False`` -> None; a dataset as is."""
+    if offline_data is None or offline_data is False:
+        return None
+    if offline_data is True:
+        from sb3_spaars.data import load_dataset
+
+        if task_id is None:
+            raise ValueError("offline_data=True needs a task id: pass task_id= or an env made from a registered task id.")
+        return load_dataset(task_id)
+    return offline_data
+
+
+def env_task_id(env: Any) -> str | None:
+    """The registered id a (vectorized) env was made from, if any."""
+    spec = env.get_attr("spec")[0] if env is not None else None
+    return spec.id if spec is not None else None

@@ -1,0 +1,4 @@
+from sb3_spaars.iql.iql import IQL, awr_weights, expectile_loss
+from sb3_spaars.iql.policies import IQLPolicy
+
+__all__ = ["IQL", "IQLPolicy", "awr_weights", "expectile_loss"]

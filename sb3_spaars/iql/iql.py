@@ -1,0 +1,175 @@
+"""Implicit Q-Learning (Kostrikov et al., 2022): offline training on a dataset, then online fine-tuning, as an SB3 algorithm."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import polyak_update
+
+from sb3_spaars.common.offline_buffer import env_task_id, fill_replay_buffer, resolve_offline_data
+from sb3_spaars.iql.policies import IQLPolicy
+
+
+def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
+    """IQL's L_2^tau: ``|tau - 1(u < 0)| u^2`` with u = Q(s, a) - V(s), averaged; tau > 0.5 makes V an upper expectile."""
+    weight = th.abs(expectile - (diff < 0).float())
+    return (weight * diff**2).mean()
+
+
+def awr_weights(advantage: th.Tensor, beta: float, max_weight: float) -> th.Tensor:
+    """Advantage-weighted regression's ``exp(beta (Q - V))``, clipped at ``max_weight``."""
+    return th.exp(beta * advantage).clamp(max=max_weight)
+
+
+def return_range_scale(dataset: Any, target: float = 1000.0) -> float:
+    """IQL's locomotion reward scaling: ``target / (max episode return - min episode return)`` over the dataset."""
+    returns = [float(ep["rewards"].sum()) for ep in dataset.iter_episodes()]
+    spread = max(returns) - min(returns) if len(returns) > 1 else 0.0
+    return target / spread if spread > 0 else 1.0
+
+
+class IQL(OffPolicyAlgorithm):
+    """IQL: expectile value learning, a SARSA-style Q-update and advantage-weighted policy extraction.
+
+    ``learn()`` first trains ``offline_steps`` gradient steps on the offline data in the replay buffer (counted
+    in ``offline_steps_done``, not in ``num_timesteps``), then collects online experience with the stochastic
+    actor and keeps training on the buffer, which still holds the offline data: IQL's online fine-tuning.
+    Evaluate with ``deterministic=True`` (the actor's mean).
+
+    :param policy: ``"MlpPolicy"`` or :class:`IQLPolicy`.
+    :param env: the env.
+    :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset`, ``True`` for the task's dataset, or ``None``.
+    :param offline_steps: gradient steps on the offline data before the first online step.
+    :param expectile: tau of the value loss (IQL locomotion: 0.7).
+    :param beta: inverse temperature of the AWR weights (IQL locomotion: 3.0).
+    :param max_weight: clip of the AWR weights (IQL: 100).
+    :param reward_scale: ``"normalize"`` (1000 / the dataset's return range, IQL's locomotion setting) or a number.
+    :param task_id: whose dataset ``offline_data=True`` loads (default: the env's id).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": IQLPolicy}
+    policy: IQLPolicy
+
+    def __init__(
+        self,
+        policy: str | type[IQLPolicy],
+        env: GymEnv | str,
+        offline_data: Any = True,
+        offline_steps: int = 200_000,
+        expectile: float = 0.7,
+        beta: float = 3.0,
+        max_weight: float = 100.0,
+        reward_scale: str | float = "normalize",
+        task_id: str | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 2_000_000,
+        learning_starts: int = 0,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        if not 0.0 < expectile < 1.0:
+            raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
+        super().__init__(
+            policy, env, learning_rate, buffer_size=buffer_size, learning_starts=learning_starts, batch_size=batch_size,
+            tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps, policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, support_multi_env=True,
+            sde_support=False, **kwargs,
+        )
+        self.offline_steps, self.offline_steps_done = offline_steps, 0
+        self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
+        self.reward_scale = 1.0 if reward_scale == "normalize" else float(reward_scale)
+        self.dataset_metadata: dict[str, Any] | None = None
+        if _init_setup_model:
+            self._setup_model()
+            dataset = resolve_offline_data(offline_data, task_id or env_task_id(self.env))
+            if dataset is not None:
+                if reward_scale == "normalize":
+                    self.reward_scale = return_range_scale(dataset)
+                self.add_offline_data(dataset)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.actor, self.critic, self.critic_target, self.value = (
+            self.policy.actor, self.policy.critic, self.policy.critic_target, self.policy.value)
+
+    def add_offline_data(self, dataset: Any) -> None:
+        """Put the dataset's transitions into the replay buffer (offline training and fine-tuning both sample it)."""
+        dataset.check_spaces(self.observation_space, self.action_space, what="IQL's env")
+        fill_replay_buffer(self.replay_buffer, dataset, self.action_space)  # type: ignore[arg-type]
+        self.dataset_metadata = dict(dataset.metadata)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor", "critic", "critic_target", "value"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.actor.optimizer", "policy.critic.optimizer", "policy.value.optimizer"], []
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        result = super()._setup_learn(*args, **kwargs)
+        remaining = self.offline_steps - self.offline_steps_done
+        if remaining > 0 and self.replay_buffer is not None and self.replay_buffer.size() >= self.batch_size:
+            print(f"[IQL] offline training: {remaining} gradient steps on {self.replay_buffer.size()} transitions", flush=True)
+            chunk = 5000
+            while self.offline_steps_done < self.offline_steps:
+                n = min(chunk, self.offline_steps - self.offline_steps_done)
+                self.train(n, self.batch_size)
+                self.offline_steps_done += n
+                self.logger.record("offline/steps", self.offline_steps_done)
+                self.logger.dump(step=self.offline_steps_done)
+        return result
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.value.optimizer])
+        logs: dict[str, list[float]] = {"value_loss": [], "critic_loss": [], "actor_loss": [], "advantage": []}
+        for _ in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            obs, actions = data.observations.float(), data.actions
+            rewards = data.rewards.reshape(-1) * self.reward_scale
+            not_done = 1.0 - data.dones.reshape(-1)
+
+            with th.no_grad():
+                q_target = self.critic_target(obs, actions).min(0).values
+            v = self.value(obs).squeeze(-1)
+            value_loss = expectile_loss(q_target - v, self.expectile)
+            self.value.optimizer.zero_grad()
+            value_loss.backward()
+            self.value.optimizer.step()
+
+            with th.no_grad():
+                td_target = rewards + not_done * self.gamma * self.value(data.next_observations.float()).squeeze(-1)
+            q = self.critic(obs, actions)
+            critic_loss = ((q - td_target.unsqueeze(0)) ** 2).mean(-1).sum()
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            advantage = (q_target - v.detach())
+            actor_loss = -(awr_weights(advantage, self.beta, self.max_weight) * self.actor.log_prob(obs, actions)).mean()
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            self._n_updates += 1
+            for key, value in (("value_loss", value_loss), ("critic_loss", critic_loss), ("actor_loss", actor_loss),
+                               ("advantage", advantage.mean())):
+                logs[key].append(float(value.detach()))
+        for key, values in logs.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

@@ -1,0 +1,120 @@
+"""The benchmark's peers as real SB3 algorithms: RLPD and IQL on a small dataset the tests make, and the harness."""
+
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from benchmarks import run as bench
+from sb3_spaars import IQL, RLPD
+from sb3_spaars.common import EnsembleCritic
+from sb3_spaars.data import OfflineDataset
+from sb3_spaars.iql import awr_weights, expectile_loss
+from sb3_spaars.skills import CVAE
+
+
+def two_action_dataset(n=2000, seed=0):
+    """One-step episodes on hopper's spaces: action +0.5 earns 1, action -0.5 earns 0."""
+    rng = np.random.default_rng(seed)
+    good = rng.random(n) < 0.5
+    actions = np.where(good[:, None], 0.5, -0.5).repeat(3, axis=1).astype(np.float32)
+    obs = rng.normal(size=(n, 11)).astype(np.float32)
+    return OfflineDataset(obs, actions, good.astype(np.float32), rng.normal(size=(n, 11)).astype(np.float32),
+                          np.ones(n, dtype=bool), np.zeros(n, dtype=bool), metadata={"source": "test"})
+
+
+def test_expectile_loss_and_awr_weights():
+    assert float(expectile_loss(th.tensor([1.0]), 0.7)) == pytest.approx(0.7)
+    assert float(expectile_loss(th.tensor([-1.0]), 0.7)) == pytest.approx(0.3)
+    np.testing.assert_allclose(awr_weights(th.tensor([0.0, 1.0, 10.0]), 3.0, 100.0), [1.0, np.exp(3.0), 100.0], rtol=1e-6)
+
+
+def test_layer_norm_ensemble_normalizes_each_member_and_subsets_match():
+    critic = EnsembleCritic(5, 2, 4, [8, 8], layer_norm=True)
+    obs, act = th.randn(16, 5), th.randn(16, 2)
+    full = critic(obs, act)
+    members = th.tensor([3, 1])
+    th.testing.assert_close(critic(obs, act, members), full[members])
+    assert len(critic.norm_scales) == 2 and critic.norm_scales[0].shape == (4, 1, 8)
+
+
+def test_iql_learns_the_better_action_offline_and_fine_tunes_online():
+    data = two_action_dataset()
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=data, offline_steps=600, batch_size=128,
+                policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    assert model.replay_buffer.size() == data.n_transitions
+    assert model.reward_scale == pytest.approx(1000.0)  # one-step returns span [0, 1]
+    model.learn(100)
+    assert model.offline_steps_done == 600 and model.num_timesteps == 100
+    assert model.replay_buffer.size() == data.n_transitions + 100
+    with th.no_grad():
+        mean = model.policy.actor(th.as_tensor(data["observations"][:200]), deterministic=True)
+    assert float(mean.mean()) > 0.25  # advantage weighting picked +0.5 over the equally common -0.5
+
+
+def test_iql_save_load_keeps_the_policy_and_the_offline_progress(tmp_path):
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=two_action_dataset(400), offline_steps=50, batch_size=64,
+                policy_kwargs=dict(net_arch=[16]), seed=1, device="cpu")
+    model.learn(20)
+    model.save(tmp_path / "iql")
+    loaded = IQL.load(tmp_path / "iql", device="cpu")
+    obs = np.random.default_rng(0).normal(size=(5, 11)).astype(np.float32)
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-6)
+    assert loaded.offline_steps_done == 50 and loaded.reward_scale == model.reward_scale
+
+
+def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(tmp_path):
+    data = two_action_dataset(500)
+    model = RLPD("MlpPolicy", "hopper-medium", offline_data=data, learning_starts=50, batch_size=64,
+                 policy_kwargs=dict(net_arch=[16], n_critics=5), seed=0, device="cpu")
+    assert model.target_entropy == pytest.approx(-1.5)
+    assert model.replay_buffer.size() == 0 and model.offline_buffer.size() == 500  # the dataset stays out of the online buffer
+    model.learn(120)
+    batch = model._sample(64)
+    distance = np.abs(batch.observations.numpy()[:, None, :] - data["observations"][None]).max(-1).min(-1)
+    from_offline = list(distance < 1e-5)
+    assert sum(from_offline) == 32 and all(from_offline[32:])  # online half first, then the offline half
+    assert model.critic.n_critics == 5 and model.critic.layer_norm
+    model.save(tmp_path / "rlpd")
+    loaded = RLPD.load(tmp_path / "rlpd", device="cpu")
+    assert loaded.critic.layer_norm and loaded.offline_buffer is None
+    loaded.set_offline_data(data)
+    loaded.set_env(gym.make("hopper-medium"))
+    loaded.learn(10, reset_num_timesteps=False)
+
+
+def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    space = gym.make("hopper-medium").action_space
+    (tmp_path / "logs" / "skills").mkdir(parents=True)
+    CVAE(11, 3, 2, space.low, space.high, hidden=(16,)).save(tmp_path / "logs" / "skills" / "hopper-medium_cvae.pt")
+    conf = tmp_path / "hyperparams"
+    conf.mkdir()
+    (conf / "latent_sac.yml").write_text(
+        "hopper-medium:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n  learning_starts: 50\n  batch_size: 32\n"
+        "  policy_kwargs: 'dict(net_arch=[8])'\n  env_wrapper:\n    - sb3_spaars.wrappers.LatentActionWrapper:\n"
+        "        skill_model: logs/skills/hopper-medium_cvae.pt\n")
+    monkeypatch.setattr(bench, "HYPERPARAMS_DIR", conf)
+    argv = ["--tasks", "hopper-medium", "--methods", "latent_sac", "--seeds", "0", "--steps", "300", "--eval-every", "100",
+            "--eval-episodes", "1", "--out", str(tmp_path / "runs")]
+    assert bench.main(argv) == 0
+    csv_path = tmp_path / "runs" / "hopper-medium" / "latent_sac" / "seed0.csv"
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [0, 100, 200, 300]
+    assert tuple(rows[0]) == bench.COLUMNS
+    assert all(float(r["manifold_distance"]) >= 0 for r in rows[1:])  # measured with the task's CVAE
+    assert [int(r["falls"]) for r in rows] == sorted(int(r["falls"]) for r in rows)
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    assert meta["status"] == "finished" and meta["steps"] == 300 and meta["seed"] == 0 and "commit" in meta
+    mtime = csv_path.stat().st_mtime_ns
+    assert bench.main(argv) == 0 and csv_path.stat().st_mtime_ns == mtime  # finished: skipped, not rerun
+
+    from benchmarks.report import write_report
+
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    row = next(line for line in report.splitlines() if line.startswith("| latent_sac |"))
+    assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and "1 finished" in row
+    assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()
