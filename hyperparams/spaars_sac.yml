@@ -35,3 +35,27 @@ walker2d-medium:
 halfcheetah-medium:
   <<: *locomotion
   skill_kwargs: {latent_dim: 3}
+
+# SPAARS-SUPE's tasks: OPAL temporal skills (H = 10, k = 8, as OPAL) and the gate (m = 3, sigma_max = 10, K = 5)
+# as in the paper's kitchen experiment. Not run in this repository yet: the datasets come from Minari
+# (D4RL/kitchen/mixed-v2, D4RL/antmaze/*-v1), which needs a network this machine does not have, and pi_z starts at
+# OPAL's prior rather than the paper's OPAL-IQL latent policy.
+opal: &opal
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  learning_starts: 1000
+  buffer_size: 2000000
+  skill_model: null
+  skill_kwargs: {kind: 'opal', latent_dim: 8, horizon: 10}
+  offline_data: true
+  critic_pretrain_steps: 5000
+  variant: 'gate'
+  rnd_coef: 0.1
+  gate_margin: 3.0
+  gate_sigma_max: 10.0
+  warmup_steps: 10000
+  policy_kwargs: "dict(n_critics=5)"
+
+kitchen-mixed: *opal
+antmaze-medium-play: *opal
+antmaze-large-play: *opal

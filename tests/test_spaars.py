@@ -244,6 +244,10 @@ def test_phase_0_pretrains_a_cvae_on_the_task_dataset_when_none_is_given(isolate
     skill = model.policy.skill_model
     assert skill.kind == "cvae" and skill.latent_dim == 2 and skill.frozen
     assert skill.train_report["dataset"]["source"] == "d4rl-hdf5" and skill.train_report["steps"] == 20
+    temporal = SPAARS("MlpPolicy", "hopper-medium", skill_model=None, policy_kwargs={"net_arch": [16]}, variant="gate",
+                      skill_kwargs={"kind": "opal", "horizon": 4, "latent_dim": 2, "steps": 10, "batch_size": 32, "hidden": (8,),
+                                    "progress_bar": False})
+    assert temporal.policy.skill_model.kind == "opal" and temporal.policy.skill_model.horizon == 4
 
 
 def test_critic_pretraining_runs_before_the_first_rollout():

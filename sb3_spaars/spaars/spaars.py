@@ -49,7 +49,8 @@ class SPAARS(SAC):
     :param skill_model: a :class:`~sb3_spaars.skills.SkillModel`, the path of a saved one, or ``None``.
     :param variant: ``"schedule"`` or ``"gate"``.
     :param task_id: the task whose dataset pretrains a CVAE when ``skill_model`` is None (default: the env's id).
-    :param skill_kwargs: keyword arguments for :func:`sb3_spaars.skills.pretrain.pretrain`.
+    :param skill_kwargs: keyword arguments for :func:`sb3_spaars.skills.pretrain.pretrain` (``kind="opal"`` for
+        temporal skills; default ``"cvae"``).
     :param rnd_coef: weight of the RND bonus in Phase 1 (0 disables it).
     :param plateau_tau: Definition 1's tau.
     :param plateau_window: Definition 1's W, in episodes.
@@ -148,8 +149,9 @@ class SPAARS(SAC):
         from sb3_spaars.skills.pretrain import pretrain
 
         task_id = self._task_id(task_id)
-        print(f"[SPAARS] Phase 0: pretraining a CVAE on {task_id}'s dataset")
-        model, _ = pretrain(task_id, "cvae", **skill_kwargs)
+        kwargs = {"kind": "cvae", **skill_kwargs}
+        print(f"[SPAARS] Phase 0: pretraining a {kwargs['kind'].upper()} on {task_id}'s dataset")
+        model, _ = pretrain(task_id, **kwargs)
         return model
 
     def _task_id(self, task_id: str | None) -> str:
