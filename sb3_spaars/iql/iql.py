@@ -159,7 +159,8 @@ class IQL(OffPolicyAlgorithm):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            advantage = (q_target - v.detach())
+            with th.no_grad():  # the actor weighs by the value just updated, as IQL's reference implementation does
+                advantage = q_target - self.value(obs).squeeze(-1)
             actor_loss = -(awr_weights(advantage, self.beta, self.max_weight) * self.actor.log_prob(obs, actions)).mean()
             self.actor.optimizer.zero_grad()
             actor_loss.backward()
