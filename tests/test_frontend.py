@@ -98,6 +98,9 @@ def test_train_reports_normalized_score_records_the_dataset_and_plots(tmp_path):
     import matplotlib.image
 
     assert all(matplotlib.image.imread(p).std() > 0.01 for p in pngs)
+    rollout = zoo("enjoy.py", "--algo", "spaars_sac", "--env", "hopper-medium", "-f", str(logs), "-n", "300", "--no-render",
+                  "--deterministic", cwd=tmp_path).stdout
+    assert "normalized score" in rollout
 
 
 def test_enjoy_records_a_video_whose_frames_change(tmp_path):
