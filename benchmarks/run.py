@@ -195,6 +195,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         env = gym.make(task)
         return wrapper(env) if wrapper is not None else env
 
+    origin = provenance()  # the code this run starts from (HEAD may move while it runs)
     model = ALGOS[method.algo](env=Monitor(make_env()), seed=seed, device="cpu", verbose=0, **kwargs)
     skill_model = SkillModel.load(skill_path)
     callback = BenchmarkCallback(task, Monitor(make_env()), csv_path, eval_every, eval_episodes, skill_model)
@@ -207,7 +208,8 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     if callback.env_steps > callback.steps_at_clock:
         callback.evaluate()
     dataset = getattr(model, "dataset_metadata", None)
-    record = provenance(
+    record = dict(
+        origin,
         status="finished", task=task, method=method_name, algo=method.algo, conf=f"hyperparams/{method.conf}", seed=seed,
         steps=callback.env_steps, eval_every=eval_every, eval_episodes=eval_episodes, wall_s=round(time.perf_counter() - start, 1),
         command=f"python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
