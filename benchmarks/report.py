@@ -96,14 +96,30 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
         row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
         row.append(cell(falls))
         row.append(cell(speeds))
-        row.append(f"{len(done)} finished" + (f", {len(members) - len(done)} running" if len(members) > len(done) else ""))
+        row.append(str(len(done)))
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", f"![{task}]({curves_link})", ""]
     return lines
 
 
+def is_finished(runs_dir: Path, run) -> bool:
+    return run_meta(runs_dir, run.task, run.method, run.name.split("/")[1]).get("status") == "finished"
+
+
+def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
+    """Runs still going (or killed): where they are, kept out of the tables and curves above."""
+    lines = ["## Unfinished runs (not in the tables or curves)", "", "| task | run | last step | normalized there | lowest so far | falls so far |",
+             "|---|---|---|---|---|---|"]
+    for r in runs:
+        falls = column(runs_dir, r.task, r.method, "falls", r.name.split("/")[1])
+        lines.append(f"| {r.task} | {r.name} | {int(r.steps[-1])} | {r.normalized[-1]:.1f} | {r.normalized.min():.1f} | {int(falls[-1])} |")
+    return [*lines, ""]
+
+
 def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
-    runs = load_runs(runs_dir)
+    everything = load_runs(runs_dir)
+    runs = [r for r in everything if is_finished(runs_dir, r)]
+    unfinished = [r for r in everything if not is_finished(runs_dir, r)]
     (out.parent / "results").mkdir(parents=True, exist_ok=True)
     tasks = sorted({r.task for r in runs})
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
@@ -111,6 +127,8 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
         task_runs = [r for r in runs if r.task == task]
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png")
         lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
+    if unfinished:
+        lines += unfinished_section(runs_dir, unfinished)
     out.write_text("\n".join(lines) + "\n")
     return out
 

@@ -198,7 +198,9 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     origin = provenance()  # the code this run starts from (HEAD may move while it runs)
     model = ALGOS[method.algo](env=Monitor(make_env()), seed=seed, device="cpu", verbose=0, **kwargs)
     skill_model = SkillModel.load(skill_path)
-    callback = BenchmarkCallback(task, Monitor(make_env()), csv_path, eval_every, eval_episodes, skill_model)
+    eval_env = Monitor(make_env())
+    eval_env.reset(seed=seed + 10_000)  # evaluation episodes repeat when the run is repeated
+    callback = BenchmarkCallback(task, eval_env, csv_path, eval_every, eval_episodes, skill_model)
     start = time.perf_counter()
     try:
         horizon = int(model.get_env().get_attr("horizon")[0])  # agent steps are H-step windows under a latent wrapper

@@ -66,6 +66,8 @@ def load_runs(logdir: str | Path) -> list[Run]:
         if "step" not in header or "normalized" not in header:
             continue
         table = _read_csv(path)
+        if not table:  # header only: the run is at its first evaluation
+            continue
         task, method = path.parent.parent.name, path.parent.name
         runs.append(Run(task, method, f"{method}/{path.stem}", table["step"], table["normalized"], _internals(table)))
     for path in sorted(logdir.rglob("evaluations.npz")):

@@ -8,18 +8,20 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+# What a result depends on: a change elsewhere (result files written by running jobs, notes) leaves it clean.
+CODE_PATHS = ("sb3_spaars", "benchmarks/*.py", "hyperparams", "train.py", "enjoy.py", "setup.py")
 PACKAGES = ("sb3_spaars", "stable-baselines3", "torch", "gymnasium", "gymnasium-robotics", "mujoco", "minari")
 
 
 def git_commit() -> str:
-    """The commit of the checkout this package runs from (with ``-dirty`` if it has local changes)."""
+    """The commit of the checkout this package runs from, with ``-dirty`` if its code (:data:`CODE_PATHS`) has local changes."""
     root = Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10
+            ["git", "status", "--porcelain", "--", *CODE_PATHS], cwd=root, capture_output=True, text=True, timeout=10
         ).stdout.strip()
         return commit + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):

@@ -50,7 +50,7 @@ class HyperparameterError(ValueError):
 
 def with_default_conf_file(argv: list[str]) -> list[str]:
     """``argv`` plus ``--conf-file hyperparams/<algo>.yml`` when the user gave none and the file exists."""
-    if any(flag in argv for flag in ("-conf", "--conf-file")):
+    if any(arg in ("-conf", "--conf-file") or arg.startswith(("-conf=", "--conf-file=")) for arg in argv):
         return argv
     algo = None
     for i, arg in enumerate(argv):
@@ -104,7 +104,8 @@ def load_hyperparams(algo: str, task: str, conf_file: str | Path | None = None) 
 def constructor_kwargs(hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any]:
     """Split a checked entry into the algorithm's keyword arguments and its env wrapper, as ``ExperimentManager`` does."""
     kwargs = {k: v for k, v in hyperparams.items() if k not in ZOO_KEYS}
-    unsupported = {"normalize", "frame_stack", "vec_env_wrapper", "callback"} & set(hyperparams)
+    unsupported = {"normalize", "normalize_kwargs", "frame_stack", "vec_env_wrapper", "callback", "env_kwargs", "n_envs",
+                   "noise_type", "noise_std", "monitor_kwargs"} & set(hyperparams)
     if unsupported:
         raise HyperparameterError(f"Keys {sorted(unsupported)} need rl-zoo3's train.py; the benchmark harness does not apply them.")
     for key in ("policy_kwargs", "replay_buffer_kwargs"):

@@ -60,10 +60,14 @@ def test_iql_save_load_keeps_the_policy_and_the_offline_progress(tmp_path):
                 policy_kwargs=dict(net_arch=[16]), seed=1, device="cpu")
     model.learn(20)
     model.save(tmp_path / "iql")
-    loaded = IQL.load(tmp_path / "iql", device="cpu")
+    loaded = IQL.load(tmp_path / "iql", device="cpu", reward_scale="normalize", offline_data=None)
     obs = np.random.default_rng(0).normal(size=(5, 11)).astype(np.float32)
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-6)
     assert loaded.offline_steps_done == 50 and loaded.reward_scale == model.reward_scale
+    resumed = IQL.load(tmp_path / "iql", env=gym.make("hopper-medium"), device="cpu", offline_data=two_action_dataset(400))
+    assert resumed.replay_buffer.size() == 400 and resumed.dataset_metadata == {"source": "test"}
+    resumed.learn(10, reset_num_timesteps=False)
+    assert resumed.offline_steps_done == 50  # offline training is not repeated
 
 
 def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(tmp_path):
@@ -79,10 +83,12 @@ def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(t
     assert sum(from_offline) == 32 and all(from_offline[32:])  # online half first, then the offline half
     assert model.critic.n_critics == 5 and model.critic.layer_norm
     model.save(tmp_path / "rlpd")
-    loaded = RLPD.load(tmp_path / "rlpd", device="cpu")
-    assert loaded.critic.layer_norm and loaded.offline_buffer is None
-    loaded.set_offline_data(data)
-    loaded.set_env(gym.make("hopper-medium"))
+    bare = RLPD.load(tmp_path / "rlpd", device="cpu")
+    assert bare.critic.layer_norm and bare.offline_buffer is None and bare.dataset_metadata is None
+    # As rl-zoo3's --trained-agent calls it: the YAML's construction keys come along and the dataset is re-attached.
+    loaded = RLPD.load(tmp_path / "rlpd", env=gym.make("hopper-medium"), device="cpu", offline_data=data, target_entropy="half",
+                       offline_ratio=0.5)
+    assert loaded.offline_buffer.size() == 500 and loaded.target_entropy == pytest.approx(-1.5)
     loaded.learn(10, reset_num_timesteps=False)
 
 
@@ -116,5 +122,5 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
 
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
     row = next(line for line in report.splitlines() if line.startswith("| latent_sac |"))
-    assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and "1 finished" in row
+    assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and row.endswith("| 1 |")
     assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()

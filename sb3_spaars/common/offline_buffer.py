@@ -57,3 +57,27 @@ def env_task_id(env: Any) -> str | None:
     """The registered id a (vectorized) env was made from, if any."""
     spec = env.get_attr("spec")[0] if env is not None else None
     return spec.id if spec is not None else None
+
+
+class OfflineDataLoadMixin:
+    """``load(path, offline_data=True)`` re-attaches the dataset, which is never saved with the model.
+
+    rl-zoo3's ``--trained-agent`` passes the YAML entry's keys to ``load``, and SB3 would set each one as an
+    attribute: construction-only keys (``offline_data``, ``task_id`` and the class's ``load_only_kwargs``) are
+    taken out instead, and the dataset they name is added through the class's ``add_offline_data``.
+    """
+
+    load_only_kwargs: tuple[str, ...] = ()
+
+    @classmethod
+    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, print_system_info: bool = False,
+             force_reset: bool = True, **kwargs: Any) -> Any:
+        offline_data, task_id = kwargs.pop("offline_data", None), kwargs.pop("task_id", None)
+        for key in cls.load_only_kwargs:
+            kwargs.pop(key, None)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+        model.dataset_metadata = None  # the saved record described data that did not come back with the model
+        dataset = resolve_offline_data(offline_data, task_id or env_task_id(model.env))
+        if dataset is not None:
+            model.add_offline_data(dataset)
+        return model

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import time
+
 from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.common.offline_buffer import env_task_id, fill_replay_buffer, resolve_offline_data
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, fill_replay_buffer, resolve_offline_data
 from sb3_spaars.iql.policies import IQLPolicy
 
 
@@ -33,7 +36,7 @@ def return_range_scale(dataset: Any, target: float = 1000.0) -> float:
     return target / spread if spread > 0 else 1.0
 
 
-class IQL(OffPolicyAlgorithm):
+class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     """IQL: expectile value learning, a SARSA-style Q-update and advantage-weighted policy extraction.
 
     ``learn()`` first trains ``offline_steps`` gradient steps on the offline data in the replay buffer (counted
@@ -54,6 +57,7 @@ class IQL(OffPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": IQLPolicy}
     policy: IQLPolicy
+    load_only_kwargs = ("reward_scale",)  # fixed by the offline data the model was trained on
 
     def __init__(
         self,
@@ -84,11 +88,13 @@ class IQL(OffPolicyAlgorithm):
     ) -> None:
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
+        if kwargs.get("n_steps", 1) != 1:
+            raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
             policy, env, learning_rate, buffer_size=buffer_size, learning_starts=learning_starts, batch_size=batch_size,
             tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps, policy_kwargs=policy_kwargs,
             tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, support_multi_env=True,
-            sde_support=False, **kwargs,
+            sde_support=False, supported_action_spaces=(spaces.Box,), **kwargs,
         )
         self.offline_steps, self.offline_steps_done = offline_steps, 0
         self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
@@ -127,13 +133,14 @@ class IQL(OffPolicyAlgorithm):
             chunk = 5000
             while self.offline_steps_done < self.offline_steps:
                 n = min(chunk, self.offline_steps - self.offline_steps_done)
-                self.train(n, self.batch_size)
+                self.train(n, self.batch_size, prefix="offline")
                 self.offline_steps_done += n
                 self.logger.record("offline/steps", self.offline_steps_done)
                 self.logger.dump(step=self.offline_steps_done)
+            self.start_time = time.time_ns()  # time/fps measures the online phase only
         return result
 
-    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+    def train(self, gradient_steps: int, batch_size: int = 256, prefix: str = "train") -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.value.optimizer])
         logs: dict[str, list[float]] = {"value_loss": [], "critic_loss": [], "actor_loss": [], "advantage": []}
@@ -172,5 +179,5 @@ class IQL(OffPolicyAlgorithm):
                                ("advantage", advantage.mean())):
                 logs[key].append(float(value.detach()))
         for key, values in logs.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+            self.logger.record(f"{prefix}/{key}", float(np.mean(values)))
+        self.logger.record(f"{prefix}/n_updates", self._n_updates, exclude="tensorboard")

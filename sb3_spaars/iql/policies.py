@@ -61,9 +61,10 @@ class IQLPolicy(BasePolicy):
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = False,
     ) -> None:
         super().__init__(observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs,
-                         squash_output=True, normalize_images=False)
+                         squash_output=True, normalize_images=normalize_images)
         self.net_arch, self.n_critics = list(net_arch or [256, 256]), n_critics
         obs_dim, action_dim = get_flattened_obs_dim(observation_space), action_space.shape[0]
         self.actor = IQLActor(obs_dim, action_dim, self.net_arch)
@@ -86,5 +87,5 @@ class IQLPolicy(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(net_arch=self.net_arch, n_critics=self.n_critics, optimizer_class=self.optimizer_class,
-                    optimizer_kwargs=self.optimizer_kwargs)
+                    optimizer_kwargs=self.optimizer_kwargs, lr_schedule=self._dummy_schedule)
         return data

@@ -12,7 +12,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.common.offline_buffer import env_task_id, offline_replay_buffer, resolve_offline_data
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, offline_replay_buffer, resolve_offline_data
 from sb3_spaars.rlpd.policies import RLPDPolicy
 from sb3_spaars.spaars.equations import ensemble_target, sample_members
 
@@ -22,20 +22,20 @@ def symmetric_batch(online: ReplayBufferSamples, offline: ReplayBufferSamples) -
     return ReplayBufferSamples(*(th.cat([a, b]) for a, b in zip(online[:5], offline[:5])))
 
 
-class RLPD(SAC):
+class RLPD(OfflineDataLoadMixin, SAC):
     """RLPD: SAC with symmetric sampling, a LayerNorm critic ensemble and a random-subset min target.
 
     - Each gradient step draws ``offline_ratio`` of the batch from the offline dataset and the rest from the
       online replay buffer (which starts empty: RLPD never copies the dataset into it).
     - The critic has K = ``policy_kwargs["n_critics"]`` members (default 10) with LayerNorm; the TD target is the
       min over a random pair (``sample_members``), the actor ascends the ensemble mean.
-    - UTD: ``gradient_steps`` critic updates per env step (RLPD used 20); the actor and the temperature are
-      updated once per env step, on the last batch.
+    - UTD: ``gradient_steps`` critic updates per ``train()`` call, i.e. per env step with ``train_freq=1`` and
+      one env (RLPD used 20); the actor and the temperature are updated once per call, on the last batch.
 
     :param policy: ``"MlpPolicy"`` or :class:`RLPDPolicy`.
     :param env: the env.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset`, ``True`` for the task's own dataset, or ``None``
-        (plain ensemble SAC, e.g. after ``load`` until :meth:`set_offline_data` is called).
+        (plain ensemble SAC; ``load(path, offline_data=...)`` re-attaches one).
     :param offline_ratio: the offline share of every batch (RLPD: 0.5).
     :param task_id: whose dataset ``offline_data=True`` loads (default: the env's id).
     :param target_entropy: RLPD's default is ``-dim(A) / 2``.
@@ -44,6 +44,7 @@ class RLPD(SAC):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": RLPDPolicy}
     policy: RLPDPolicy
+    load_only_kwargs = ("offline_ratio", "target_entropy")
 
     def __init__(
         self,
@@ -58,6 +59,8 @@ class RLPD(SAC):
     ) -> None:
         if not 0.0 <= offline_ratio < 1.0:
             raise ValueError(f"offline_ratio must be in [0, 1), got {offline_ratio}.")
+        if kwargs.get("n_steps", 1) != 1:
+            raise ValueError("RLPD uses 1-step TD targets (its offline half is 1-step); n_steps must be 1.")
         self.offline_ratio = offline_ratio
         self.offline_buffer: ReplayBuffer | None = None
         self.dataset_metadata: dict[str, Any] | None = None
@@ -67,15 +70,15 @@ class RLPD(SAC):
             self._setup_model()
             dataset = resolve_offline_data(offline_data, task_id or env_task_id(self.env))
             if dataset is not None:
-                self.set_offline_data(dataset)
+                self.add_offline_data(dataset)
 
     def _setup_model(self) -> None:
         target, dim = getattr(self, "_target_entropy_arg", "half"), float(np.prod(self.action_space.shape))
         self.target_entropy = -dim / 2.0 if target == "half" else -dim if target == "auto" else float(target)
         super()._setup_model()
 
-    def set_offline_data(self, dataset: Any) -> None:
-        """Use ``dataset`` for the offline half of every batch (not saved with the model; call again after ``load``)."""
+    def add_offline_data(self, dataset: Any) -> None:
+        """Use ``dataset`` for the offline half of every batch (replacing any earlier one; it is not saved with the model)."""
         dataset.check_spaces(self.observation_space, self.action_space, what="RLPD's env")
         self.offline_buffer = offline_replay_buffer(dataset, self.observation_space, self.action_space, self.device)
         self.dataset_metadata = dict(dataset.metadata)
@@ -91,6 +94,8 @@ class RLPD(SAC):
         return symmetric_batch(online, self.offline_buffer.sample(n_offline, env=self._vec_normalize_env))
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        if gradient_steps <= 0:
+            return
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:

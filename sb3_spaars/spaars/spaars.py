@@ -16,13 +16,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.callbacks import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
-from sb3_spaars.common.offline_buffer import fill_replay_buffer, resolve_offline_data
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, fill_replay_buffer, resolve_offline_data
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.equations import actor_q_value, bc_loss, bc_std_nll, ensemble_target, sample_members
 from sb3_spaars.spaars.policies import VARIANTS, SPAARSPolicy
 
 
-class SPAARS(SAC):
+class SPAARS(OfflineDataLoadMixin, SAC):
     """SPAARS (Algorithm 1): offline-to-online RL that explores inside a latent action space, then hands over to raw actions.
 
     - **Phase 0**: the skill model (a path, an object, or ``None`` to pretrain a CVAE on the task's dataset)
@@ -76,6 +76,7 @@ class SPAARS(SAC):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SPAARSPolicy}
     policy: SPAARSPolicy
+    load_only_kwargs = ("skill_model", "skill_kwargs")  # the frozen skill model is saved inside the policy
 
     def __init__(
         self,
