@@ -30,12 +30,14 @@ def value_at(run, step: int) -> float:
     return float(run.normalized[run.steps <= step][-1])
 
 
-def cell(values: list[float]) -> str:
+def cell(values: list[float], digits: int = 1) -> str:
     values = [v for v in values if np.isfinite(v)]
     if not values:
         return "not run"
     mean, half = confidence_band(np.array(values)[:, None])
-    return f"{mean[0]:.1f} +/- {half[0]:.1f} (n={len(values)})" if len(values) > 1 else f"{mean[0]:.1f} (n=1)"
+    if len(values) == 1:
+        return f"{mean[0]:.{digits}f} (n=1)"
+    return f"{mean[0]:.{digits}f} +/- {half[0]:.{digits}f} (n={len(values)})"
 
 
 def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
@@ -94,7 +96,7 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
         row = [method, cell([value_at(r, 0) for r in members])]
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
         row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
-        row.append(cell(falls))
+        row.append(cell(falls, digits=0))
         row.append(cell(speeds))
         row.append(str(len(done)))
         lines.append("| " + " | ".join(row) + " |")
