@@ -140,6 +140,8 @@ def test_confidence_band_is_the_student_t_interval():
 def test_rendering_picks_a_working_backend_or_names_the_package(monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+    # Earlier tests may have rendered in this process; enjoy.py chooses before any OpenGL import, as if fresh.
+    monkeypatch.delitem(sys.modules, "OpenGL", raising=False)
     assert rendering.choose_mujoco_gl() in rendering.BACKENDS
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.setattr(rendering, "BACKENDS", {"no-such-backend": "libegl1"})
