@@ -52,16 +52,23 @@ def column(runs_dir: Path, task: str, method: str, name: str, seed_name: str) ->
         return np.array([float(r[name]) if r[name] not in ("", "nan") else np.nan for r in csv.DictReader(f)])
 
 
+def task_provenance(runs_dir: Path, task: str, runs: list) -> dict | None:
+    """The dataset record the task's finished runs carry, else the generated dataset's own (runs from before the JSON had it)."""
+    for r in runs:
+        record = run_meta(runs_dir, task, r.method, r.name.split("/")[1]).get("dataset_provenance")
+        if record:
+            return record
+    from sb3_spaars.data.minari_source import minari_dataset_path
+    from sb3_spaars.tasks import get_task
+
+    return dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
+
+
 def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> list[str]:
     lines = [f"## {task}", ""]
     metas = {r.name: run_meta(runs_dir, task, r.method, r.name.split("/")[1]) for r in runs}
     finished = [m for m in metas.values() if m.get("status") == "finished"]
-    provenance = next((m.get("dataset_provenance") for m in finished if m.get("dataset_provenance")), None)
-    if provenance is None:  # runs from before the JSON carried it, or none finished yet: the generated dataset's own record
-        from sb3_spaars.data.minari_source import minari_dataset_path
-        from sb3_spaars.tasks import get_task
-
-        provenance = dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
+    provenance = task_provenance(runs_dir, task, runs)
     if provenance and "protocol" in provenance:
         lines.append(f"Dataset: `{provenance.get('task_id', task)}` {provenance['protocol']} ({provenance.get('dataset_transitions')} "
                      f"transitions, {provenance.get('dataset_episodes')} episodes, mean episode return "
@@ -127,7 +134,10 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
     for task in tasks:
         task_runs = [r for r in runs if r.task == task]
-        png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png")
+        record = task_provenance(runs_dir, task, task_runs)
+        references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]} \
+            if record and "dataset_normalized_score" in record else None
+        png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references)
         lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)

@@ -110,7 +110,8 @@ def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return steps, mean, half
 
 
-def plot_curves(runs: list[Run], task: str, path: Path) -> Path:
+def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None) -> Path:
+    """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (e.g. the data's score)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,6 +125,9 @@ def plot_curves(runs: list[Run], task: str, path: Path) -> Path:
         steps, mean, half = aggregate(members)
         ax.plot(steps, mean, label=f"{method} (n={len(members)})")
         ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+    for label, value in (references or {}).items():
+        ax.axhline(value, color="gray", linestyle="--", linewidth=1)
+        ax.annotate(label, (0, value), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
     ax.set(xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
