@@ -46,11 +46,18 @@ def zoo(script, *args, cwd, check=True):
 
 
 def test_every_shipped_yaml_entry_passes_the_key_check():
+    checked = set()
     for conf in HYPERPARAMS_DIR.glob("*.yml"):
         algo = {"latent_sac": "sac", "spaars_gate": "spaars_sac"}.get(conf.stem, conf.stem)
         for task in yaml.safe_load(conf.read_text()):
             if task in sb3_spaars.TASKS:
-                load_hyperparams(algo, task, conf)
+                hyperparams = load_hyperparams(algo, task, conf)  # raises HyperparameterError on a wrong key
+                assert hyperparams["policy"] == "MlpPolicy" and hyperparams["n_timesteps"] > 0
+                checked.add((conf.stem, task))
+    # Every file the benchmark harness uses has its two tasks, and SPAARS has the OPAL tasks too.
+    for stem in ("sac", "latent_sac", "rlpd", "iql", "spaars_sac", "spaars_gate"):
+        assert {(stem, "hopper-medium"), (stem, "walker2d-medium")} <= checked
+    assert {("spaars_sac", t) for t in ("kitchen-mixed", "antmaze-medium-play", "antmaze-large-play")} <= checked
 
 
 def test_yaml_typo_fails_with_the_keys_name(tmp_path):
