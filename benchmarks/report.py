@@ -45,13 +45,6 @@ def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def column(runs_dir: Path, task: str, method: str, name: str, seed_name: str) -> np.ndarray:
-    import csv
-
-    with (runs_dir / task / method / f"{seed_name}.csv").open() as f:
-        return np.array([float(r[name]) if r[name] not in ("", "nan") else np.nan for r in csv.DictReader(f)])
-
-
 def task_provenance(runs_dir: Path, task: str, runs: list) -> dict | None:
     """The dataset record the task's finished runs carry, else the generated dataset's own (runs from before the JSON had it)."""
     for r in runs:
@@ -90,12 +83,11 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
         if not members:
             lines.append(f"| {method} | not run | not run | not run | not run | - | - | - | 0 |")
             continue
-        seeds = [r.name.split("/")[1] for r in members]
         falls, speeds = [], []
-        for r, seed in zip(members, seeds):
-            steps, fall = r.steps, column(runs_dir, task, method, "falls", seed)
+        for r in members:
+            steps, fall = r.steps, r.columns["falls"]
             falls.append(float(fall[steps <= 100_000][-1]) if (steps >= 100_000).any() else float("nan"))
-            speed, gaps = column(runs_dir, task, method, "steps_per_s", seed)[1:], np.diff(steps)
+            speed, gaps = r.columns["steps_per_s"][1:], np.diff(steps)
             keep = np.isfinite(speed) & (speed > 0)
             # Total steps over total training time, so a fast uniform warm-up does not dominate a mean of rates.
             speeds.append(float(gaps[keep].sum() / (gaps[keep] / speed[keep]).sum()) if keep.any() else float("nan"))
@@ -120,7 +112,7 @@ def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
     lines = ["## Unfinished runs (not in the tables or curves)", "", "| task | run | last step | normalized there | lowest so far | falls so far |",
              "|---|---|---|---|---|---|"]
     for r in runs:
-        falls = column(runs_dir, r.task, r.method, "falls", r.name.split("/")[1])
+        falls = r.columns["falls"]
         lines.append(f"| {r.task} | {r.name} | {int(r.steps[-1])} | {r.normalized[-1]:.1f} | {r.normalized.min():.1f} | {int(falls[-1])} |")
     return [*lines, ""]
 

@@ -95,6 +95,7 @@ class BenchmarkCallback(BaseCallback):
         self.executed: list[tuple[np.ndarray, np.ndarray]] = []
         self.clock, self.steps_at_clock = time.perf_counter(), 0
         self.gate_rate = GateRate()
+        self.action_dim = eval_env.unwrapped.action_space.shape[0]  # raw actions, also under a latent wrapper
 
     def _on_training_start(self) -> None:
         with self.csv_path.open("w", newline="") as f:
@@ -107,7 +108,7 @@ class BenchmarkCallback(BaseCallback):
         for i, info in enumerate(self.locals["infos"]):
             self.env_steps += int(info.get("env_steps", 1))
             raw = info.get("raw_actions", actions[i])
-            self.executed.append((np.asarray(obs[i]), np.asarray(raw).reshape(-1, self.eval_env.unwrapped.action_space.shape[0])[0]))
+            self.executed.append((np.asarray(obs[i]), np.asarray(raw).reshape(-1, self.action_dim)[0]))
             if self.locals["dones"][i]:
                 self.falls += int(not info.get("TimeLimit.truncated", False))
                 if "episode" in info:

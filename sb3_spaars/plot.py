@@ -36,6 +36,7 @@ class Run:
     steps: np.ndarray
     normalized: np.ndarray
     internals: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    columns: dict[str, np.ndarray] = field(default_factory=dict)  # every column of a benchmark CSV
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -69,7 +70,7 @@ def load_runs(logdir: str | Path) -> list[Run]:
         if not table:  # header only: the run is at its first evaluation
             continue
         task, method = path.parent.parent.name, path.parent.name
-        runs.append(Run(task, method, f"{method}/{path.stem}", table["step"], table["normalized"], _internals(table)))
+        runs.append(Run(task, method, f"{method}/{path.stem}", table["step"], table["normalized"], _internals(table), table))
     for path in sorted(logdir.rglob("evaluations.npz")):
         folder = path.parent
         task = re.sub(r"_\d+$", "", folder.name)

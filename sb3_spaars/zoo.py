@@ -142,7 +142,6 @@ class NormalizedEvalCallback(EvalCallback):
         if evaluating and self.task_id in sb3_spaars.TASKS:
             score = float(sb3_spaars.get_normalized_score(self.task_id, self.last_mean_reward))
             self.logger.record("eval/normalized_score", score)
-            self.logger.record("eval/mean_reward", float(self.last_mean_reward))
             self.logger.dump(self.num_timesteps)
             print(f"Eval num_timesteps={self.num_timesteps}, normalized score={score:.2f} (D4RL scale, {self.task_id})")
         return keep_going

@@ -16,7 +16,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.callbacks import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
-from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, fill_replay_buffer, resolve_offline_data
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, fill_replay_buffer, resolve_offline_data
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.equations import actor_q_value, bc_loss, bc_std_nll, ensemble_target, sample_members
 from sb3_spaars.spaars.policies import VARIANTS, SPAARSPolicy
@@ -157,9 +157,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def _task_id(self, task_id: str | None) -> str:
         """The task whose dataset Phase 0 and ``offline_data=True`` use: ``task_id``, else the env's id."""
-        if task_id is None and self.env is not None:
-            spec = self.env.get_attr("spec")[0]
-            task_id = spec.id if spec is not None else None
+        task_id = task_id or env_task_id(self.env)
         if task_id is None:
             raise SkillShapeError("No task id to load a dataset for: pass task_id=, a skill_model and offline data explicitly.")
         return task_id
