@@ -40,6 +40,23 @@ def cell(values: list[float], digits: int = 1) -> str:
     return f"{mean[0]:.{digits}f} +/- {half[0]:.{digits}f} (n={len(values)})"
 
 
+def against_sac(runs: list, budget: int = 100_000) -> str:
+    """One line naming the methods whose mean score at ``budget`` is below SAC from scratch's, and by how much."""
+    means = {}
+    for method in METHODS:
+        values = [v for v in (value_at(r, budget) for r in runs if r.method == method) if np.isfinite(v)]
+        if values:
+            means[method] = float(np.mean(values))
+    head = f"Against SAC from scratch at {budget // 1000}k (means over seeds"
+    if "sac" not in means:
+        return head + "): SAC has no finished run here yet."
+    others = {m: v - means["sac"] for m, v in means.items() if m != "sac"}
+    below = [f"**{m}** ({d:+.1f})" for m, d in others.items() if d < 0]
+    above = [f"{m} ({d:+.1f})" for m, d in others.items() if d >= 0]
+    return (f"{head}, SAC {means['sac']:.1f}): loses to SAC: {', '.join(below) or 'none'}; "
+            f"at or above SAC: {', '.join(above) or 'none'}.")
+
+
 def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
     path = runs_dir / task / method / f"{seed_name}.json"
     return json.loads(path.read_text()) if path.is_file() else {}
@@ -94,12 +111,12 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
         done = [r for r in members if metas[r.name].get("status") == "finished"]
         row = [method, cell([value_at(r, 0) for r in members])]
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
-        row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
+        row.append(cell([float(r.normalized.min() - r.normalized[0]) + 0.0 for r in members]))  # + 0.0: no "-0.0"
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))
         row.append(str(len(done)))
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", f"![{task}]({curves_link})", ""]
+    lines += ["", against_sac(runs), "", f"![{task}]({curves_link})", ""]
     return lines
 
 

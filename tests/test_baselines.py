@@ -124,3 +124,23 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     row = next(line for line in report.splitlines() if line.startswith("| latent_sac |"))
     assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and row.endswith("| 1 |")
     assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()
+
+
+def test_report_names_the_methods_that_lose_to_sac(tmp_path):
+    from benchmarks.report import write_report
+
+    finals = {"sac": [20.0, 30.0], "rlpd": [60.0, 70.0], "latent_sac": [10.0, 12.0]}
+    for method, scores in finals.items():
+        for seed, final in enumerate(scores):
+            folder = tmp_path / "runs" / "hopper-medium" / method
+            folder.mkdir(parents=True, exist_ok=True)
+            with (folder / f"seed{seed}.csv").open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=bench.COLUMNS, restval="nan")
+                for step, score in ((0, 1.0), (50_000, final / 2), (100_000, final)):
+                    writer.writeheader() if step == 0 else None
+                    writer.writerow({"step": step, "normalized": score, "return": score, "falls": step // 1000, "steps_per_s": 50.0})
+            (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": {"task_id": "hopper-medium"}}))
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    line = next(x for x in report.splitlines() if x.startswith("Against SAC"))
+    assert "SAC 25.0" in line and "loses to SAC: **latent_sac** (-14.0)" in line and "rlpd (+40.0)" in line
+    assert "| rlpd | 1.0 +/- 0.0 (n=2) | 32.5 +/- 31.8 (n=2) | 65.0 +/- 63.5 (n=2) |" in report
