@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,7 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
                      f"{str(provenance.get('commit'))[:7]}, `{provenance.get('command')}`).")
     elif provenance:
         lines.append(f"Dataset: {provenance}.")
-    commits = sorted({str(m.get("commit"))[:12] for m in finished})
+    commits = sorted({str(seg.get("commit"))[:12] for m in finished for seg in (m.get("segments") or [m])})
     lines += ["", f"Runs' commits: {', '.join(commits) or 'none finished'}. Deterministic evaluation, "
                   f"{finished[0].get('eval_episodes') if finished else '?'} episodes every "
                   f"{finished[0].get('eval_every') if finished else '?'} env steps; D4RL normalized scores.", ""]
@@ -124,6 +125,17 @@ def is_finished(runs_dir: Path, run) -> bool:
     return run_meta(runs_dir, run.task, run.method, run.name.split("/")[1]).get("status") == "finished"
 
 
+def vouched(runs_dir: Path, run):
+    """A finished run's rows up to the steps its JSON records (a run being extended has more rows, not yet vouched for)."""
+    steps = run_meta(runs_dir, run.task, run.method, run.name.split("/")[1]).get("steps")
+    keep = run.steps <= steps if steps is not None else np.ones(len(run.steps), bool)
+    if keep.all():
+        return run
+    internals = {k: (x[x <= steps], y[x <= steps]) for k, (x, y) in run.internals.items()}
+    return replace(run, steps=run.steps[keep], normalized=run.normalized[keep], internals=internals,
+                   columns={k: v[keep] for k, v in run.columns.items()})
+
+
 def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
     """Runs still going (or killed): where they are, kept out of the tables and curves above."""
     lines = ["## Unfinished runs (not in the tables or curves)", "", "| task | run | last step | normalized there | lowest so far | falls so far |",
@@ -136,7 +148,7 @@ def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
 
 def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     everything = load_runs(runs_dir)
-    runs = [r for r in everything if is_finished(runs_dir, r)]
+    runs = [vouched(runs_dir, r) for r in everything if is_finished(runs_dir, r)]
     unfinished = [r for r in everything if not is_finished(runs_dir, r)]
     (out.parent / "results").mkdir(parents=True, exist_ok=True)
     tasks = sorted({r.task for r in runs})

@@ -6,8 +6,10 @@
 Each method is an rl-zoo3 algorithm plus a YAML file in ``hyperparams/`` (:data:`METHODS`), so the harness trains
 exactly what ``train.py`` would. Runs write ``benchmarks/results/runs/<task>/<method>/seed<k>.csv`` (after every
 evaluation) and, when finished, ``seed<k>.json`` with the provenance (commit, command, dataset, hyperparameters,
-wall time). A run whose JSON says it finished with at least the requested steps is skipped; an unfinished one
-(killed) starts again from step 0, so every CSV comes from one uninterrupted run. One torch thread per job.
+wall time). A run whose JSON says it finished with at least the requested steps is skipped. Every evaluation also
+checkpoints the run (:mod:`benchmarks.checkpoints`, under ``logs/``), so an unfinished one (killed, or finished
+with fewer steps than now asked for) resumes from its last evaluation; the JSON's ``segments`` then list where each
+stretch started and from which commit. ``--restart`` throws the checkpoints away instead. One torch thread per job.
 
 CSV columns: ``step`` (env steps), ``normalized`` / ``return`` (deterministic evaluation, mean over episodes),
 ``falls`` (training episodes ended by termination so far), ``worst_train_return`` (lowest training-episode return
@@ -22,6 +24,7 @@ import argparse
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -37,6 +40,13 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_spaars
+from benchmarks.checkpoints import (
+    CHECKPOINTS_DIR,
+    checkpoint_dir,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from sb3_spaars.callbacks import GateRate
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
@@ -85,19 +95,35 @@ def skill_model_path(task: str) -> Path:
 
 
 class BenchmarkCallback(BaseCallback):
-    """Evaluates every ``eval_every`` env steps (and at step 0) and appends a row to the run's CSV."""
+    """Evaluates every ``eval_every`` env steps (and at step 0), appends a row to the run's CSV and checkpoints the run.
 
-    def __init__(self, task: str, eval_env: gym.Env, csv_path: Path, eval_every: int, eval_episodes: int, skill_model: SkillModel | None) -> None:
+    :param checkpoint_folder: where :func:`~benchmarks.checkpoints.save_checkpoint` writes (``None``: no checkpoints).
+    :param resume_state: a checkpoint's ``counters`` to continue from (the CSV already holds its rows).
+    :param run_state: what else the checkpoint records (provenance of each segment, wall time so far).
+    """
+
+    COUNTERS = ("env_steps", "next_eval", "falls", "worst_return")
+
+    def __init__(self, task: str, eval_env: gym.Env, csv_path: Path, eval_every: int, eval_episodes: int, skill_model: SkillModel | None,
+                 checkpoint_folder: Path | None = None, resume_state: dict[str, Any] | None = None, run_state: dict[str, Any] | None = None) -> None:
         super().__init__()
         self.task, self.eval_env, self.csv_path = task, eval_env, csv_path
         self.eval_every, self.eval_episodes, self.skill_model = eval_every, eval_episodes, skill_model
         self.env_steps, self.next_eval, self.falls, self.worst_return = 0, 0, 0, float("inf")
+        self.resumed = resume_state is not None
+        for key, value in (resume_state or {}).items():
+            setattr(self, key, value)
+        self.checkpoint_folder, self.run_state = checkpoint_folder, run_state or {}
+        self.segment_start = time.perf_counter()
         self.executed: list[tuple[np.ndarray, np.ndarray]] = []
-        self.clock, self.steps_at_clock = time.perf_counter(), 0
+        self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
         self.gate_rate = GateRate()
         self.action_dim = eval_env.unwrapped.action_space.shape[0]  # raw actions, also under a latent wrapper
 
     def _on_training_start(self) -> None:
+        self.clock = time.perf_counter()
+        if self.resumed:
+            return
         with self.csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(COLUMNS)
         self.evaluate()
@@ -116,6 +142,10 @@ class BenchmarkCallback(BaseCallback):
         if self.env_steps >= self.next_eval:
             self.evaluate()
         return True
+
+    def wall_s(self) -> float:
+        """Wall time of the whole run so far: earlier segments plus this one."""
+        return float(self.run_state.get("wall_s", 0.0)) + time.perf_counter() - self.segment_start
 
     def manifold_distance(self) -> float:
         if self.skill_model is None or not self.executed:
@@ -151,6 +181,10 @@ class BenchmarkCallback(BaseCallback):
               f"{speed:.1f} steps/s", flush=True)
         self.executed.clear()
         self.next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
+        if self.checkpoint_folder is not None and self.env_steps > 0:
+            counters = {key: getattr(self, key) for key in self.COUNTERS}
+            state = {**self.run_state, "env_steps": self.env_steps, "counters": counters, "wall_s": self.wall_s()}
+            save_checkpoint(self.checkpoint_folder, self.model, state)
         self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
 
 
@@ -179,45 +213,97 @@ def is_finished(out: Path, task: str, method: str, seed: int, steps: int) -> boo
     return meta.get("status") == "finished" and meta.get("steps", 0) >= steps
 
 
-def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_every: int, eval_episodes: int) -> Path:
-    """Train one method on one task and seed from scratch, writing its CSV and (at the end) its JSON."""
+class RunError(RuntimeError):
+    """A run the harness will not start without being told to (it would replace a finished result)."""
+
+
+def resumable(folder: Path, settings: dict[str, Any], csv_path: Path) -> tuple[Path, dict[str, Any]] | None:
+    """The run's latest checkpoint if it was made with these settings (hyperparameters, evaluation) and its CSV holds its rows."""
+    found = latest_checkpoint(folder)
+    if found is None or not csv_path.is_file():
+        return None
+    path, state = found
+    changed = [key for key, value in settings.items() if state.get(key) != value]
+    if changed:
+        print(f"[benchmarks] {path}: made with other {', '.join(changed)}; not resuming from it", flush=True)
+        return None
+    with csv_path.open(newline="") as f:
+        rows = [r for r in csv.reader(f)]
+    kept = [rows[0], *(r for r in rows[1:] if int(r[0]) <= state["env_steps"])]  # rows after the checkpoint are redone
+    if tuple(rows[0]) != COLUMNS or int(kept[-1][0]) != state["env_steps"]:
+        return None
+    with csv_path.open("w", newline="") as f:
+        csv.writer(f).writerows(kept)
+    return path, state
+
+
+def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_every: int, eval_episodes: int,
+            checkpoints: Path | None = CHECKPOINTS_DIR, restart: bool = False) -> Path:
+    """Train one method on one task and seed, from its last checkpoint if it has one, writing its CSV and (at the end) its JSON.
+
+    A finished run's JSON stays while the run is extended: it vouches for the CSV's rows up to its ``steps``.
+
+    :param restart: start from step 0 even if a checkpoint exists (deleting it), replacing a finished run's CSV and JSON.
+    :raises RunError: the run finished with fewer steps, has no checkpoint to extend from, and ``restart`` is off.
+    """
     th.set_num_threads(1)
     method = METHODS[method_name]
     csv_path, meta_path = run_paths(out, task, method_name, seed)
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    meta_path.unlink(missing_ok=True)  # an old record must not vouch for the new CSV
     skill_path = skill_model_path(task)
     hyperparams = method.hyperparams(task)
     kwargs, wrapper = constructor_kwargs(hyperparams)
     if method.uses_skill_model and method.algo == "spaars_sac":
         kwargs["skill_model"] = str(skill_path)
+    settings = {"hyperparams": {k: repr(v) for k, v in hyperparams.items()}, "eval_every": eval_every, "eval_episodes": eval_episodes}
 
     def make_env() -> gym.Env:
         env = gym.make(task)
         return wrapper(env) if wrapper is not None else env
 
-    origin = provenance()  # the code this run starts from (HEAD may move while it runs)
-    model = ALGOS[method.algo](env=Monitor(make_env()), seed=seed, device="cpu", verbose=0, **kwargs)
+    origin = provenance()  # the code this run (or segment) starts from: HEAD may move while it runs
+    folder = checkpoint_dir(checkpoints, task, method_name, seed) if checkpoints is not None else None
+    if restart and folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+    found = resumable(folder, settings, csv_path) if folder is not None else None
+    if found is None:
+        finished = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        if finished.get("status") == "finished" and not restart:
+            raise RunError(f"{meta_path} finished {finished.get('steps')} steps and has no usable checkpoint in {folder} to extend it "
+                           f"to {steps}; pass --restart to run it again from step 0 (its CSV and JSON will be replaced).")
+        meta_path.unlink(missing_ok=True)  # an old record must not vouch for the new CSV
+        model = ALGOS[method.algo](env=Monitor(make_env()), seed=seed, device="cpu", verbose=0, **kwargs)
+        run_state = {**settings, "segments": [{"from_step": 0, **origin}], "wall_s": 0.0}
+        resume_state = None
+    else:
+        path, state = found
+        print(f"[benchmarks] resuming {csv_path} from step {state['env_steps']} ({path})", flush=True)
+        reattach = {"offline_data": kwargs["offline_data"]} if "offline_data" in kwargs else {}
+        model = load_checkpoint(path, ALGOS[method.algo], Monitor(make_env()), seed, **reattach)
+        run_state = {**state, "segments": [*state["segments"], {"from_step": state["env_steps"], **origin}]}
+        resume_state = state["counters"]
     skill_model = SkillModel.load(skill_path)
     eval_env = Monitor(make_env())
-    eval_env.reset(seed=seed + 10_000)  # evaluation episodes repeat when the run is repeated
-    callback = BenchmarkCallback(task, eval_env, csv_path, eval_every, eval_episodes, skill_model)
-    start = time.perf_counter()
+    eval_env.reset(seed=seed + 10_000 + (resume_state or {}).get("env_steps", 0))  # evaluation episodes repeat when the run is repeated
+    callback = BenchmarkCallback(task, eval_env, csv_path, eval_every, eval_episodes, skill_model, folder, resume_state, run_state)
     try:
         horizon = int(model.get_env().get_attr("horizon")[0])  # agent steps are H-step windows under a latent wrapper
     except AttributeError:
         horizon = 1
-    model.learn(total_timesteps=-(-steps // horizon), callback=callback)
+    model.learn(total_timesteps=max(-(-steps // horizon) - model.num_timesteps, 0), callback=callback,
+                reset_num_timesteps=found is None)
     if callback.env_steps > callback.steps_at_clock:
         callback.evaluate()
     dataset = getattr(model, "dataset_metadata", None)
+    segments = run_state["segments"]
     record = dict(
-        origin,
+        segments[0],
+        segments=segments if len(segments) > 1 else None,
         status="finished", task=task, method=method_name, algo=method.algo, conf=f"hyperparams/{method.conf}", seed=seed,
-        steps=callback.env_steps, eval_every=eval_every, eval_episodes=eval_episodes, wall_s=round(time.perf_counter() - start, 1),
+        steps=callback.env_steps, eval_every=eval_every, eval_episodes=eval_episodes, wall_s=round(callback.wall_s(), 1),
         command=f"python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
                 f"--eval-every {eval_every} --eval-episodes {eval_episodes}",
-        hyperparams={k: repr(v) for k, v in hyperparams.items()}, skill_model=str(skill_path),
+        hyperparams=settings["hyperparams"], skill_model=str(skill_path),
         skill_model_dataset=skill_model.train_report.get("dataset"),
         dataset_provenance=dataset_provenance(dataset or skill_model.train_report.get("dataset")),
         replay_buffer_dataset={k: v for k, v in dataset.items() if k != "minari_metadata"} if dataset else None,
@@ -237,15 +323,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, default=RESULTS_DIR, help="results folder")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process and one torch thread each")
+    parser.add_argument("--checkpoints", type=Path, default=CHECKPOINTS_DIR, help="where runs checkpoint after every evaluation")
+    parser.add_argument("--restart", action="store_true", help="run the unfinished runs again from step 0, deleting their checkpoints")
     args = parser.parse_args(argv)
     for task in args.tasks:
         sb3_spaars.get_task(task)  # unknown ids fail here, before anything runs
         skill_model_path(task)  # pretrain once, not once per job
     todo = [(t, m, s) for s in args.seeds for t in args.tasks for m in args.methods if not is_finished(args.out, t, m, s, args.steps)]
+    stuck = [run_paths(args.out, *run)[1] for run in todo
+             if is_finished(args.out, *run, 0) and latest_checkpoint(checkpoint_dir(args.checkpoints, *run)) is None]
+    if stuck and not args.restart:
+        print("[benchmarks] these runs finished with fewer steps and have no checkpoint to extend from: "
+              f"{', '.join(map(str, stuck))}. Pass --restart to run them again from step 0 (replacing their results), "
+              "or leave them out of --tasks/--methods/--seeds.", file=sys.stderr)
+        return 2
     print(f"[benchmarks] {len(todo)} runs to do", flush=True)
     if args.jobs <= 1:
         for task, method, seed in todo:
-            run_one(args.out, task, method, seed, args.steps, args.eval_every, args.eval_episodes)
+            run_one(args.out, task, method, seed, args.steps, args.eval_every, args.eval_episodes, args.checkpoints, args.restart)
         return 0
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     running: list[subprocess.Popen] = []
@@ -256,7 +351,8 @@ def main(argv: list[str] | None = None) -> int:
             failed += sum(p.returncode != 0 for p in running if p.poll() is not None)
             running = [p for p in running if p.returncode is None]
         cmd = [sys.executable, "-m", "benchmarks.run", "--tasks", task, "--methods", method, "--seeds", str(seed), "--out", str(args.out),
-               "--steps", str(args.steps), "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes)]
+               "--steps", str(args.steps), "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
+               "--checkpoints", str(args.checkpoints), *(["--restart"] if args.restart else [])]
         running.append(subprocess.Popen(cmd, env=env))
     failed += sum(p.wait() != 0 for p in running)
     return 1 if failed else 0

@@ -126,6 +126,41 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()
 
 
+    # Extending the finished run resumes from its last checkpoint: earlier rows stay, the JSON lists both segments.
+    assert bench.main([*argv[:6], "--steps", "400", *argv[8:]]) == 0
+    extended = list(csv.DictReader(csv_path.open()))
+    assert extended[:4] == rows and [int(r["step"]) for r in extended] == [0, 100, 200, 300, 400]
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    assert meta["steps"] == 400 and [s["from_step"] for s in meta["segments"]] == [0, 300]
+    assert int(extended[-1]["falls"]) >= int(extended[3]["falls"])
+
+    # A killed run (no JSON) resumes too; a row written after its last checkpoint is dropped and redone.
+    csv_path.with_suffix(".json").unlink()
+    with csv_path.open("a") as f:
+        f.write("450,1,1,0,99,1,0,1,,,\n")
+    assert bench.main([*argv[:6], "--steps", "500", *argv[8:]]) == 0
+    assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [0, 100, 200, 300, 400, 500]
+    assert [s["from_step"] for s in json.loads(csv_path.with_suffix(".json").read_text())["segments"]] == [0, 300, 400]
+
+    # The report only counts rows the JSON vouches for (an extension still running has more).
+    from benchmarks.report import vouched
+    from sb3_spaars.plot import load_runs
+
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    csv_path.with_suffix(".json").write_text(json.dumps({**meta, "steps": 300}))
+    assert vouched(tmp_path / "runs", load_runs(tmp_path / "runs")[0]).steps.max() == 300
+
+    # Without a checkpoint a finished run is not replaced unless asked (--restart).
+    import shutil
+
+    shutil.rmtree(tmp_path / "logs" / "benchmarks")
+    before = csv_path.read_bytes()
+    assert bench.main([*argv[:6], "--steps", "600", *argv[8:]]) == 2 and csv_path.read_bytes() == before
+    assert bench.main([*argv[:6], "--steps", "600", *argv[8:], "--restart"]) == 0
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == list(range(0, 700, 100)) and meta["segments"] is None
+
+
 def test_report_names_the_methods_that_lose_to_sac(tmp_path):
     from benchmarks.report import write_report
 

@@ -1,0 +1,60 @@
+"""Benchmark-run checkpoints: the model, its replay buffer and the harness's counters after every evaluation.
+
+A killed run resumes from its last evaluation, and a finished 100k-step run extends to 300k without starting over.
+Each checkpoint is a folder ``step_<N>/`` whose ``state.json`` is written last, so a folder without one (a kill
+mid-write) is ignored; older folders are deleted once a newer one is complete. The folders hold the replay buffer
+(the dataset included, for methods that seed it), hundreds of MB each: they live under ``logs/``, not in git.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+CHECKPOINTS_DIR = Path("logs/benchmarks/checkpoints")
+STATE = "state.json"
+
+
+def checkpoint_dir(root: Path, task: str, method: str, seed: int) -> Path:
+    return root / task / method / f"seed{seed}"
+
+
+def save_checkpoint(folder: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:
+    """Write ``model``, its replay buffer and ``state`` to ``folder/step_<state['env_steps']>``; drop older checkpoints."""
+    target = folder / f"step_{int(state['env_steps']):09d}"
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    model.save(target / "model.zip")
+    if getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(target / "replay_buffer.pkl")  # type: ignore[attr-defined]
+    (target / STATE).write_text(json.dumps(state, indent=2, default=str))  # last: marks the checkpoint complete
+    for old in folder.glob("step_*"):
+        if old != target:
+            shutil.rmtree(old)
+    return target
+
+
+def latest_checkpoint(folder: Path) -> tuple[Path, dict[str, Any]] | None:
+    """The newest complete checkpoint in ``folder`` and its state, or ``None``."""
+    complete = sorted(p for p in folder.glob("step_*") if (p / STATE).is_file())
+    if not complete:
+        return None
+    return complete[-1], json.loads((complete[-1] / STATE).read_text())
+
+
+def load_checkpoint(path: Path, algo: type[BaseAlgorithm], env: Any, seed: int, **load_kwargs: Any) -> BaseAlgorithm:
+    """The checkpointed model with its replay buffer, reseeded from ``seed`` and the step so a resumed run is repeatable.
+
+    ``load_kwargs`` (``offline_data`` for the package's algorithms) re-attach data kept outside the replay buffer; a
+    buffer that held the dataset is then replaced by the saved one, dataset and online transitions together.
+    """
+    model = algo.load(path / "model.zip", env=env, device="cpu", **load_kwargs)
+    if (path / "replay_buffer.pkl").is_file():
+        model.load_replay_buffer(path / "replay_buffer.pkl")  # type: ignore[attr-defined]
+    model.set_random_seed(seed + model.num_timesteps)
+    return model
