@@ -41,6 +41,16 @@ def test_layer_norm_ensemble_normalizes_each_member_and_subsets_match():
     assert len(critic.norm_scales) == 2 and critic.norm_scales[0].shape == (4, 1, 8)
 
 
+def test_rlpd_critic_uses_the_requested_activation():
+    model = RLPD("MlpPolicy", "hopper-medium", offline_data=None, policy_kwargs={"net_arch": [8], "activation_fn": th.nn.Tanh}, device="cpu")
+    critic = model.critic
+    assert isinstance(critic.activation, th.nn.Tanh)
+    relu = EnsembleCritic(11, 3, critic.n_critics, [8], layer_norm=True)
+    relu.load_state_dict(critic.state_dict())
+    obs, act = th.randn(32, 11) * 5, th.rand(32, 3) * 2 - 1
+    assert not th.allclose(relu(obs, act), critic(obs, act))  # the activation is applied, not silently ReLU
+
+
 def test_iql_learns_the_better_action_offline_and_fine_tunes_online():
     data = two_action_dataset()
     model = IQL("MlpPolicy", "hopper-medium", offline_data=data, offline_steps=600, batch_size=128,

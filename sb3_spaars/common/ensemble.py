@@ -16,12 +16,14 @@ class EnsembleCritic(nn.Module):
     :param n_critics: K.
     :param net_arch: hidden sizes of each member.
     :param layer_norm: LayerNorm after every hidden layer (RLPD's critic), each member with its own affine.
+    :param activation_fn: the hidden layers' activation (SB3's ``policy_kwargs["activation_fn"]``).
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, n_critics: int, net_arch: list[int], layer_norm: bool = False) -> None:
+    def __init__(self, obs_dim: int, action_dim: int, n_critics: int, net_arch: list[int], layer_norm: bool = False,
+                 activation_fn: type[nn.Module] = nn.ReLU) -> None:
         super().__init__()
         sizes = [obs_dim + action_dim, *net_arch, 1]
-        self.n_critics, self.layer_norm = n_critics, layer_norm
+        self.n_critics, self.layer_norm, self.activation = n_critics, layer_norm, activation_fn()
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -46,7 +48,7 @@ class EnsembleCritic(nn.Module):
                     if members is not None:
                         scale, shift = scale[members], shift[members]
                     x = nn.functional.layer_norm(x, x.shape[-1:]) * scale + shift
-                x = th.relu(x)
+                x = self.activation(x)
         return x.squeeze(-1)
 
     def set_training_mode(self, mode: bool) -> None:

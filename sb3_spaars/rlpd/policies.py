@@ -29,6 +29,7 @@ class RLPDPolicy(SACPolicy):
             self.critic_kwargs["n_critics"],
             list(self.critic_kwargs["net_arch"]),
             layer_norm=self.layer_norm,
+            activation_fn=self.critic_kwargs["activation_fn"],
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
