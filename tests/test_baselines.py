@@ -189,3 +189,21 @@ def test_report_names_the_methods_that_lose_to_sac(tmp_path):
     line = next(x for x in report.splitlines() if x.startswith("Against SAC"))
     assert "SAC 25.0" in line and "loses to SAC: **latent_sac** (-14.0)" in line and "rlpd (+40.0)" in line
     assert "| rlpd | 1.0 +/- 0.0 (n=2) | 32.5 +/- 31.8 (n=2) | 65.0 +/- 63.5 (n=2) |" in report
+
+
+def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from sb3_spaars.common import fill_replay_buffer
+
+    data = two_action_dataset(300)
+    env = gym.make("hopper-medium")
+    small = ReplayBuffer(200, env.observation_space, env.action_space, n_envs=1)
+    with pytest.raises(ValueError, match="room for 200 transitions but the offline dataset holds 300: set buffer_size"):
+        fill_replay_buffer(small, data, env.action_space)
+    compact = ReplayBuffer(1000, env.observation_space, env.action_space, n_envs=1, optimize_memory_usage=True,
+                           handle_timeout_termination=False)
+    with pytest.raises(ValueError, match="optimize_memory_usage: false"):
+        fill_replay_buffer(compact, data, env.action_space)
+    fits = ReplayBuffer(300, env.observation_space, env.action_space, n_envs=1)
+    assert fill_replay_buffer(fits, data, env.action_space) == 300 and fits.full

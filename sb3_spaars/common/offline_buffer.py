@@ -12,10 +12,20 @@ from stable_baselines3.common.buffers import ReplayBuffer
 def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.Box) -> int:
     """Append a dataset's transitions to a single-env buffer (actions rescaled to [-1, 1], as SB3 stores them).
 
-    Returns how many were written (at most the free space, the buffer never wraps onto its own start here).
+    Returns how many were written.
+
+    :raises ValueError: the buffer stores no separate next observations (``optimize_memory_usage=True``, which reads
+        s' from the next row: wrong at every dataset episode boundary), or it lacks room for the whole dataset.
     """
     assert buffer.n_envs == 1, "offline data fills a single-env replay buffer"
-    n = min(dataset.n_transitions, buffer.buffer_size - buffer.pos)
+    if getattr(buffer, "next_observations", None) is None:
+        raise ValueError("offline data cannot go into a replay buffer made with optimize_memory_usage=True (it takes s' from "
+                         "the next row, which is wrong at every dataset episode boundary); set optimize_memory_usage: false.")
+    n = dataset.n_transitions
+    free = buffer.buffer_size - buffer.pos if not buffer.full else 0
+    if n > free:
+        raise ValueError(f"the replay buffer has room for {free} transitions but the offline dataset holds {n}: set buffer_size "
+                         f"to at least {buffer.pos + n} plus the online steps you will train for (e.g. {buffer.pos + n + 1_000_000}).")
     rows = slice(buffer.pos, buffer.pos + n)
     low, high = action_space.low, action_space.high
     actions = np.clip(dataset["actions"][:n], low, high)
