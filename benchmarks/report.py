@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -94,6 +95,8 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
     lines += ["", f"Runs' commits: {', '.join(commits) or 'none finished'}. Deterministic evaluation, "
                   f"{finished[0].get('eval_episodes') if finished else '?'} episodes every "
                   f"{finished[0].get('eval_every') if finished else '?'} env steps; D4RL normalized scores.", ""]
+    shapes = sorted({re.sub(r"--methods \S+ --seeds \S+", "--methods <method> --seeds <seed>", str(m.get("command"))) for m in finished})
+    lines += [f"Command for each run: {', '.join(f'`{c}`' for c in shapes)}; then `python -m benchmarks.report`.", ""]
     header = "| method | step 0 | 50k | 100k | 300k | dip (min - first) | falls, first 100k | env-steps/s | seeds |"
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
     for method in METHODS:
