@@ -37,9 +37,10 @@ def cell(values: list[float], digits: int = 1) -> str:
     if not values:
         return "not run"
     mean, half = confidence_band(np.array(values)[:, None])
+    shown = round(float(mean[0]), digits) + 0.0  # + 0.0: a tiny negative mean prints as 0.0, not -0.0
     if len(values) == 1:
-        return f"{mean[0]:.{digits}f} (n=1)"
-    return f"{mean[0]:.{digits}f} +/- {half[0]:.{digits}f} (n={len(values)})"
+        return f"{shown:.{digits}f} (n=1)"
+    return f"{shown:.{digits}f} +/- {half[0]:.{digits}f} (n={len(values)})"
 
 
 def against_sac(runs: list, budget: int = 100_000) -> str:
@@ -115,7 +116,7 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
         done = [r for r in members if metas[r.name].get("status") == "finished"]
         row = [method, cell([value_at(r, 0) for r in members])]
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
-        row.append(cell([float(r.normalized.min() - r.normalized[0]) + 0.0 for r in members]))  # + 0.0: no "-0.0"
+        row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))
         row.append(str(len(done)))
@@ -161,7 +162,8 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
         record = task_provenance(runs_dir, task, task_runs)
         references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]} \
             if record and "dataset_normalized_score" in record else None
-        png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references)
+        colors = {method: f"C{i}" for i, method in enumerate(METHODS)}  # the same colour for a method in every figure
+        png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
         lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)

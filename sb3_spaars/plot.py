@@ -111,8 +111,12 @@ def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return steps, mean, half
 
 
-def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None) -> Path:
-    """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (e.g. the data's score)."""
+def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None,
+                colors: dict[str, str] | None = None) -> Path:
+    """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (e.g. the data's score).
+
+    :param colors: a colour per method, so one method looks the same in every task's figure (default: matplotlib's cycle).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,8 +128,8 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for method, members in sorted(groups.items()):
         steps, mean, half = aggregate(members)
-        ax.plot(steps, mean, label=f"{method} (n={len(members)})")
-        ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+        (line,) = ax.plot(steps, mean, label=f"{method} (n={len(members)})", color=(colors or {}).get(method))
+        ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color())
     for label, value in (references or {}).items():
         ax.axhline(value, color="gray", linestyle="--", linewidth=1)
         ax.annotate(label, (0, value), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
