@@ -23,9 +23,14 @@ def checkpoint_dir(root: Path, task: str, method: str, seed: int) -> Path:
     return root / task / method / f"seed{seed}"
 
 
+def checkpoint_step(state: dict[str, Any]) -> int:
+    """The env step a checkpoint was taken at (the harness's own counter, saved with it)."""
+    return int(state["counters"]["env_steps"])
+
+
 def save_checkpoint(folder: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:
-    """Write ``model``, its replay buffer and ``state`` to ``folder/step_<state['env_steps']>``; drop older checkpoints."""
-    target = folder / f"step_{int(state['env_steps']):09d}"
+    """Write ``model``, its replay buffer and ``state`` to ``folder/step_<N>``; drop older checkpoints."""
+    target = folder / f"step_{checkpoint_step(state):09d}"
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)

@@ -125,13 +125,8 @@ def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> lis
     return lines
 
 
-def is_finished(runs_dir: Path, run) -> bool:
-    return run_meta(runs_dir, run.task, run.method, run.name.split("/")[1]).get("status") == "finished"
-
-
-def vouched(runs_dir: Path, run):
-    """A finished run's rows up to the steps its JSON records (a run being extended has more rows, not yet vouched for)."""
-    steps = run_meta(runs_dir, run.task, run.method, run.name.split("/")[1]).get("steps")
+def vouched(run, steps: int | None):
+    """A finished run's rows up to the ``steps`` its JSON records (a run being extended has more rows, not yet vouched for)."""
     keep = run.steps <= steps if steps is not None else np.ones(len(run.steps), bool)
     if keep.all():
         return run
@@ -151,9 +146,10 @@ def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
 
 
 def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
-    everything = load_runs(runs_dir)
-    runs = [vouched(runs_dir, r) for r in everything if is_finished(runs_dir, r)]
-    unfinished = [r for r in everything if not is_finished(runs_dir, r)]
+    everything = [(r, run_meta(runs_dir, r.task, r.method, r.name.split("/")[1])) for r in load_runs(runs_dir)]
+    runs = [vouched(r, meta.get("steps")) for r, meta in everything if meta.get("status") == "finished"]
+    unfinished = [r for r, meta in everything if meta.get("status") != "finished"]
+    colors = {method: f"C{i}" for i, method in enumerate(METHODS)}  # the same colour for a method in every figure
     (out.parent / "results").mkdir(parents=True, exist_ok=True)
     tasks = sorted({r.task for r in runs})
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
@@ -162,7 +158,6 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
         record = task_provenance(runs_dir, task, task_runs)
         references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]} \
             if record and "dataset_normalized_score" in record else None
-        colors = {method: f"C{i}" for i, method in enumerate(METHODS)}  # the same colour for a method in every figure
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
         lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
     if unfinished:

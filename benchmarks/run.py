@@ -43,6 +43,7 @@ import sb3_spaars
 from benchmarks.checkpoints import (
     CHECKPOINTS_DIR,
     checkpoint_dir,
+    checkpoint_step,
     latest_checkpoint,
     load_checkpoint,
     save_checkpoint,
@@ -183,7 +184,7 @@ class BenchmarkCallback(BaseCallback):
         self.next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
         if self.checkpoint_folder is not None and self.env_steps > 0:
             counters = {key: getattr(self, key) for key in self.COUNTERS}
-            state = {**self.run_state, "env_steps": self.env_steps, "counters": counters, "wall_s": self.wall_s()}
+            state = {**self.run_state, "counters": counters, "wall_s": self.wall_s()}
             save_checkpoint(self.checkpoint_folder, self.model, state)
         self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
 
@@ -227,10 +228,11 @@ def resumable(folder: Path, settings: dict[str, Any], csv_path: Path) -> tuple[P
     if changed:
         print(f"[benchmarks] {path}: made with other {', '.join(changed)}; not resuming from it", flush=True)
         return None
+    step = checkpoint_step(state)
     with csv_path.open(newline="") as f:
-        rows = [r for r in csv.reader(f)]
-    kept = [rows[0], *(r for r in rows[1:] if int(r[0]) <= state["env_steps"])]  # rows after the checkpoint are redone
-    if tuple(rows[0]) != COLUMNS or int(kept[-1][0]) != state["env_steps"]:
+        rows = list(csv.reader(f))
+    kept = [rows[0], *(r for r in rows[1:] if int(r[0]) <= step)]  # rows after the checkpoint are redone
+    if tuple(rows[0]) != COLUMNS or int(kept[-1][0]) != step:
         return None
     with csv_path.open("w", newline="") as f:
         csv.writer(f).writerows(kept)
@@ -277,10 +279,10 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         resume_state = None
     else:
         path, state = found
-        print(f"[benchmarks] resuming {csv_path} from step {state['env_steps']} ({path})", flush=True)
+        print(f"[benchmarks] resuming {csv_path} from step {checkpoint_step(state)} ({path})", flush=True)
         reattach = {"offline_data": kwargs["offline_data"]} if "offline_data" in kwargs else {}
         model = load_checkpoint(path, ALGOS[method.algo], Monitor(make_env()), seed, **reattach)
-        run_state = {**state, "segments": [*state["segments"], {"from_step": state["env_steps"], **origin}]}
+        run_state = {**state, "segments": [*state["segments"], {"from_step": checkpoint_step(state), **origin}]}
         resume_state = state["counters"]
     skill_model = SkillModel.load(skill_path)
     eval_env = Monitor(make_env())

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -9,10 +10,12 @@ import pytest
 import torch as th
 
 from benchmarks import run as bench
+from benchmarks.report import vouched, write_report
 from sb3_spaars import IQL, RLPD
 from sb3_spaars.common import EnsembleCritic
 from sb3_spaars.data import OfflineDataset
 from sb3_spaars.iql import awr_weights, expectile_loss
+from sb3_spaars.plot import load_runs
 from sb3_spaars.skills import CVAE
 
 
@@ -128,13 +131,10 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     mtime = csv_path.stat().st_mtime_ns
     assert bench.main(argv) == 0 and csv_path.stat().st_mtime_ns == mtime  # finished: skipped, not rerun
 
-    from benchmarks.report import write_report
-
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
     row = next(line for line in report.splitlines() if line.startswith("| latent_sac |"))
     assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and row.endswith("| 1 |")
     assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()
-
 
     # Extending the finished run resumes from its last checkpoint: earlier rows stay, the JSON lists both segments.
     assert bench.main([*argv[:6], "--steps", "400", *argv[8:]]) == 0
@@ -153,16 +153,13 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert [s["from_step"] for s in json.loads(csv_path.with_suffix(".json").read_text())["segments"]] == [0, 300, 400]
 
     # The report only counts rows the JSON vouches for (an extension still running has more).
-    from benchmarks.report import vouched
-    from sb3_spaars.plot import load_runs
-
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     csv_path.with_suffix(".json").write_text(json.dumps({**meta, "steps": 300}))
-    assert vouched(tmp_path / "runs", load_runs(tmp_path / "runs")[0]).steps.max() == 300
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    assert vouched(load_runs(tmp_path / "runs")[0], 300).steps.max() == 300
+    assert "## Unfinished" not in report  # a run being extended stays in the tables
 
     # Without a checkpoint a finished run is not replaced unless asked (--restart).
-    import shutil
-
     shutil.rmtree(tmp_path / "logs" / "benchmarks")
     before = csv_path.read_bytes()
     assert bench.main([*argv[:6], "--steps", "600", *argv[8:]]) == 2 and csv_path.read_bytes() == before
@@ -172,8 +169,6 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
 
 
 def test_report_names_the_methods_that_lose_to_sac(tmp_path):
-    from benchmarks.report import write_report
-
     finals = {"sac": [20.0, 30.0], "rlpd": [60.0, 70.0], "latent_sac": [10.0, 12.0]}
     for method, scores in finals.items():
         for seed, final in enumerate(scores):
