@@ -221,9 +221,17 @@ def test_generator_uses_a_given_behavior_policy_and_checks_its_shapes(tmp_path, 
     assert "(17,)" in capsys.readouterr().err
     model = SAC("MlpPolicy", gym.make("Hopper-v5"), policy_kwargs={"net_arch": [8]}, device="cpu")
     model.save(tmp_path / "hopper.zip")
-    assert generate_main(["hopper-expert", "--behavior-policy", str(tmp_path / "hopper.zip"), "--n-steps", "500", "--eval-episodes", "1"]) == 0
-    info = load_dataset("hopper-expert").metadata["minari_metadata"]["sb3_spaars"]
+    args = ["hopper-expert", "--behavior-policy", str(tmp_path / "hopper.zip"), "--n-steps", "500", "--eval-episodes", "1"]
+    assert generate_main(args) == 0
+    first = load_dataset("hopper-expert")
+    info = first.metadata["minari_metadata"]["sb3_spaars"]
     assert info["behavior_policy"].endswith("hopper.zip") and "behavior_train_steps" not in info
+    # the same seed gives the same data, so every machine that regenerates a dataset gets the same one
+    again = [*args, "--overwrite"]
+    assert generate_main(again) == 0
+    np.testing.assert_array_equal(load_dataset("hopper-expert")["actions"], first["actions"])
+    assert generate_main([*again, "--seed", "1"]) == 0
+    assert not np.array_equal(load_dataset("hopper-expert")["actions"], first["actions"])
 
 
 def test_medium_replay_is_the_training_replay_buffer_and_medium_expert_concatenates():

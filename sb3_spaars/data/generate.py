@@ -33,6 +33,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 import sb3_spaars  # noqa: F401  (registers the task ids)
@@ -281,6 +282,7 @@ def generate(args: argparse.Namespace) -> Path:
         if level == "medium-replay":
             episodes = replay_buffer_episodes(model.replay_buffer)
         else:
+            set_random_seed(args.seed)  # the sampled actions come from torch's RNG, which SAC.load leaves as it was
             episodes = collect_episodes(task.task_id, stochastic_policy(model), args.n_steps, args.n_envs, args.seed, level)
         returns = evaluate_stochastic(model, task.task_id, args.eval_episodes, args.seed + 20_000)
         info["behavior_stochastic_return_mean"] = float(returns.mean())
