@@ -65,35 +65,49 @@ def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def task_provenance(runs_dir: Path, task: str, runs: list) -> dict | None:
-    """The dataset record the task's finished runs carry, else the generated dataset's own (runs from before the JSON had it)."""
+def draw_key(record: dict) -> tuple:
+    """What tells one generated draw of a dataset from another (regenerating gives a new one unless the seed fixes it)."""
+    return record.get("created_utc"), record.get("dataset_episodes"), record.get("dataset_episode_return_mean")
+
+
+def task_datasets(runs_dir: Path, task: str, runs: list) -> list[tuple[dict, list[str]]]:
+    """Each distinct dataset record the task's runs carry, with the runs that used it; else the generated dataset's own."""
+    draws: dict[tuple, tuple[dict, list[str]]] = {}
     for r in runs:
         record = run_meta(runs_dir, task, r.method, r.name.split("/")[1]).get("dataset_provenance")
         if record:
-            return record
+            draws.setdefault(draw_key(record), (record, []))[1].append(r.name)
+    if draws:
+        return list(draws.values())
     from sb3_spaars.data.minari_source import minari_dataset_path
     from sb3_spaars.tasks import get_task
 
-    return dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
+    record = dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
+    return [(record, [r.name for r in runs])] if record else []
+
+
+def dataset_line(record: dict, task: str, names: list[str] | None) -> str:
+    if "protocol" not in record:
+        return f"Dataset: {record}."
+    used_by = f" Used by: {', '.join(names)}." if names else ""
+    return (f"Dataset: `{record.get('task_id', task)}` {record['protocol']} ({record.get('dataset_transitions')} "
+            f"transitions, {record.get('dataset_episodes')} episodes, mean episode return "
+            f"{record.get('dataset_episode_return_mean', float('nan')):.1f} = "
+            f"{record.get('dataset_normalized_score', float('nan')):.1f} normalized; behaviour policy stochastic return "
+            f"{record.get('behavior_stochastic_return_mean', float('nan')):.1f} = "
+            f"{record.get('behavior_normalized_score', float('nan')):.1f} normalized; generated {record.get('created_utc', '?')} at commit "
+            f"{str(record.get('commit'))[:7]}, `{record.get('command')}`).{used_by}")
 
 
 def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> list[str]:
     lines = [f"## {task}", ""]
     metas = {r.name: run_meta(runs_dir, task, r.method, r.name.split("/")[1]) for r in runs}
     finished = [m for m in metas.values() if m.get("status") == "finished"]
-    provenance = task_provenance(runs_dir, task, runs)
-    if provenance and "protocol" in provenance:
-        lines.append(f"Dataset: `{provenance.get('task_id', task)}` {provenance['protocol']} ({provenance.get('dataset_transitions')} "
-                     f"transitions, {provenance.get('dataset_episodes')} episodes, mean episode return "
-                     f"{provenance.get('dataset_episode_return_mean', float('nan')):.1f} = "
-                     f"{provenance.get('dataset_normalized_score', float('nan')):.1f} normalized; behaviour policy stochastic return "
-                     f"{provenance.get('behavior_stochastic_return_mean', float('nan')):.1f} = "
-                     f"{provenance.get('behavior_normalized_score', float('nan')):.1f} normalized; generated at commit "
-                     f"{str(provenance.get('commit'))[:7]}, `{provenance.get('command')}`).")
-    elif provenance:
-        lines.append(f"Dataset: {provenance}.")
+    draws = task_datasets(runs_dir, task, runs)
+    for record, names in draws:  # runs are named only when they did not all use the same draw
+        lines += [dataset_line(record, task, names if len(draws) > 1 else None), ""]
     commits = sorted({str(seg.get("commit"))[:12] for m in finished for seg in (m.get("segments") or [m])})
-    lines += ["", f"Runs' commits: {', '.join(commits) or 'none finished'}. Deterministic evaluation, "
+    lines += [f"Runs' commits: {', '.join(commits) or 'none finished'}. Deterministic evaluation, "
                   f"{finished[0].get('eval_episodes') if finished else '?'} episodes every "
                   f"{finished[0].get('eval_every') if finished else '?'} env steps; D4RL normalized scores.", ""]
     shapes = sorted({re.sub(r"--methods \S+ --seeds \S+", "--methods <method> --seeds <seed>", str(m.get("command"))) for m in finished})
@@ -155,9 +169,8 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
     for task in tasks:
         task_runs = [r for r in runs if r.task == task]
-        record = task_provenance(runs_dir, task, task_runs)
-        references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]} \
-            if record and "dataset_normalized_score" in record else None
+        references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]
+                      for record, _ in task_datasets(runs_dir, task, task_runs) if "dataset_normalized_score" in record} or None
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
         lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
     if unfinished:

@@ -179,13 +179,17 @@ def test_report_names_the_methods_that_lose_to_sac(tmp_path):
                 for step, score in ((0, 1.0), (50_000, final / 2), (100_000, final)):
                     writer.writeheader() if step == 0 else None
                     writer.writerow({"step": step, "normalized": score, "return": score, "falls": step // 1000, "steps_per_s": 50.0})
-            (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": {"task_id": "hopper-medium"},
+            draw = {"task_id": "hopper-medium", "protocol": "generated", "created_utc": f"day {seed}", "dataset_normalized_score": 30.0 + seed}
+            (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": draw,
                                                                "command": f"python -m benchmarks.run --methods {method} --seeds {seed} --steps 9"}))
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith("Against SAC"))
     assert "SAC 25.0" in line and "loses to SAC: **latent_sac** (-14.0)" in line and "rlpd (+40.0)" in line
     assert "Command for each run: `python -m benchmarks.run --methods <method> --seeds <seed> --steps 9`;" in report
     assert "| rlpd | 1.0 +/- 0.0 (n=2) | 32.5 +/- 31.8 (n=2) | 65.0 +/- 63.5 (n=2) |" in report
+    # seed 1 ran on a regenerated dataset: each draw gets its own line, naming the runs that used it
+    draws = [x for x in report.splitlines() if x.startswith("Dataset:")]
+    assert len(draws) == 2 and "generated day 0" in draws[0] and draws[0].endswith("Used by: latent_sac/seed0, rlpd/seed0, sac/seed0.")
 
 
 def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
