@@ -208,3 +208,27 @@ def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
         fill_replay_buffer(compact, data, env.action_space)
     fits = ReplayBuffer(300, env.observation_space, env.action_space, n_envs=1)
     assert fill_replay_buffer(fits, data, env.action_space) == 300 and fits.full
+
+
+def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_path, capsys):
+    from benchmarks import gate_stats
+    from sb3_spaars import SPAARS
+
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    model = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, variant="gate", warmup_steps=100, learning_starts=50,
+                   gate_margin=0.0, gate_sigma_max=1e6, policy_kwargs={"net_arch": [16], "n_critics": 5}, seed=0)
+    model.save(tmp_path / "phase1.zip")
+    assert gate_stats.main(["hopper-medium", str(tmp_path / "phase1.zip"), "--steps", "5", "--out", str(tmp_path)]) == 2
+    assert "warm-up lockout" in capsys.readouterr().err  # still locked out: nothing to measure
+    model.learn(300)
+    model.save(tmp_path / "gate.zip")
+    assert gate_stats.main(["hopper-medium", str(tmp_path / "gate.zip"), "--steps", "200", "--label", "t", "--out", str(tmp_path)]) == 0
+    record = json.loads((tmp_path / "hopper-medium_t.json").read_text())
+    # Re-deciding with the rollout's own statistics gives the gate's own decisions (margin 0, no sigma filter here).
+    assert record["fire_rate"] == record["fire_rate_absolute_margin"]["0.0"] == record["advantage_positive_rate"]
+    assert 0.0 < record["fire_rate"] < 1.0
+    rates = list(record["fire_rate_absolute_margin"].values())
+    assert rates == sorted(rates, reverse=True)  # a bigger margin never fires more
+    assert record["states"] == 200 and record["model_num_timesteps"] == 300 and "commit" in record

@@ -1,0 +1,121 @@
+"""What the gate sees: the critic's Q scale, A_exploit and sigma_raw along a saved gate model's own rollouts.
+
+    python -m benchmarks.gate_stats walker2d-medium \
+        logs/benchmarks/checkpoints/walker2d-medium/spaars_gate/seed0/step_30000/model.zip
+
+Rolls the model out (stochastic actions, as in training) for ``--steps`` env steps and records, at every state,
+mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired. Then it counts how often the gate
+would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),
+each with the model's sigma_max. This is the test of the hypothesis that m = 3 is too small for locomotion's Q.
+Writes ``benchmarks/results/gate_stats/<task>_<label>.json`` with the provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_spaars
+from sb3_spaars import SPAARS
+from sb3_spaars.provenance import provenance
+from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
+
+OUT_DIR = Path("benchmarks/results/gate_stats")
+ABSOLUTE_MARGINS = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)
+RELATIVE_MARGINS = (0.01, 0.03, 0.1, 0.3)
+QUANTILES = (5, 25, 50, 75, 95)
+
+
+def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[str, np.ndarray]:
+    """Per-state Q of the latent action (ensemble mean), A_exploit, sigma_raw and the gate's choice along ``steps`` env steps."""
+    policy = model.policy
+    if policy.variant != "gate" or int(policy.phase) < 2:
+        raise ValueError(f"the model is variant '{policy.variant}' in phase {int(policy.phase)}: the gate statistics need a "
+                         "gate-variant model past its warm-up lockout (phase >= 2)")
+    rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": []}
+    obs, _ = env.reset(seed=seed)
+    falls = 0
+    for _ in range(steps):
+        obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
+        with th.no_grad():
+            out = policy.behaviour_action(obs_t, deterministic=False)
+            q_z = policy.critic(obs_t, out.a_z)
+            advantage, sigma = exploitation_advantage(policy.critic(obs_t, out.a_raw), q_z)
+        rows["q_z"].append(float(q_z.mean()))
+        rows["advantage"].append(float(advantage[0]))
+        rows["sigma_raw"].append(float(sigma[0]))
+        rows["fired"].append(float(out.gate[0]))
+        obs, _, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
+        if terminated or truncated:
+            falls += int(terminated)
+            obs, _ = env.reset()
+    stats = {k: np.asarray(v) for k, v in rows.items()}
+    stats["falls"] = np.asarray(falls)
+    return stats
+
+
+def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> dict[str, Any]:
+    """Quantiles of each statistic and the fire rate under the configured and the alternative margins."""
+    advantage, sigma = th.as_tensor(stats["advantage"]), th.as_tensor(stats["sigma_raw"])
+    q_scale = th.as_tensor(np.abs(stats["q_z"]))
+
+    def rate(m: float | th.Tensor) -> float:
+        return float(gate_fires(advantage, sigma, m, sigma_max).double().mean())  # type: ignore[arg-type]
+
+    return {
+        "states": int(len(stats["q_z"])),
+        "falls": int(stats["falls"]),
+        "quantiles": {k: dict(zip(map(str, QUANTILES), np.percentile(stats[k], QUANTILES).round(3).tolist()))
+                      for k in ("q_z", "advantage", "sigma_raw")},
+        "fire_rate": float(stats["fired"].mean()),
+        "sigma_filter_pass_rate": float((sigma < sigma_max).double().mean()),
+        "advantage_positive_rate": float((advantage > 0).double().mean()),
+        "fire_rate_absolute_margin": {str(m): rate(m) for m in ABSOLUTE_MARGINS},
+        "fire_rate_relative_margin": {str(r): rate(r * q_scale) for r in RELATIVE_MARGINS},
+        "configured": {"gate_margin": margin, "gate_sigma_max": sigma_max},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.gate_stats", description=__doc__.split("\n")[0])
+    parser.add_argument("task", help="task id the model was trained on, e.g. walker2d-medium")
+    parser.add_argument("model", type=Path, help="a saved SPAARS gate model (.zip), e.g. a benchmark checkpoint's model.zip")
+    parser.add_argument("--steps", type=int, default=3000, help="env steps to roll out")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
+    parser.add_argument("--out", type=Path, default=OUT_DIR)
+    args = parser.parse_args(argv)
+    sb3_spaars.get_task(args.task)
+    if not args.model.is_file():
+        print(f"error: no model at {args.model}", file=sys.stderr)
+        return 2
+    th.set_num_threads(1)
+    # The rollout needs neither the dataset nor a big buffer: keep loading cheap.
+    model = SPAARS.load(args.model, env=gym.make(args.task), device="cpu", offline_data=False, buffer_size=1)
+    try:
+        stats = rollout_stats(model, gym.make(args.task), args.steps, args.seed)
+    except ValueError as exc:
+        print(f"error: {args.model}: {exc}", file=sys.stderr)
+        return 2
+    summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max)
+    label = args.label or "_".join(args.model.parts[-4:-1])
+    record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
+              "command": "python -m benchmarks.gate_stats " + " ".join(sys.argv[1:] if argv is None else argv),
+              "rollout_steps": args.steps, "seed": args.seed, **summary}
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"{args.task}_{label}.json"
+    path.write_text(json.dumps(record, indent=2))
+    print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin")}, indent=1))
+    print(f"-> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
