@@ -7,6 +7,8 @@ Rolls the model out (stochastic actions, as in training) for ``--steps`` env ste
 mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired. Then it counts how often the gate
 would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),
 each with the model's sigma_max. This is the test of the hypothesis that m = 3 is too small for locomotion's Q.
+It also compares the critic's Q of the executed action with the discounted return that followed it (Monte Carlo),
+on the episodes that ended by a fall inside the rollout, where that return is exact.
 Writes ``benchmarks/results/gate_stats/<task>_<label>.json`` with the provenance.
 """
 
@@ -39,9 +41,9 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
     if policy.variant != "gate" or int(policy.phase) < 2:
         raise ValueError(f"the model is variant '{policy.variant}' in phase {int(policy.phase)}: the gate statistics need a "
                          "gate-variant model past its warm-up lockout (phase >= 2)")
-    rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": []}
+    rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": [], "q_executed": [], "reward": [], "episode": []}
     obs, _ = env.reset(seed=seed)
-    falls = 0
+    falls, episode, fell = 0, 0, []
     for _ in range(steps):
         obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
         with th.no_grad():
@@ -52,13 +54,32 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
         rows["advantage"].append(float(advantage[0]))
         rows["sigma_raw"].append(float(sigma[0]))
         rows["fired"].append(float(out.gate[0]))
-        obs, _, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
+        rows["q_executed"].append(float(out.q_values.mean()))
+        obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
+        rows["reward"].append(float(reward))
+        rows["episode"].append(episode)
         if terminated or truncated:
             falls += int(terminated)
+            fell += [episode] if terminated else []
+            episode += 1
             obs, _ = env.reset()
     stats = {k: np.asarray(v) for k, v in rows.items()}
     stats["falls"] = np.asarray(falls)
+    stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)
+    stats["exact"] = np.isin(stats["episode"], fell)
     return stats
+
+
+def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = sum_k gamma^k r_{t+k} within each episode (exact for episodes that ended by termination)."""
+    returns = np.zeros_like(rewards)
+    following = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        if t == len(rewards) - 1 or episodes[t + 1] != episodes[t]:
+            following = 0.0
+        following = rewards[t] + gamma * following
+        returns[t] = following
+    return returns
 
 
 def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> dict[str, Any]:
@@ -69,9 +90,16 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> 
     def rate(m: float | th.Tensor) -> float:
         return float(gate_fires(advantage, sigma, m, sigma_max).double().mean())  # type: ignore[arg-type]
 
+    exact = stats["exact"]
+    overestimate = stats["q_executed"][exact] - stats["mc_return"][exact]
     return {
         "states": int(len(stats["q_z"])),
         "falls": int(stats["falls"]),
+        "q_minus_mc_return_on_falling_episodes": {
+            "states": int(exact.sum()),
+            **({"median": round(float(np.median(overestimate)), 3), "mean_q": round(float(stats["q_executed"][exact].mean()), 3),
+                "mean_mc_return": round(float(stats["mc_return"][exact].mean()), 3)} if exact.any() else {}),
+        },
         "quantiles": {k: dict(zip(map(str, QUANTILES), np.percentile(stats[k], QUANTILES).round(3).tolist()))
                       for k in ("q_z", "advantage", "sigma_raw")},
         "fire_rate": float(stats["fired"].mean()),
@@ -112,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"{args.task}_{label}.json"
     path.write_text(json.dumps(record, indent=2))
-    print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin")}, indent=1))
+    print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
+                                              "q_minus_mc_return_on_falling_episodes")}, indent=1))
     print(f"-> {path}")
     return 0
 

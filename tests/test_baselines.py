@@ -232,3 +232,13 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     rates = list(record["fire_rate_absolute_margin"].values())
     assert rates == sorted(rates, reverse=True)  # a bigger margin never fires more
     assert record["states"] == 200 and record["model_num_timesteps"] == 300 and "commit" in record
+    falling = record["q_minus_mc_return_on_falling_episodes"]
+    assert 0 < falling["states"] <= 200 and record["falls"] > 0  # an untrained hopper falls within 200 steps
+    assert np.isfinite(falling["median"]) and falling["mean_mc_return"] > 0
+
+
+def test_discounted_returns_restart_at_each_episode():
+    from benchmarks.gate_stats import discounted_returns
+
+    g = discounted_returns(np.array([1.0, 1.0, 1.0, 2.0]), np.array([0, 0, 0, 1]), 0.5)
+    np.testing.assert_allclose(g, [1.75, 1.5, 1.0, 2.0])
