@@ -1,10 +1,11 @@
-"""What the gate sees: the critic's Q scale, A_exploit and sigma_raw along a saved gate model's own rollouts.
+"""What the gate sees: the critic's Q scale, A_exploit and sigma_raw along a saved SPAARS model's own rollouts.
 
     python -m benchmarks.gate_stats walker2d-medium \
         logs/benchmarks/checkpoints/walker2d-medium/spaars_gate/seed0/step_30000/model.zip
 
 Rolls the model out (stochastic actions, as in training) for ``--steps`` env steps and records, at every state,
-mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired. Then it counts how often the gate
+mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired (a schedule-variant model has no
+gate: its statistics say what a gate would have seen with its critic and its pi_raw). Then it counts how often the gate
 would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),
 each with the model's sigma_max. This is the test of the hypothesis that m = 3 is too small for locomotion's Q.
 It also compares the critic's Q of the executed action with the discounted return that followed it (Monte Carlo),
@@ -38,9 +39,9 @@ QUANTILES = (5, 25, 50, 75, 95)
 def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[str, np.ndarray]:
     """Per-state Q of the latent action (ensemble mean), A_exploit, sigma_raw and the gate's choice along ``steps`` env steps."""
     policy = model.policy
-    if policy.variant != "gate" or int(policy.phase) < 2:
-        raise ValueError(f"the model is variant '{policy.variant}' in phase {int(policy.phase)}: the gate statistics need a "
-                         "gate-variant model past its warm-up lockout (phase >= 2)")
+    if policy.variant == "gate" and int(policy.phase) < 2:
+        raise ValueError("the gate model is still in its warm-up lockout (phase 1): the gate has not decided anything yet; "
+                         "use a checkpoint from after warmup_steps")
     rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": [], "q_executed": [], "reward": [], "episode": []}
     obs, _ = env.reset(seed=seed)
     falls, episode, fell = 0, 0, []
@@ -48,13 +49,15 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
         obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
         with th.no_grad():
             out = policy.behaviour_action(obs_t, deterministic=False)
+            a_raw = out.a_raw if out.a_raw is not None else policy.raw_action(obs_t)[0]
             q_z = policy.critic(obs_t, out.a_z)
-            advantage, sigma = exploitation_advantage(policy.critic(obs_t, out.a_raw), q_z)
+            advantage, sigma = exploitation_advantage(policy.critic(obs_t, a_raw), q_z)
+            q_executed = out.q_values if out.q_values is not None else policy.critic(obs_t, out.action)
         rows["q_z"].append(float(q_z.mean()))
         rows["advantage"].append(float(advantage[0]))
         rows["sigma_raw"].append(float(sigma[0]))
-        rows["fired"].append(float(out.gate[0]))
-        rows["q_executed"].append(float(out.q_values.mean()))
+        rows["fired"].append(float(out.gate[0]) if out.gate is not None else np.nan)
+        rows["q_executed"].append(float(q_executed.mean()))
         obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
         rows["reward"].append(float(reward))
         rows["episode"].append(episode)
@@ -82,7 +85,7 @@ def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) 
     return returns
 
 
-def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> dict[str, Any]:
+def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, variant: str = "gate", phase: int = 2) -> dict[str, Any]:
     """Quantiles of each statistic and the fire rate under the configured and the alternative margins."""
     advantage, sigma = th.as_tensor(stats["advantage"]), th.as_tensor(stats["sigma_raw"])
     q_scale = th.as_tensor(np.abs(stats["q_z"]))
@@ -102,7 +105,8 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> 
         },
         "quantiles": {k: dict(zip(map(str, QUANTILES), np.percentile(stats[k], QUANTILES).round(3).tolist()))
                       for k in ("q_z", "advantage", "sigma_raw")},
-        "fire_rate": float(stats["fired"].mean()),
+        "variant": variant, "phase": phase,
+        "fire_rate": float(stats["fired"].mean()) if variant == "gate" else None,
         "sigma_filter_pass_rate": float((sigma < sigma_max).double().mean()),
         "advantage_positive_rate": float((advantage > 0).double().mean()),
         "fire_rate_absolute_margin": {str(m): rate(m) for m in ABSOLUTE_MARGINS},
@@ -114,7 +118,7 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float) -> 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.gate_stats", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id the model was trained on, e.g. walker2d-medium")
-    parser.add_argument("model", type=Path, help="a saved SPAARS gate model (.zip), e.g. a benchmark checkpoint's model.zip")
+    parser.add_argument("model", type=Path, help="a saved SPAARS model (.zip), e.g. a benchmark checkpoint's model.zip")
     parser.add_argument("--steps", type=int, default=3000, help="env steps to roll out")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
@@ -132,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
-    summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max)
+    summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max, model.policy.variant, int(model.policy.phase))
     label = args.label or "_".join(args.model.parts[-4:-1])
     record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
               "command": "python -m benchmarks.gate_stats " + " ".join(sys.argv[1:] if argv is None else argv),
