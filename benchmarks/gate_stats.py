@@ -8,8 +8,9 @@ mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired 
 gate: its statistics say what a gate would have seen with its critic and its pi_raw). Then it counts how often the gate
 would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),
 each with the model's sigma_max. This is the test of the hypothesis that m = 3 is too small for locomotion's Q.
-It also compares the critic's Q of the executed action with the discounted return that followed it (Monte Carlo),
-on the episodes that ended by a fall inside the rollout, where that return is exact.
+It also compares the critic's Q of the executed action with the discounted return that followed it (Monte Carlo):
+on the episodes that ended by a fall inside the rollout, where that return is exact, and on the states at least
+``TAIL`` steps before a time-limit or rollout cut, where what the cut leaves out is under gamma^TAIL of the value.
 Writes ``benchmarks/results/gate_stats/<task>_<label>.json`` with the provenance.
 """
 
@@ -34,6 +35,7 @@ OUT_DIR = Path("benchmarks/results/gate_stats")
 ABSOLUTE_MARGINS = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)
 RELATIVE_MARGINS = (0.01, 0.03, 0.1, 0.3)
 QUANTILES = (5, 25, 50, 75, 95)
+TAIL = 500  # 0.99^500 < 0.7%
 
 
 def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[str, np.ndarray]:
@@ -69,7 +71,9 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
     stats = {k: np.asarray(v) for k, v in rows.items()}
     stats["falls"] = np.asarray(falls)
     stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)
-    stats["exact"] = np.isin(stats["episode"], fell)
+    stats["fell"] = np.isin(stats["episode"], fell)
+    last = {e: t for t, e in enumerate(stats["episode"])}  # each episode's last step in the rollout
+    stats["steps_to_cut"] = np.asarray([last[e] - t for t, e in enumerate(stats["episode"])])
     return stats
 
 
@@ -93,16 +97,18 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, var
     def rate(m: float | th.Tensor) -> float:
         return float(gate_fires(advantage, sigma, m, sigma_max).double().mean())  # type: ignore[arg-type]
 
-    exact = stats["exact"]
-    overestimate = stats["q_executed"][exact] - stats["mc_return"][exact]
+    def q_error(where: np.ndarray) -> dict[str, Any]:
+        if not where.any():
+            return {"states": 0}
+        q, g = stats["q_executed"][where], stats["mc_return"][where]
+        return {"states": int(where.sum()), "median": round(float(np.median(q - g)), 3), "mean_q": round(float(q.mean()), 3),
+                "mean_mc_return": round(float(g.mean()), 3)}
+
     return {
         "states": int(len(stats["q_z"])),
         "falls": int(stats["falls"]),
-        "q_minus_mc_return_on_falling_episodes": {
-            "states": int(exact.sum()),
-            **({"median": round(float(np.median(overestimate)), 3), "mean_q": round(float(stats["q_executed"][exact].mean()), 3),
-                "mean_mc_return": round(float(stats["mc_return"][exact].mean()), 3)} if exact.any() else {}),
-        },
+        "q_minus_mc_return_on_falling_episodes": q_error(stats["fell"]),
+        f"q_minus_mc_return_{TAIL}_steps_before_a_cut": q_error(~stats["fell"] & (stats["steps_to_cut"] >= TAIL)),
         "quantiles": {k: dict(zip(map(str, QUANTILES), np.percentile(stats[k], QUANTILES).round(3).tolist()))
                       for k in ("q_z", "advantage", "sigma_raw")},
         "variant": variant, "phase": phase,
@@ -145,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     path = args.out / f"{args.task}_{label}.json"
     path.write_text(json.dumps(record, indent=2))
     print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
-                                              "q_minus_mc_return_on_falling_episodes")}, indent=1))
+                                              "q_minus_mc_return_on_falling_episodes", f"q_minus_mc_return_{TAIL}_steps_before_a_cut")}, indent=1))
     print(f"-> {path}")
     return 0
 

@@ -241,6 +241,7 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     falling = record["q_minus_mc_return_on_falling_episodes"]
     assert 0 < falling["states"] <= 200 and record["falls"] > 0  # an untrained hopper falls within 200 steps
     assert np.isfinite(falling["median"]) and falling["mean_mc_return"] > 0
+    assert record["q_minus_mc_return_500_steps_before_a_cut"] == {"states": 0}  # 200 steps leave no state that far from a cut
 
 
 def test_discounted_returns_restart_at_each_episode():
