@@ -26,10 +26,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-import sb3_spaars
 from sb3_spaars import SPAARS
 from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
+from sb3_spaars.tasks import UnknownTaskError, get_task
 
 OUT_DIR = Path("benchmarks/results/gate_stats")
 ABSOLUTE_MARGINS = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)
@@ -46,7 +46,7 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
                          "use a checkpoint from after warmup_steps")
     rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": [], "q_executed": [], "reward": [], "episode": []}
     obs, _ = env.reset(seed=seed)
-    falls, episode, fell = 0, 0, []
+    episode, fell = 0, []
     for _ in range(steps):
         obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
         with th.no_grad():
@@ -64,12 +64,11 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
         rows["reward"].append(float(reward))
         rows["episode"].append(episode)
         if terminated or truncated:
-            falls += int(terminated)
             fell += [episode] if terminated else []
             episode += 1
             obs, _ = env.reset()
     stats = {k: np.asarray(v) for k, v in rows.items()}
-    stats["falls"] = np.asarray(falls)
+    stats["falls"] = np.asarray(len(fell))
     stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)
     stats["fell"] = np.isin(stats["episode"], fell)
     last = {e: t for t, e in enumerate(stats["episode"])}  # each episode's last step in the rollout
@@ -130,7 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
-    sb3_spaars.get_task(args.task)
+    try:
+        get_task(args.task)
+    except UnknownTaskError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if not args.model.is_file():
         print(f"error: no model at {args.model}", file=sys.stderr)
         return 2

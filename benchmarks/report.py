@@ -70,11 +70,12 @@ def draw_key(record: dict) -> tuple:
     return record.get("created_utc"), record.get("dataset_episodes"), record.get("dataset_episode_return_mean")
 
 
-def task_datasets(runs_dir: Path, task: str, runs: list) -> list[tuple[dict, list[str]]]:
-    """Each distinct dataset record the task's runs carry, with the runs that used it; else the generated dataset's own."""
+def task_datasets(task: str, runs: list, metas: dict[str, dict]) -> list[tuple[dict, list[str]]]:
+    """Each distinct dataset record the task's runs carry (``metas``: each run's JSON by name), with the runs that
+    used it; else the generated dataset's own."""
     draws: dict[tuple, tuple[dict, list[str]]] = {}
     for r in runs:
-        record = run_meta(runs_dir, task, r.method, r.name.split("/")[1]).get("dataset_provenance")
+        record = metas[r.name].get("dataset_provenance")
         if record:
             draws.setdefault(draw_key(record), (record, []))[1].append(r.name)
     if draws:
@@ -99,11 +100,9 @@ def dataset_line(record: dict, task: str, names: list[str] | None) -> str:
             f"{str(record.get('commit'))[:7]}, `{record.get('command')}`).{used_by}")
 
 
-def task_section(runs_dir: Path, task: str, runs: list, curves_link: str) -> list[str]:
+def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tuple[dict, list[str]]], curves_link: str) -> list[str]:
     lines = [f"## {task}", ""]
-    metas = {r.name: run_meta(runs_dir, task, r.method, r.name.split("/")[1]) for r in runs}
     finished = [m for m in metas.values() if m.get("status") == "finished"]
-    draws = task_datasets(runs_dir, task, runs)
     for record, names in draws:  # runs are named only when they did not all use the same draw
         lines += [dataset_line(record, task, names if len(draws) > 1 else None), ""]
     commits = sorted({str(seg.get("commit"))[:12] for m in finished for seg in (m.get("segments") or [m])})
@@ -169,10 +168,12 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]
     for task in tasks:
         task_runs = [r for r in runs if r.task == task]
+        metas = {r.name: meta for r, meta in everything if r.task == task}
+        draws = task_datasets(task, task_runs, metas)
         references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]
-                      for record, _ in task_datasets(runs_dir, task, task_runs) if "dataset_normalized_score" in record} or None
+                      for record, _ in draws if "dataset_normalized_score" in record} or None
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
-        lines += task_section(runs_dir, task, task_runs, png.relative_to(out.parent).as_posix())
+        lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix())
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)
     out.write_text("\n".join(lines) + "\n")

@@ -222,6 +222,8 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     model.save(tmp_path / "phase1.zip")
     assert gate_stats.main(["hopper-medium", str(tmp_path / "phase1.zip"), "--steps", "5", "--out", str(tmp_path)]) == 2
     assert "warm-up lockout" in capsys.readouterr().err  # still locked out: nothing to measure
+    assert gate_stats.main(["hopper-mediun", str(tmp_path / "phase1.zip")]) == 2
+    assert "hopper-medium" in capsys.readouterr().err  # the unknown id's error names the closest one
     schedule = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0)
     schedule.save(tmp_path / "schedule.zip")  # no gate: what one would have seen with its critic and pi_raw
     assert gate_stats.main(["hopper-medium", str(tmp_path / "schedule.zip"), "--steps", "50", "--label", "s", "--out", str(tmp_path)]) == 0

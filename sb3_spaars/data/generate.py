@@ -82,8 +82,10 @@ def collect_episodes(task_id: str, policy: Policy, n_steps: int, n_envs: int, se
     """Exactly ``n_steps`` transitions from ``policy``, as whole episodes for Minari.
 
     ``n_envs`` envs step in lock-step so the policy runs on a batch; the episodes still running when the
-    budget is spent are kept and marked truncated.
+    budget is spent are kept and marked truncated. ``seed`` fixes the envs and the global RNGs (a stochastic SB3
+    policy samples from torch's), so the same seed collects the same data.
     """
+    set_random_seed(seed)
     envs = [gym.make(task_id) for _ in range(n_envs)]
     obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
     current = [_new_episode(o, seed + i) for i, o in enumerate(obs)]
@@ -282,7 +284,6 @@ def generate(args: argparse.Namespace) -> Path:
         if level == "medium-replay":
             episodes = replay_buffer_episodes(model.replay_buffer)
         else:
-            set_random_seed(args.seed)  # the sampled actions come from torch's RNG, which SAC.load leaves as it was
             episodes = collect_episodes(task.task_id, stochastic_policy(model), args.n_steps, args.n_envs, args.seed, level)
         returns = evaluate_stochastic(model, task.task_id, args.eval_episodes, args.seed + 20_000)
         info["behavior_stochastic_return_mean"] = float(returns.mean())
