@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -306,6 +307,9 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         command=f"python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
                 f"--eval-every {eval_every} --eval-episodes {eval_episodes}",
         hyperparams=settings["hyperparams"], skill_model=str(skill_path),
+        # Each session refits the CVAE (logs/ does not travel): the hash and fit say which one this run used.
+        skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest(),
+        skill_model_fit={k: v for k, v in skill_model.train_report.items() if k not in ("dataset", "task_id")},
         skill_model_dataset=skill_model.train_report.get("dataset"),
         dataset_provenance=dataset_provenance(dataset or skill_model.train_report.get("dataset")),
         replay_buffer_dataset={k: v for k, v in dataset.items() if k != "minari_metadata"} if dataset else None,

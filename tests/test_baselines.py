@@ -1,6 +1,7 @@
 """The benchmark's peers as real SB3 algorithms: RLPD and IQL on a small dataset the tests make, and the harness."""
 
 import csv
+import hashlib
 import json
 import shutil
 
@@ -128,6 +129,8 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert [int(r["falls"]) for r in rows] == sorted(int(r["falls"]) for r in rows)
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert meta["status"] == "finished" and meta["steps"] == 300 and meta["seed"] == 0 and "commit" in meta
+    cvae_bytes = (tmp_path / "logs" / "skills" / "hopper-medium_cvae.pt").read_bytes()
+    assert meta["skill_model_sha256"] == hashlib.sha256(cvae_bytes).hexdigest()  # names the CVAE this run used
     mtime = csv_path.stat().st_mtime_ns
     assert bench.main(argv) == 0 and csv_path.stat().st_mtime_ns == mtime  # finished: skipped, not rerun
 
