@@ -264,7 +264,9 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         env = gym.make(task)
         return wrapper(env) if wrapper is not None else env
 
-    origin = provenance()  # the code this run (or segment) starts from: HEAD may move while it runs
+    # The code and the CVAE this run (or segment) starts from: HEAD may move while it runs, and each session refits
+    # the CVAE (logs/ does not travel), so its hash is taken here, per segment, not when the JSON is written.
+    origin = provenance(skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest())
     folder = checkpoint_dir(checkpoints, task, method_name, seed) if checkpoints is not None else None
     if restart and folder is not None:
         shutil.rmtree(folder, ignore_errors=True)
@@ -307,8 +309,6 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         command=f"python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
                 f"--eval-every {eval_every} --eval-episodes {eval_episodes}",
         hyperparams=settings["hyperparams"], skill_model=str(skill_path),
-        # Each session refits the CVAE (logs/ does not travel): the hash and fit say which one this run used.
-        skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest(),
         skill_model_fit={k: v for k, v in skill_model.train_report.items() if k not in ("dataset", "task_id")},
         skill_model_dataset=skill_model.train_report.get("dataset"),
         dataset_provenance=dataset_provenance(dataset or skill_model.train_report.get("dataset")),
