@@ -101,14 +101,19 @@ def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, 
     return mean, t * values.std(axis=0, ddof=1) / np.sqrt(n)
 
 
-def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(steps, mean, 95% half-width) of runs' normalized scores, on the evaluation steps every run reached."""
-    steps = runs[0].steps
-    for run in runs[1:]:
-        steps = np.intersect1d(steps, run.steps)
-    curves = [np.interp(steps, run.steps, run.normalized) for run in runs]
-    mean, half = confidence_band(curves)
-    return steps, mean, half
+def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(steps, mean, 95% half-width, runs counted) of runs' normalized scores at every step any run evaluated.
+
+    A run counts at the steps up to its last evaluation, so a run extended past the others (e.g. one seed taken to
+    300k) shows beyond their end as a mean over fewer runs instead of being cut at the shortest one.
+    """
+    steps = np.unique(np.concatenate([run.steps for run in runs]))
+    mean, half, counts = (np.full(len(steps), np.nan) for _ in range(3))
+    for i, step in enumerate(steps):
+        values = [np.interp(step, run.steps, run.normalized) for run in runs if run.steps[0] <= step <= run.steps[-1]]
+        m, h = confidence_band(np.array(values)[:, None])
+        mean[i], half[i], counts[i] = m[0], h[0], len(values)
+    return steps, mean, half, counts
 
 
 def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None,
@@ -127,8 +132,12 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
         groups[run.method].append(run)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for method, members in sorted(groups.items()):
-        steps, mean, half = aggregate(members)
-        (line,) = ax.plot(steps, mean, label=f"{method} (n={len(members)})", color=(colors or {}).get(method))
+        steps, mean, half, counts = aggregate(members)
+        full = counts == len(members)
+        end = int(np.flatnonzero(full)[-1]) + 1 if full.any() else 0  # where the first run stops, the rest goes dashed
+        fewer = f"; fewer after {steps[end - 1] / 1000:g}k, dashed" if 0 < end < len(steps) else ""
+        (line,) = ax.plot(steps[:end], mean[:end], label=f"{method} (n={len(members)}{fewer})", color=(colors or {}).get(method))
+        ax.plot(steps[max(end - 1, 0):], mean[max(end - 1, 0):], linestyle="--", color=line.get_color())
         ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color())
     for label, value in (references or {}).items():
         ax.axhline(value, color="gray", linestyle="--", linewidth=1)

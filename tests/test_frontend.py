@@ -14,7 +14,7 @@ import yaml
 import sb3_spaars
 from sb3_spaars import rendering
 from sb3_spaars.data.generate import main as generate_main
-from sb3_spaars.plot import confidence_band, load_runs, plot_logdir
+from sb3_spaars.plot import Run, aggregate, confidence_band, load_runs, plot_logdir
 from sb3_spaars.skills import CVAE
 from sb3_spaars.zoo import HYPERPARAMS_DIR, HyperparameterError, load_hyperparams
 
@@ -142,6 +142,15 @@ def test_confidence_band_is_the_student_t_interval():
     np.testing.assert_allclose(mean, [1.0, 10.0])
     np.testing.assert_allclose(half, [12.706, 0.0])  # t(0.975, 1) * sd / sqrt(2) with sd = sqrt(2)
     assert confidence_band([[3.0, 4.0]])[1].tolist() == [0.0, 0.0]
+
+
+def test_curves_keep_a_run_extended_past_the_others():
+    short = Run("hopper-medium", "spaars", "spaars/seed0", np.array([0.0, 10.0]), np.array([0.0, 20.0]))
+    long = Run("hopper-medium", "spaars", "spaars/seed1", np.array([0.0, 10.0, 20.0]), np.array([2.0, 30.0, 50.0]))
+    steps, mean, half, counts = aggregate([short, long])
+    assert steps.tolist() == [0.0, 10.0, 20.0] and counts.tolist() == [2, 2, 1]
+    np.testing.assert_allclose(mean, [1.0, 25.0, 50.0])  # past the short run's end, the long run alone
+    assert half[-1] == 0.0 and half[1] > 0.0
 
 
 def test_rendering_picks_a_working_backend_or_names_the_package(monkeypatch):
