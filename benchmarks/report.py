@@ -3,8 +3,8 @@
     python -m benchmarks.report [--runs benchmarks/results/runs] [--out benchmarks/RESULTS.md]
 
 Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 95% Student-t CI over seeds), the
-offline-to-online dip (lowest evaluation minus the first), training falls in the first 100k steps, env-steps/s,
-and how many seeds reached each budget. Cells no finished run reaches are left as "not run". Curves go to
+offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s, these three over the
+first 100k steps so that a run extended to 300k compares with the others, and how many seeds reached each budget. Cells no finished run reaches are left as "not run". Curves go to
 ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 
@@ -23,6 +23,7 @@ from benchmarks.run import METHODS, RESULTS_DIR, dataset_provenance
 from sb3_spaars.plot import confidence_band, load_runs, plot_curves
 
 BUDGETS = (50_000, 100_000, 300_000)
+SAFETY_WINDOW = 100_000  # dip, falls and speed are read over the first this many env steps of every run
 
 
 def value_at(run, step: int) -> float:
@@ -111,17 +112,19 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
                   f"{finished[0].get('eval_every') if finished else '?'} env steps; D4RL normalized scores.", ""]
     shapes = sorted({re.sub(r"--methods \S+ --seeds \S+", "--methods <method> --seeds <seed>", str(m.get("command"))) for m in finished})
     lines += [f"Command for each run: {', '.join(f'`{c}`' for c in shapes)}; then `python -m benchmarks.report`.", ""]
-    header = "| method | step 0 | 50k | 100k | 300k | dip (min - first) | falls, first 100k | env-steps/s | seeds |"
+    window = f"first {SAFETY_WINDOW // 1000}k"
+    header = f"| method | step 0 | 50k | 100k | 300k | dip (min - first), {window} | falls, {window} | env-steps/s, {window} | seeds |"
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
     for method in METHODS:
         members = [r for r in runs if r.method == method]
         if not members:
             lines.append(f"| {method} | not run | not run | not run | not run | - | - | - | 0 |")
             continue
-        falls, speeds = [], []
-        for r in members:
+        falls, speeds, dips = [], [], []
+        for r in (up_to(r, SAFETY_WINDOW) for r in members):
             steps, fall = r.steps, r.columns["falls"]
-            falls.append(float(fall[steps <= 100_000][-1]) if (steps >= 100_000).any() else float("nan"))
+            falls.append(float(fall[-1]) if steps.max() >= SAFETY_WINDOW else float("nan"))
+            dips.append(float(r.normalized.min() - r.normalized[0]))
             speed, gaps = r.columns["steps_per_s"][1:], np.diff(steps)
             keep = np.isfinite(speed) & (speed > 0)
             # Total steps over total training time, so a fast uniform warm-up does not dominate a mean of rates.
@@ -129,7 +132,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         done = [r for r in members if metas[r.name].get("status") == "finished"]
         row = [method, cell([value_at(r, 0) for r in members])]
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
-        row.append(cell([float(r.normalized.min() - r.normalized[0]) for r in members]))
+        row.append(cell(dips))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))
         row.append(str(len(done)))
@@ -138,8 +141,9 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     return lines
 
 
-def vouched(run, steps: int | None):
-    """A finished run's rows up to the ``steps`` its JSON records (a run being extended has more rows, not yet vouched for)."""
+def up_to(run, steps: int | None):
+    """``run``'s rows up to ``steps`` (all if None): a finished run's up to the steps its JSON records (a run being
+    extended has more rows, not yet vouched for), or any run's first ``SAFETY_WINDOW`` steps."""
     keep = run.steps <= steps if steps is not None else np.ones(len(run.steps), bool)
     if keep.all():
         return run
@@ -160,7 +164,7 @@ def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
 
 def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     everything = [(r, run_meta(runs_dir, r.task, r.method, r.name.split("/")[1])) for r in load_runs(runs_dir)]
-    runs = [vouched(r, meta.get("steps")) for r, meta in everything if meta.get("status") == "finished"]
+    runs = [up_to(r, meta.get("steps")) for r, meta in everything if meta.get("status") == "finished"]
     unfinished = [r for r, meta in everything if meta.get("status") != "finished"]
     colors = {method: f"C{i}" for i, method in enumerate(METHODS)}  # the same colour for a method in every figure
     (out.parent / "results").mkdir(parents=True, exist_ok=True)

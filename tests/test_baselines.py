@@ -11,7 +11,7 @@ import pytest
 import torch as th
 
 from benchmarks import run as bench
-from benchmarks.report import vouched, write_report
+from benchmarks.report import up_to, write_report
 from sb3_spaars import IQL, RLPD
 from sb3_spaars.common import EnsembleCritic
 from sb3_spaars.data import OfflineDataset
@@ -159,7 +159,7 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     csv_path.with_suffix(".json").write_text(json.dumps({**meta, "steps": 300}))
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
-    assert vouched(load_runs(tmp_path / "runs")[0], 300).steps.max() == 300
+    assert up_to(load_runs(tmp_path / "runs")[0], 300).steps.max() == 300
     assert "## Unfinished" not in report  # a run being extended stays in the tables
 
     # Without a checkpoint a finished run is not replaced unless asked (--restart).
@@ -193,6 +193,27 @@ def test_report_names_the_methods_that_lose_to_sac(tmp_path):
     # seed 1 ran on a regenerated dataset: each draw gets its own line, naming the runs that used it
     draws = [x for x in report.splitlines() if x.startswith("Dataset:")]
     assert len(draws) == 2 and "generated day 0" in draws[0] and draws[0].endswith("Used by: latent_sac/seed0, rlpd/seed0, sac/seed0.")
+
+
+def test_report_reads_safety_over_the_first_100k_when_a_run_goes_on(tmp_path):
+    folder = tmp_path / "runs" / "hopper-medium" / "spaars"
+    folder.mkdir(parents=True)
+    rows = {0: [(0, 40.0), (50_000, 30.0), (100_000, 90.0)],
+            1: [(0, 40.0), (50_000, 20.0), (100_000, 80.0), (200_000, 5.0), (300_000, 100.0)]}  # seed 1 extended
+    for seed, curve in rows.items():
+        with (folder / f"seed{seed}.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=bench.COLUMNS, restval="nan")
+            writer.writeheader()
+            for step, score in curve:
+                writer.writerow({"step": step, "normalized": score, "return": score, "falls": step // 1000,
+                                 "steps_per_s": 50.0 if step <= 100_000 else 200.0})
+        (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "steps": curve[-1][0], "commit": "abc"}))
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    row = next(x for x in report.splitlines() if x.startswith("| spaars |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3:5] == ["85.0 +/- 63.5 (n=2)", "100.0 (n=1)"]  # 100k over both seeds, 300k from the extended one
+    # dip (-10, -20), falls (100, 100) and speed are the first 100k's: seed 1's 5.0 at 200k and its 200/s later are not
+    assert cells[5].startswith("-15.0 ") and cells[6].startswith("100 ") and cells[7].startswith("50.0 ")
 
 
 def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
