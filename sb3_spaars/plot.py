@@ -131,6 +131,7 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
     for run in runs:
         groups[run.method].append(run)
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    low, high = 0.0, 100.0
     for method, members in sorted(groups.items()):
         steps, mean, half, counts = aggregate(members)
         full = counts == len(members)
@@ -138,11 +139,14 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
         fewer = f"; fewer after {steps[end - 1] / 1000:g}k, dashed" if 0 < end < len(steps) else ""
         (line,) = ax.plot(steps[:end], mean[:end], label=f"{method} (n={len(members)}{fewer})", color=(colors or {}).get(method))
         ax.plot(steps[max(end - 1, 0):], mean[max(end - 1, 0):], linestyle="--", color=line.get_color())
-        ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color())
+        ax.fill_between(steps, mean - half, mean + half, alpha=0.12, color=line.get_color())
+        low, high = min(low, float(np.nanmin(mean))), max(high, float(np.nanmax(mean)))
     for label, value in (references or {}).items():
         ax.axhline(value, color="gray", linestyle="--", linewidth=1)
         ax.annotate(label, (0, value), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
-    ax.set(xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs")
+    # The view follows the means: with two seeds a 95% t band is +/- 12.7 sd wide and would flatten every curve.
+    ax.set_ylim(low - 5.0, high + 10.0)
+    ax.set(xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs (bands clipped)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
