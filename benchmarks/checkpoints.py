@@ -63,3 +63,25 @@ def load_checkpoint(path: Path, algo: type[BaseAlgorithm], env: Any, seed: int, 
         model.load_replay_buffer(path / "replay_buffer.pkl")  # type: ignore[attr-defined]
     model.set_random_seed(seed + model.num_timesteps)
     return model
+
+
+def load_saved_spaars(task: str, path: Path) -> Any:
+    """A saved SPAARS model to read its actors and critic (``benchmarks.gate_stats`` / ``blend_stats``): loaded without
+    the dataset and with a one-transition buffer, so it is cheap; torch on one thread.
+
+    :raises ValueError: ``task`` is not a known task id, or there is no file at ``path``.
+    """
+    import gymnasium as gym
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.tasks import UnknownTaskError, get_task
+
+    try:
+        get_task(task)
+    except UnknownTaskError as exc:
+        raise ValueError(str(exc)) from exc
+    if not path.is_file():
+        raise ValueError(f"no model at {path}")
+    th.set_num_threads(1)
+    return SPAARS.load(path, env=gym.make(task), device="cpu", offline_data=False, buffer_size=1)

@@ -26,10 +26,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
 from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
-from sb3_spaars.tasks import UnknownTaskError, get_task
 
 OUT_DIR = Path("benchmarks/results/gate_stats")
 ABSOLUTE_MARGINS = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)
@@ -130,16 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
     try:
-        get_task(args.task)
-    except UnknownTaskError as exc:
+        model = load_saved_spaars(args.task, args.model)
+    except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if not args.model.is_file():
-        print(f"error: no model at {args.model}", file=sys.stderr)
-        return 2
-    th.set_num_threads(1)
-    # The rollout needs neither the dataset nor a big buffer: keep loading cheap.
-    model = SPAARS.load(args.model, env=gym.make(args.task), device="cpu", offline_data=False, buffer_size=1)
     try:
         stats = rollout_stats(model, gym.make(args.task), args.steps, args.seed)
     except ValueError as exc:

@@ -270,6 +270,30 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     assert record["q_minus_mc_return_500_steps_before_a_cut"] == {"states": 0}  # 200 steps leave no state that far from a cut
 
 
+def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path, capsys):
+    from benchmarks import blend_stats
+    from sb3_spaars import SPAARS
+
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    schedule = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0)
+    schedule.save(tmp_path / "schedule.zip")
+    argv = ["hopper-medium", str(tmp_path / "schedule.zip"), "--episodes", "2", "--label", "s", "--out", str(tmp_path)]
+    assert blend_stats.main([*argv, "--alphas", "0", "1.5"]) == 2 and "[0, 1]" in capsys.readouterr().err
+    assert blend_stats.main([*argv, "--alphas", "0", "1"]) == 0
+    record = json.loads((tmp_path / "hopper-medium_s.json").read_text())
+    at_z, at_raw = record["by_alpha"]
+    # The blend's endpoints are the two actors: alpha 0 acts with Dec(pi_z(s), s), alpha 1 with pi_raw(s).
+    assert at_z["median_q_blend"] == at_z["median_q_z"] and at_raw["median_q_blend"] == at_raw["median_q_raw"]
+    assert at_z["median_gap_raw_to_decoded"] > 0.0 and at_z["falls"] == 2  # an untrained hopper falls every episode
+    assert record["model_phase"] == 1 and "commit" in record
+    gate = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, variant="gate", policy_kwargs={"net_arch": [16], "n_critics": 5}, seed=0)
+    gate.save(tmp_path / "gate.zip")
+    assert blend_stats.main(["hopper-medium", str(tmp_path / "gate.zip"), "--out", str(tmp_path)]) == 2
+    assert "schedule variant" in capsys.readouterr().err
+
+
 def test_discounted_returns_restart_at_each_episode():
     from benchmarks.gate_stats import discounted_returns
 

@@ -1,0 +1,106 @@
+"""What Phase 2's blend does: a saved schedule-variant SPAARS model evaluated with alpha frozen at several values.
+
+    python -m benchmarks.blend_stats hopper-medium \
+        logs/benchmarks/checkpoints/hopper-medium/spaars/seed2/step_000100000/model.zip
+
+The model's actors and critic are frozen; only alpha is set. At each alpha it
+runs ``--episodes`` deterministic episodes of a = (1 - alpha) Dec(pi_z(s), s) + alpha pi_raw(s) (the paper's Eq. of
+Phase 2, :func:`sb3_spaars.spaars.equations.blend_action`) and records the normalized score, the falls, and along those
+states the distance ||pi_raw(s) - Dec(pi_z(s), s)|| (in [-1, 1] action units) and the critic's ensemble-mean Q of the
+blended action next to that of each endpoint. It separates the blend itself from Phase 2's training (in a benchmark run
+both change at once): the paper's premise is that a BC-aligned pi_raw keeps every blend near the manifold.
+Writes ``benchmarks/results/blend_stats/<task>_<label>.json`` with the provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_spaars
+from benchmarks.checkpoints import load_saved_spaars
+from sb3_spaars import SPAARS
+from sb3_spaars.provenance import provenance
+from sb3_spaars.spaars.equations import blend_action
+
+OUT_DIR = Path("benchmarks/results/blend_stats")
+ALPHAS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: int) -> dict[str, Any]:
+    """Deterministic episodes acting with the blend at a fixed ``alpha``; score, falls, the actors' gap and Q along them."""
+    policy, env = model.policy, gym.make(task)
+    returns, falls, gaps, q_blend, q_z, q_raw = [], 0, [], [], [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
+            with th.no_grad():
+                _, _, a_z = policy.latent_action(obs_t, deterministic=True)
+                a_raw, _ = policy.raw_action(obs_t, deterministic=True)
+                action = blend_action(a_z, a_raw, alpha)
+                gaps.append(float(th.linalg.vector_norm(a_raw - a_z)))
+                q_blend.append(float(policy.critic(obs_t, action).mean()))
+                q_z.append(float(policy.critic(obs_t, a_z).mean()))
+                q_raw.append(float(policy.critic(obs_t, a_raw).mean()))
+            obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action.numpy())[0])
+            total += float(reward)
+            falls += int(terminated)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+
+    def median(x: list[float]) -> float:
+        return round(float(np.median(x)), 3)
+
+    return {"alpha": alpha, "return_mean": round(float(np.mean(returns)), 1),
+            "normalized_mean": round(float(np.mean(sb3_spaars.get_normalized_score(task, np.asarray(returns)))), 1),
+            "falls": falls, "episodes": episodes, "states": len(gaps), "median_gap_raw_to_decoded": median(gaps),
+            "median_q_blend": median(q_blend), "median_q_z": median(q_z), "median_q_raw": median(q_raw)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.blend_stats", description=__doc__.split("\n")[0])
+    parser.add_argument("task", help="task id the model was trained on, e.g. hopper-medium")
+    parser.add_argument("model", type=Path, help="a saved schedule-variant SPAARS model (.zip), e.g. a benchmark checkpoint's")
+    parser.add_argument("--episodes", type=int, default=5, help="deterministic episodes per alpha")
+    parser.add_argument("--alphas", type=float, nargs="+", default=list(ALPHAS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
+    parser.add_argument("--out", type=Path, default=OUT_DIR)
+    args = parser.parse_args(argv)
+    if any(not 0.0 <= a <= 1.0 for a in args.alphas):
+        print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
+        return 2
+    try:
+        model = load_saved_spaars(args.task, args.model)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if model.policy.variant != "schedule":
+        print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
+        return 2
+    rows = [blend_episodes(model, args.task, a, args.episodes, args.seed) for a in args.alphas]
+    label = args.label or "_".join(args.model.parts[-4:-1])
+    record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
+              "model_phase": int(model.policy.phase), "model_alpha": float(model.policy.alpha),
+              "command": "python -m benchmarks.blend_stats " + " ".join(sys.argv[1:] if argv is None else argv), "by_alpha": rows}
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"{args.task}_{label}.json"
+    path.write_text(json.dumps(record, indent=2))
+    for row in rows:
+        print(row)
+    print(f"-> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
