@@ -48,9 +48,9 @@ def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: 
                 a_raw, _ = policy.raw_action(obs_t, deterministic=True)
                 action = blend_action(a_z, a_raw, alpha)
                 gaps.append(float(th.linalg.vector_norm(a_raw - a_z)))
-                q_blend.append(float(policy.critic(obs_t, action).mean()))
-                q_z.append(float(policy.critic(obs_t, a_z).mean()))
-                q_raw.append(float(policy.critic(obs_t, a_raw).mean()))
+                q = policy.critic(obs_t.expand(3, -1), th.cat([action, a_z, a_raw])).mean(dim=0)  # one pass, three actions
+                for store, value in zip((q_blend, q_z, q_raw), q.tolist()):
+                    store.append(float(value))
             obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action.numpy())[0])
             total += float(reward)
             falls += int(terminated)

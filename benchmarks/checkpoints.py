@@ -13,7 +13,12 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_spaars import SPAARS
+from sb3_spaars.tasks import UnknownTaskError, get_task
 
 CHECKPOINTS_DIR = Path("logs/benchmarks/checkpoints")
 STATE = "state.json"
@@ -65,18 +70,12 @@ def load_checkpoint(path: Path, algo: type[BaseAlgorithm], env: Any, seed: int, 
     return model
 
 
-def load_saved_spaars(task: str, path: Path) -> Any:
+def load_saved_spaars(task: str, path: Path) -> SPAARS:
     """A saved SPAARS model to read its actors and critic (``benchmarks.gate_stats`` / ``blend_stats``): loaded without
     the dataset and with a one-transition buffer, so it is cheap; torch on one thread.
 
     :raises ValueError: ``task`` is not a known task id, or there is no file at ``path``.
     """
-    import gymnasium as gym
-    import torch as th
-
-    from sb3_spaars import SPAARS
-    from sb3_spaars.tasks import UnknownTaskError, get_task
-
     try:
         get_task(task)
     except UnknownTaskError as exc:

@@ -3,9 +3,9 @@
     python -m benchmarks.report [--runs benchmarks/results/runs] [--out benchmarks/RESULTS.md]
 
 Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 95% Student-t CI over seeds), the
-offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s, these three over the
-first 100k steps so that a run extended to 300k compares with the others, and how many seeds reached each budget. Cells no finished run reaches are left as "not run". Curves go to
-``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
+offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s (these three over the
+first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget.
+Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 
 from __future__ import annotations
