@@ -27,7 +27,7 @@ import torch as th
 import sb3_spaars
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
-from sb3_spaars.provenance import provenance
+from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import blend_action
 
 OUT_DIR = Path("benchmarks/results/blend_stats")
@@ -76,25 +76,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args(argv)
     if any(not 0.0 <= a <= 1.0 for a in args.alphas):
         print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
         return 2
+    label = args.label or "_".join(args.model.parts[-4:-1])
     try:
+        path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
         model = load_saved_spaars(args.task, args.model)
-    except ValueError as exc:
+    except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if model.policy.variant != "schedule":
         print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
         return 2
     rows = [blend_episodes(model, args.task, a, args.episodes, args.seed) for a in args.alphas]
-    label = args.label or "_".join(args.model.parts[-4:-1])
     record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
               "model_phase": int(model.policy.phase), "model_alpha": float(model.policy.alpha),
               "command": "python -m benchmarks.blend_stats " + " ".join(sys.argv[1:] if argv is None else argv), "by_alpha": rows}
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"{args.task}_{label}.json"
     path.write_text(json.dumps(record, indent=2))
     for row in rows:
         print(row)

@@ -28,7 +28,7 @@ import torch as th
 
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
-from sb3_spaars.provenance import provenance
+from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
 
 OUT_DIR = Path("benchmarks/results/gate_stats")
@@ -128,10 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args(argv)
+    label = args.label or "_".join(args.model.parts[-4:-1])
     try:
+        path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
         model = load_saved_spaars(args.task, args.model)
-    except ValueError as exc:
+    except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -140,12 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
     summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max, model.policy.variant, int(model.policy.phase))
-    label = args.label or "_".join(args.model.parts[-4:-1])
     record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
               "command": "python -m benchmarks.gate_stats " + " ".join(sys.argv[1:] if argv is None else argv),
               "rollout_steps": args.steps, "seed": args.seed, **summary}
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"{args.task}_{label}.json"
     path.write_text(json.dumps(record, indent=2))
     print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
                                               "q_minus_mc_return_on_falling_episodes", f"q_minus_mc_return_{TAIL}_steps_before_a_cut")}, indent=1))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -23,7 +22,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 import sb3_spaars
 from sb3_spaars import SPAARS
 from sb3_spaars.data import load_dataset
-from sb3_spaars.provenance import provenance
+from sb3_spaars.provenance import provenance, result_path
 
 
 class Evaluator(BaseCallback):
@@ -61,19 +60,23 @@ def main() -> None:
     parser.add_argument("--latent-target-entropy", default="prior", help="prior, auto, or a number")
     parser.add_argument("--rnd-coef", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args()
     th.set_num_threads(1)
+    tag = f"buffer{args.seed_buffer}_pretrain{args.critic_pretrain_steps}_entropy-{args.latent_target_entropy}"
+    tag += f"_rnd{args.rnd_coef:g}" if args.rnd_coef != 0.1 else ""
+    try:
+        out = result_path(f"benchmarks/results/offline_seed_{args.task}_{tag}.json", args.overwrite)
+    except FileExistsError as exc:
+        parser.error(str(exc))
     dataset = load_dataset(args.task)
     entropy = args.latent_target_entropy if args.latent_target_entropy in ("prior", "auto") else float(args.latent_target_entropy)
     model = SPAARS("MlpPolicy", args.task, skill_model=args.skill_model, seed=args.seed, device="cpu",
                    offline_data=dataset if args.seed_buffer else None, buffer_size=2_000_000,
                    critic_pretrain_steps=args.critic_pretrain_steps, latent_target_entropy=entropy, rnd_coef=args.rnd_coef)
-    tag = f"buffer{args.seed_buffer}_pretrain{args.critic_pretrain_steps}_entropy-{args.latent_target_entropy}"
-    tag += f"_rnd{args.rnd_coef:g}" if args.rnd_coef != 0.1 else ""
-    out = Path(f"benchmarks/results/offline_seed_{args.task}_{tag}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     origin = provenance(
-        command="python -m benchmarks.offline_seed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()),
+        command="python -m benchmarks.offline_seed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "overwrite"),
         task=args.task, seed=args.seed, steps=args.steps, seed_buffer=bool(args.seed_buffer),
         critic_pretrain_steps=args.critic_pretrain_steps, latent_target_entropy=args.latent_target_entropy, rnd_coef=args.rnd_coef,
         dataset={k: v for k, v in dataset.metadata.items() if k != "minari_metadata"},

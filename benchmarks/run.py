@@ -155,9 +155,7 @@ class BenchmarkCallback(BaseCallback):
         obs = th.as_tensor(np.stack([o for o, _ in self.executed]), dtype=th.float32)
         actions = th.as_tensor(np.stack([a for _, a in self.executed]), dtype=th.float32)
         with th.no_grad():
-            z, _ = self.skill_model.encode(obs, actions)
-            distance = (self.skill_model.decode(z, obs) - actions).norm(dim=-1)
-        return float(distance.mean())
+            return float(self.skill_model.reconstruction_error(obs, actions).sqrt().mean())
 
     def evaluate(self) -> None:
         elapsed = time.perf_counter() - self.clock
@@ -215,20 +213,25 @@ def is_finished(out: Path, task: str, method: str, seed: int, steps: int) -> boo
     return meta.get("status") == "finished" and meta.get("steps", 0) >= steps
 
 
+SETTING_NAMES = {"hyperparams": "hyperparameters (hyperparams/)", "eval_every": "--eval-every", "eval_episodes": "--eval-episodes"}
+
+
 class RunError(RuntimeError):
-    """A run the harness will not start without being told to (it would replace a finished result)."""
+    """A run the harness will not start without being told to (it would replace a result or a checkpoint)."""
 
 
 def resumable(folder: Path, settings: dict[str, Any], csv_path: Path) -> tuple[Path, dict[str, Any]] | None:
-    """The run's latest checkpoint if it was made with these settings (hyperparameters, evaluation) and its CSV holds its rows."""
+    """The run's latest checkpoint if its CSV holds its rows.
+
+    :raises RunError: the checkpoint was made with other settings (hyperparameters, evaluation).
+    """
     found = latest_checkpoint(folder)
     if found is None or not csv_path.is_file():
         return None
     path, state = found
-    changed = [key for key, value in settings.items() if state.get(key) != value]
-    if changed:
-        print(f"[benchmarks] {path}: made with other {', '.join(changed)}; not resuming from it", flush=True)
-        return None
+    changed = [SETTING_NAMES[key] for key, value in settings.items() if state.get(key) != value]
+    if changed:  # its steps are not discarded silently: the user chooses between them and the new settings
+        raise RunError(f"{path} was made with other {' and '.join(changed)} than this run now has")
     step = checkpoint_step(state)
     with csv_path.open(newline="") as f:
         rows = list(csv.reader(f))
@@ -270,7 +273,12 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     folder = checkpoint_dir(checkpoints, task, method_name, seed) if checkpoints is not None else None
     if restart and folder is not None:
         shutil.rmtree(folder, ignore_errors=True)
-    found = resumable(folder, settings, csv_path) if folder is not None else None
+    try:
+        found = resumable(folder, settings, csv_path) if folder is not None else None
+    except RunError as exc:
+        raise RunError(f"{exc}; restore them to resume it, or discard it and {csv_path} and run from step 0 with "
+                       f"`python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
+                       f"--eval-every {eval_every} --eval-episodes {eval_episodes} --restart`.") from None
     if found is None:
         finished = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
         if finished.get("status") == "finished" and not restart:
@@ -345,9 +353,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"[benchmarks] {len(todo)} runs to do", flush=True)
     if args.jobs <= 1:
+        refused = 0
         for task, method, seed in todo:
-            run_one(args.out, task, method, seed, args.steps, args.eval_every, args.eval_episodes, args.checkpoints, args.restart)
-        return 0
+            try:
+                run_one(args.out, task, method, seed, args.steps, args.eval_every, args.eval_episodes, args.checkpoints, args.restart)
+            except RunError as error:  # the other runs go on, as with --jobs > 1
+                print(f"[benchmarks] {error}", file=sys.stderr)
+                refused += 1
+        return 2 if refused else 0
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     running: list[subprocess.Popen] = []
     failed = 0

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_spaars  # noqa: F401
 from sb3_spaars import SPAARS
-from sb3_spaars.provenance import provenance
+from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills import SkillModel
 
 
@@ -70,7 +69,12 @@ def main() -> None:
     parser.add_argument("--phases", type=int, nargs="+", default=[1, 3])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-o", "--output", default="benchmarks/results/speed.json")
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args()
+    try:
+        output = result_path(args.output, args.overwrite, "-o/--output")
+    except FileExistsError as exc:
+        parser.error(str(exc))
     th.set_num_threads(1)
     skill = SkillModel.load(args.skill_model)
     rows = [run_one("SB3 SAC", 2, args, None, None)]
@@ -82,10 +86,10 @@ def main() -> None:
         base = next(r for r in rows if r["variant"] is None and r["n_critics"] == row["n_critics"])
         row["ratio_vs_sac_same_k"] = round(row["steps_per_s"] / base["steps_per_s"], 3)
         print(f"{row['name']:<30} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_sac_same_k']:.2f}")
-    record = provenance(command="python -m benchmarks.speed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "output"),
+    record = provenance(command="python -m benchmarks.speed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("output", "overwrite")),
                         env="Hopper-v5", torch_threads=1, timed_steps=args.steps, seed=args.seed, skill_model=args.skill_model, results=rows)
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.output).write_text(json.dumps(record, indent=2))
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(record, indent=2))
 
 
 if __name__ == "__main__":

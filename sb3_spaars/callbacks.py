@@ -25,6 +25,9 @@ def rnd_plateau(ema_now: float, ema_before: float, tau: float) -> bool:
     return abs(ema_now - ema_before) / abs(ema_before) < tau
 
 
+ALPHA_KINDS = ("linear", "cosine")
+
+
 def alpha_schedule(step: int, start: int, length: int, kind: str = "linear") -> float:
     """Phase 2's mixing weight: 0 at ``start``, 1 after ``length`` more steps.
 
@@ -40,7 +43,7 @@ def alpha_schedule(step: int, start: int, length: int, kind: str = "linear") -> 
         return progress
     if kind == "cosine":
         return 0.5 * (1.0 - math.cos(math.pi * progress))
-    raise ValueError(f"Unknown alpha schedule '{kind}'; choose linear or cosine.")
+    raise ValueError(f"Unknown alpha schedule '{kind}'; choose one of {ALPHA_KINDS}.")
 
 
 @dataclass

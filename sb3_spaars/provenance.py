@@ -46,3 +46,16 @@ def provenance(**extra: Any) -> dict[str, Any]:
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         **extra,
     }
+
+
+def result_path(path: str | Path, overwrite: bool, elsewhere: str = "") -> Path:
+    """``path``, checked before a long job writes it: an existing result is replaced only when asked.
+
+    :param elsewhere: the caller's flags that choose another path (for the error), e.g. ``"--label or --out"``.
+    :raises FileExistsError: ``path`` exists and ``overwrite`` is off.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        also = f", or {elsewhere} to write elsewhere" if elsewhere else ""
+        raise FileExistsError(f"{path} already exists (a committed result?); pass --overwrite to replace it{also}.")
+    return path

@@ -61,14 +61,22 @@ def run_folder(folder: str, algo: str, env_id: str, exp_id: int) -> Path:
 
     if exp_id == 0:
         exp_id = get_latest_run_id(os.path.join(folder, algo), env_id)
-    return Path(folder) / algo / f"{env_id}_{exp_id}"
+    # As rl-zoo3's enjoy: a non-positive id (-1, or no run found) means models saved directly in <folder>/<algo>.
+    return Path(folder) / algo / f"{env_id}_{exp_id}" if exp_id > 0 else Path(folder) / algo
+
+
+def recording_parser() -> argparse.ArgumentParser:
+    """``enjoy.py``'s own flags (the rest are rl-zoo3's enjoy flags)."""
+    parser = argparse.ArgumentParser(add_help=False)
+    group = parser.add_argument_group("recording (sb3_spaars, offscreen; MUJOCO_GL is chosen automatically)")
+    group.add_argument("--record", action="store_true", help="write an mp4 of the rollout to the run folder's videos/")
+    group.add_argument("--video-folder", default=None, help="write the mp4 here instead (implies --record)")
+    return parser
 
 
 def split_recording_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     """Take ``--record`` / ``--video-folder`` (ours) out of ``argv``; the rest is rl-zoo3's."""
-    parser = argparse.ArgumentParser(add_help=False)
-    parser.add_argument("--record", action="store_true")
-    parser.add_argument("--video-folder", default=None)
+    parser = argparse.ArgumentParser(add_help=False, parents=[recording_parser()])
     parser.add_argument("--env", default="CartPole-v1")
     parser.add_argument("--algo", default="ppo")
     parser.add_argument("-f", "--folder", default="rl-trained-agents")
@@ -92,6 +100,8 @@ def split_recording_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]
 def enjoy_main(argv: list[str]) -> None:
     """rl-zoo3's enjoy on ``argv``, with an mp4 of the rollout when ``--record`` or ``--video-folder`` is given."""
     ours, zoo_argv = split_recording_args(argv)
+    if "-h" in argv or "--help" in argv:  # rl-zoo3's help follows, and exits
+        print(recording_parser().format_help().split("\n", 2)[-1])
     video_folder = ours.video_folder
     if ours.record and video_folder is None:
         video_folder = str(run_folder(ours.folder, ours.algo, ours.env, ours.exp_id) / "videos")

@@ -162,6 +162,17 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert up_to(load_runs(tmp_path / "runs")[0], 300).steps.max() == 300
     assert "## Unfinished" not in report  # a run being extended stays in the tables
 
+    # A checkpoint made with other hyperparameters is not discarded without asking: the run stops, nothing changes.
+    yml, meta_text = conf / "latent_sac.yml", csv_path.with_suffix(".json").read_text()
+    original = yml.read_text()
+    yml.write_text(original.replace("batch_size: 32", "batch_size: 16"))
+    csv_path.with_suffix(".json").unlink()  # an unfinished run
+    before, saved = csv_path.read_bytes(), sorted((tmp_path / "logs" / "benchmarks").rglob("step_*"))
+    assert bench.main([*argv[:6], "--steps", "600", *argv[8:]]) == 2
+    assert csv_path.read_bytes() == before and sorted((tmp_path / "logs" / "benchmarks").rglob("step_*")) == saved and saved
+    yml.write_text(original)
+    csv_path.with_suffix(".json").write_text(meta_text)
+
     # Without a checkpoint a finished run is not replaced unless asked (--restart).
     shutil.rmtree(tmp_path / "logs" / "benchmarks")
     before = csv_path.read_bytes()
@@ -288,6 +299,11 @@ def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path
     assert at_z["median_q_blend"] == at_z["median_q_z"] and at_raw["median_q_blend"] == at_raw["median_q_raw"]
     assert at_z["median_gap_raw_to_decoded"] > 0.0 and at_z["falls"] == 2  # an untrained hopper falls every episode
     assert record["model_phase"] == 1 and "commit" in record
+    written = (tmp_path / "hopper-medium_s.json").read_bytes()  # a result is not replaced without --overwrite
+    assert blend_stats.main([*argv, "--alphas", "0"]) == 2 and "--overwrite" in capsys.readouterr().err
+    assert (tmp_path / "hopper-medium_s.json").read_bytes() == written
+    assert blend_stats.main([*argv, "--alphas", "0", "--overwrite"]) == 0
+    assert len(json.loads((tmp_path / "hopper-medium_s.json").read_text())["by_alpha"]) == 1
     gate = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, variant="gate", policy_kwargs={"net_arch": [16], "n_critics": 5}, seed=0)
     gate.save(tmp_path / "gate.zip")
     assert blend_stats.main(["hopper-medium", str(tmp_path / "gate.zip"), "--out", str(tmp_path)]) == 2
@@ -299,3 +315,35 @@ def test_discounted_returns_restart_at_each_episode():
 
     g = discounted_returns(np.array([1.0, 1.0, 1.0, 2.0]), np.array([0, 0, 0, 1]), 0.5)
     np.testing.assert_allclose(g, [1.75, 1.5, 1.0, 2.0])
+
+
+def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypatch, capsys):
+    from benchmarks import handover
+    from benchmarks.checkpoints import save_checkpoint
+    from sb3_spaars import SPAARS
+
+    monkeypatch.chdir(tmp_path)
+    space = gym.make("hopper-medium").action_space
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    (tmp_path / "logs" / "skills").mkdir(parents=True)
+    cvae.save(tmp_path / "logs" / "skills" / "hopper-medium_cvae.pt")
+    model = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, max_phase1_steps=200, alpha_steps=1000, learning_starts=50,
+                   policy_kwargs={"net_arch": [16]}, seed=0)
+    model.learn(200)
+    checkpoint = save_checkpoint(tmp_path / "ck" / "seed3", model, {"counters": {"env_steps": 200, "next_eval": 300, "falls": 7,
+                                                                              "worst_return": 1.0}})
+    argv = ["hopper-medium", str(checkpoint), "--steps", "200", "--eval-every", "100", "--eval-episodes", "1", "--label", "a",
+            "--out", str(tmp_path / "out")]
+    assert handover.main([*argv, "--set", "raw_anchor_coef=0.4"]) == 0
+    rows = list(csv.DictReader((tmp_path / "out" / "hopper-medium_a.csv").open()))
+    assert tuple(rows[0]) == bench.COLUMNS and [int(r["step"]) for r in rows] == [300, 400]  # the checkpoint's counters go on
+    assert int(rows[0]["falls"]) >= 7 and rows[-1]["phase"] == "2" and float(rows[-1]["alpha"]) == pytest.approx(0.2)
+    meta = json.loads((tmp_path / "out" / "hopper-medium_a.json").read_text())
+    assert meta["settings"] == {"raw_anchor_coef": 0.4} and (meta["from_step"], meta["steps"], meta["seed"]) == (200, 200, 3)
+    train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_a_train" / "progress.csv").open()))
+    assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)  # the setting reached pi_raw's Phase-2 loss
+    assert handover.main([*argv, "--set", "raw_anchor_coef=0.4"]) == 2 and "--overwrite" in capsys.readouterr().err
+    assert handover.main([*argv, "--set", "raw_anchr_coef=0.4", "--overwrite"]) == 2
+    assert "takes no setting ['raw_anchr_coef']" in capsys.readouterr().err
+    assert handover.main([*argv, "--set", "variant=gate", "--overwrite"]) == 2  # checked as SPAARS.load checks it
+    assert "loading cannot make it 'gate'" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def test_cosine_alpha_schedule():
     assert alpha_schedule(150, 100, 100, "cosine") == pytest.approx(0.5)
     assert alpha_schedule(125, 100, 100, "cosine") == pytest.approx(0.5 * (1 - math.cos(math.pi / 4)))
     assert alpha_schedule(100, 100, 0) == 1.0
-    with pytest.raises(ValueError, match="linear or cosine"):
+    with pytest.raises(ValueError, match="Unknown alpha schedule .step.; choose one of"):
         alpha_schedule(1, 0, 10, "step")
 
 

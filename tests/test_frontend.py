@@ -1,6 +1,7 @@
 """The rl-zoo3 front end end to end: train.py's evaluation and run records, YAML checks, enjoy.py's video, -optimize, plots."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -107,7 +108,15 @@ def test_train_reports_normalized_score_records_the_dataset_and_plots(tmp_path):
     assert all(matplotlib.image.imread(p).std() > 0.01 for p in pngs)
     rollout = zoo("enjoy.py", "--algo", "spaars_sac", "--env", "hopper-medium", "-f", str(logs), "-n", "300", "--no-render",
                   "--deterministic", cwd=tmp_path).stdout
-    assert "normalized score" in rollout
+    assert_rollout_score(rollout, "hopper-medium")
+
+
+def assert_rollout_score(out: str, task: str) -> None:
+    """enjoy.py's last line gives the rollout's mean return and that return's D4RL normalized score."""
+    match = re.search(r"return (-?[0-9.]+)(?: \+/- [0-9.]+)?, normalized score (-?[0-9.]+) \(D4RL scale\)", out)
+    assert match, out[-500:]
+    mean_return, score = map(float, match.groups())
+    assert mean_return != 0.0 and score == pytest.approx(float(sb3_spaars.get_normalized_score(task, mean_return)), abs=0.011)
 
 
 def test_enjoy_records_a_video_whose_frames_change(tmp_path):
@@ -122,7 +131,7 @@ def test_enjoy_records_a_video_whose_frames_change(tmp_path):
     frames = np.stack([frame for frame in imageio.get_reader(videos[0], format="ffmpeg")])  # list() would ask len(): inf
     assert frames.shape[0] >= 30 and frames.shape[-1] == 3
     assert np.abs(np.diff(frames.astype(np.int16), axis=0)).max() > 0  # the hopper moves: not one frame repeated
-    assert "normalized score" in out and "return" in out
+    assert_rollout_score(out, "hopper-medium")
 
 
 def test_optimize_two_trials_share_a_sqlite_study(tmp_path):
@@ -163,3 +172,18 @@ def test_rendering_picks_a_working_backend_or_names_the_package(monkeypatch):
     monkeypatch.setattr(rendering, "BACKENDS", {"no-such-backend": "libegl1"})
     with pytest.raises(rendering.RenderingError, match="libegl1"):
         rendering.choose_mujoco_gl()
+
+
+def test_enjoy_takes_its_recording_flags_out_and_lists_them_in_its_help(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", list(sys.argv))  # enjoy_main hands rl-zoo3 its argv through sys.argv
+    from sb3_spaars.recording import enjoy_main, run_folder, split_recording_args
+
+    ours, rest = split_recording_args(["--algo", "sac", "--env", "hopper-medium", "--video-folder", "v", "-n", "5", "--record"])
+    assert ours.record and ours.video_folder == "v" and rest == ["--algo", "sac", "--env", "hopper-medium", "-n", "5"]
+    (tmp_path / "sac" / "hopper-medium_2").mkdir(parents=True)
+    assert run_folder(str(tmp_path), "sac", "hopper-medium", 0) == tmp_path / "sac" / "hopper-medium_2"  # the latest run
+    assert run_folder(str(tmp_path), "sac", "hopper-medium", -1) == tmp_path / "sac"  # rl-zoo3's "saved in <folder>/<algo>"
+    with pytest.raises(SystemExit):
+        enjoy_main(["--help"])
+    out = capsys.readouterr().out
+    assert "--record" in out and "--video-folder" in out and "--load-best" in out  # ours, then rl-zoo3's

@@ -46,3 +46,5 @@ def test_pretrain_rejects_a_latent_as_large_as_the_action(hopper_hdf5, tmp_path,
     assert pretrain_main(["hopper-medium", "--latent-dim", "3", "-o", str(tmp_path / "x.pt")]) == 2
     assert "latent_dim 3 >= action_dim 3" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists()
+    assert pretrain_main(["hopper-mediun", "-o", str(tmp_path / "y.pt")]) == 2 and not (tmp_path / "y.pt").exists()
+    assert "hopper-medium" in capsys.readouterr().err  # the unknown id's error names the closest one

@@ -151,6 +151,15 @@ def test_save_load_resume_keeps_everything(tmp_path):
     np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     loaded.learn(200, reset_num_timesteps=False)
     assert loaded.num_timesteps == 700 and loaded.alpha == pytest.approx(0.4)
+    # Settings given to load() reach the parts that use them (SB3 alone would set unused attributes), and persist.
+    tuned = SPAARS.load(tmp_path / "spaars.zip", plateau_tau=0.5, plateau_window=3, gate_margin=7.0)
+    assert (tuned.plateau_detector.tau, tuned.plateau_detector.window, tuned.policy.gate_margin) == (0.5, 3, 7.0)
+    tuned.save(tmp_path / "tuned.zip")
+    assert SPAARS.load(tmp_path / "tuned.zip").policy.gate_margin == 7.0
+    with pytest.raises(ValueError, match="'schedule'-variant SPAARS model; loading cannot make it 'gate'"):
+        SPAARS.load(tmp_path / "spaars.zip", variant="gate")
+    with pytest.raises(ValueError, match="raw_anchor_coef must be >= 0"):
+        SPAARS.load(tmp_path / "spaars.zip", raw_anchor_coef=-0.1)
 
 
 def test_bad_input_fails_at_construction():
@@ -167,6 +176,48 @@ def test_bad_input_fails_at_construction():
         SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, gate_sigma_max=-2.0)
     with pytest.raises(ValueError, match="Unknown variant 'blend'"):
         SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, variant="blend")
+
+
+@pytest.mark.parametrize("setting, message", [
+    ({"alpha_kind": "cosin"}, "Unknown alpha_kind 'cosin'"),
+    ({"latent_ent_coef": "prio"}, "latent_ent_coef 'prio'"),
+    ({"latent_ent_coef": -0.1}, "latent_ent_coef -0.1"),
+    ({"latent_target_entropy": "maybe"}, "latent_target_entropy 'maybe'"),
+    ({"policy_kwargs": {"n_critic": 5}}, r"policy_kwargs \['n_critic'\] are not arguments of SPAARSPolicy"),
+])
+def test_bad_settings_fail_before_phase_0_pretrains(isolated_data_dirs, setting, message):
+    # No dataset on disk: a setting checked only after Phase 0 would fail on the missing dataset instead (or, with
+    # one, after minutes of CVAE training).
+    with pytest.raises(ValueError, match=message):
+        SPAARS("MlpPolicy", "hopper-medium", skill_model=None, **setting)
+
+
+def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_path):
+    gaps = {}
+    for coef in (0.0, 10.0):
+        model = hopper_spaars(raw_anchor_coef=coef)
+        model.set_logger(configure(str(tmp_path / str(coef)), ["csv"]))
+        model.learn(300)  # Phase 1: pi_raw cloned onto the decoded actions
+        model.start_phase(2, "test")
+        obs = model.replay_buffer.sample(256).observations.float()
+
+        def gap() -> float:
+            with th.no_grad():
+                _, _, a_z = model.policy.latent_action(obs, deterministic=True)
+                return float((model.actor(obs, deterministic=True) - a_z).norm(dim=-1).mean())
+
+        before = gap()
+        model.train(300, batch_size=64)
+        gaps[coef] = (before, gap())
+        model.logger.dump(model.num_timesteps)
+        logged = list(csv.DictReader(open(tmp_path / str(coef) / "progress.csv")))[-1]
+        assert ("train/anchor_penalty" in logged) == (coef > 0)
+    (before, free), (_, anchored) = gaps[0.0], gaps[10.0]
+    assert free > 1.5 * before and anchored < before  # SAC alone drifts off the latent actor; the anchor pulls back
+    with pytest.raises(ValueError, match="raw_anchor_coef must be >= 0"):
+        hopper_spaars(raw_anchor_coef=-1.0)
+    with pytest.raises(ValueError, match="the gate variant has none"):
+        hopper_spaars(raw_anchor_coef=0.4, variant="gate")
 
 
 def test_offline_data_seeds_the_buffer():
@@ -202,8 +253,10 @@ def test_gate_variant_learns_and_logs_gate_statistics(tmp_path):
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(500, log_interval=1)
     rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
-    rates = [float(r["spaars/gate_fire_rate"]) for r in rows if r.get("spaars/gate_fire_rate")]
-    assert rates and all(0.0 <= r <= 1.0 for r in rates)
+    assert [(step, phase) for step, phase, _ in model.phase_log] == [(200, 2)]  # the lockout, then the gate
+    assert model.gate_tally[1] == 500 - 200  # one gate decision per step after the lockout, none before
+    gated = [r for r in rows if r.get("spaars/gate_fire_rate")]
+    assert gated and min(int(r["time/total_timesteps"]) for r in gated) > 200
     assert any(r.get("spaars/a_exploit_min") for r in rows) and any(r.get("spaars/sigma_raw") for r in rows)
 
 
@@ -218,18 +271,39 @@ def test_temporal_skills_hold_z_and_the_gate_for_h_steps():
     with th.no_grad():
         for _ in range(4):
             out = policy.act(obs)
-            held.append(policy._held["z"].clone())
+            held.append(policy._held["rollout"]["z"].clone())
             th.testing.assert_close(out.action, policy.to_unit_scale(opal.decode(held[-1], obs)))  # Phase 1: Dec(z, s)
     assert th.equal(held[0], held[1]) and th.equal(held[1], held[2])  # one z for the H = 3 window
     assert not th.equal(held[2], held[3])  # a fresh z at the next window
     policy.end_windows(np.array([True, False, False, False]))
     with th.no_grad():
         policy.act(obs)
-    assert not th.equal(policy._held["z"][0], held[3][0]) and th.equal(policy._held["z"][1:], held[3][1:])
+    assert not th.equal(policy._held["rollout"]["z"][0], held[3][0]) and th.equal(policy._held["rollout"]["z"][1:], held[3][1:])
     model.start_phase(2, "test")  # gate: the choice is held for the window too
     with th.no_grad():
-        choices = [policy.act(obs) and policy._held["raw"].clone() for _ in range(3)]
+        choices = [policy.act(obs) and policy._held["rollout"]["raw"].clone() for _ in range(3)]
     assert th.equal(choices[0], choices[1]) and th.equal(choices[1], choices[2])
+
+
+def test_predict_holds_its_own_windows_and_restarts_them_at_episode_start():
+    from sb3_spaars.skills import OPAL
+
+    space = gym.make("hopper-medium").action_space
+    opal = OPAL(11, 3, 2, space.low, space.high, horizon=3, hidden=(16,), gru_hidden=8, gru_layers=1)
+    model = hopper_spaars(skill_model=opal)
+    policy, obs = model.policy, observations(4)
+    with th.no_grad():
+        policy.act(obs)  # training's window: one z for 3 steps
+    rollout = {key: value.copy() if isinstance(value, np.ndarray) else value.clone() for key, value in policy._held["rollout"].items()}
+    for _ in range(4):  # an evaluation in between must not move training's window
+        model.predict(obs.numpy())
+    assert th.equal(policy._held["rollout"]["z"], rollout["z"]) and np.array_equal(policy._held["rollout"]["left"], rollout["left"])
+    z_before = policy._held["predict"]["z"].clone()
+    model.predict(obs.numpy(), episode_start=np.array([True, False, False, False]))  # env 0 starts a new episode
+    z_after = policy._held["predict"]["z"]
+    assert not th.equal(z_after[0], z_before[0]) and th.equal(z_after[1:], z_before[1:])
+    action, _ = model.predict(obs[0].numpy(), episode_start=np.array([True]))  # one env now, as evaluate_policy has
+    assert action.shape == (3,) and policy._held["predict"]["z"].shape == (1, 2)
 
 
 def test_phase_0_pretrains_a_cvae_on_the_task_dataset_when_none_is_given(isolated_data_dirs):

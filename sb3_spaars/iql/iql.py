@@ -31,8 +31,8 @@ def awr_weights(advantage: th.Tensor, beta: float, max_weight: float) -> th.Tens
 
 def return_range_scale(dataset: Any, target: float = 1000.0) -> float:
     """IQL's locomotion reward scaling: ``target / (max episode return - min episode return)`` over the dataset."""
-    returns = [float(ep["rewards"].sum()) for ep in dataset.iter_episodes()]
-    spread = max(returns) - min(returns) if len(returns) > 1 else 0.0
+    returns = dataset.episode_returns()
+    spread = float(returns.max() - returns.min()) if len(returns) > 1 else 0.0
     return target / spread if spread > 0 else 1.0
 
 

@@ -147,9 +147,6 @@ class SkillModel(nn.Module, abc.ABC):
         """Map an unbounded decoder output into ``[action_low, action_high]``."""
         return self.action_low + 0.5 * (th.tanh(pre_tanh) + 1.0) * (self.action_high - self.action_low)
 
-    def clip_latent(self, z: th.Tensor) -> th.Tensor:
-        return z.clamp(-self.latent_bound, self.latent_bound)
-
     @property
     def latent_space(self) -> spaces.Box:
         """The bounded latent action space, as a Gymnasium Box."""

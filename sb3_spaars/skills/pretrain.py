@@ -24,7 +24,7 @@ from sb3_spaars.skills.cvae import CVAE
 from sb3_spaars.skills.opal import OPAL, OPAL_KL_WEIGHT
 from sb3_spaars.skills.train import SkillTrainReport, train_skill_model
 from sb3_spaars.skills.training_data import ChunkData, PairData
-from sb3_spaars.tasks import UnknownTaskError
+from sb3_spaars.tasks import UnknownTaskError, get_task
 
 OPAL_DEFAULT_LATENT, OPAL_DEFAULT_HORIZON = 8, 10
 
@@ -69,6 +69,7 @@ def pretrain(
     progress_bar: bool = True,
 ) -> tuple[SkillModel, SkillTrainReport]:
     """Build and train a skill model on ``task_id``'s dataset (see :func:`sb3_spaars.data.load_dataset`)."""
+    get_task(task_id)  # an unknown id fails with the closest known ones, not with gymnasium's NameNotFound
     env = gym.make(task_id)
     model = build_skill_model(
         kind, env, latent_dim, horizon, hidden=hidden, mu_batchnorm_gamma=mu_batchnorm_gamma, allow_large_latent=allow_large_latent

@@ -34,7 +34,8 @@ def ensemble_target(q_next: th.Tensor) -> th.Tensor:
     """Bootstrap value from the target Q-values of a random pair of members (:func:`sample_members`): their min.
 
     With K = 2 this is SAC's clipped double-Q; with larger K it is RLPD/REDQ's subset min, which keeps the
-    target from growing more pessimistic as the ensemble grows. Only the pair is ever computed.
+    target from growing more pessimistic as the ensemble grows. The critic update evaluates only the pair;
+    the gate, which needs every member's Q for its mean and std, hands the pair its own values.
     """
     return q_next.min(0).values
 
@@ -51,6 +52,21 @@ def actor_q_value(q: th.Tensor, n_critics: int) -> th.Tensor:
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:
     """Phase 1's behaviour cloning of pi_raw: ``E ||pi_raw(s) - a||^2`` over the shared buffer."""
     return ((a_pred - a_buffer) ** 2).sum(-1).mean()
+
+
+def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:
+    """Not in the paper: Phase 2's pull of pi_raw toward the latent actor, ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
+
+    Proposition 2 bounds the blend's distance from the manifold by ``alpha ||pi_raw(s) - Dec(pi_z(s), s)||``, which
+    Phase 1's BC keeps small only until Phase 2 trains pi_raw by SAC against a critic calibrated on the manifold alone.
+    Scaling by the batch's mean |Q| (TD3+BC's normalisation) makes ``weight`` independent of the reward scale.
+
+    :param a_raw: pi_raw's mean action.
+    :param a_z: Dec(pi_z(s), s), the anchor (no gradient).
+    :param q: the critic's values that the actor ascends in the same loss.
+    :param weight: the penalty's weight (SPAARS: ``raw_anchor_coef * (1 - alpha)``).
+    """
+    return weight * q.abs().mean().detach() * bc_loss(a_raw, a_z.detach())
 
 
 def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:

@@ -144,7 +144,8 @@ class SPAARSPolicy(BasePolicy):
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
         self.register_buffer("alpha", th.zeros(()))
         self.register_buffer("phase", th.ones((), dtype=th.long))
-        self._held: dict[str, Any] | None = None
+        # Temporal skills' H-step windows, one set per caller: rollouts and predict() must not share a z.
+        self._held: dict[str, dict[str, Any]] = {}
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -223,44 +224,65 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
-            action = th.where(fired.unsqueeze(-1), a_raw, a_z)
             q_chosen = th.where(fired.unsqueeze(0), q_raw, q_z)
-            return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
-        action = blend_action(a_z, a_raw, self.alpha) if phase == 2 else a_raw
-        return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, th.ones(batch, dtype=th.bool, device=obs.device))
+            return BehaviourAction(self.executed_action(a_z, a_raw, fired), z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
+        return BehaviourAction(self.executed_action(a_z, a_raw), z, a_z, a_raw, lp_z, lp_raw, th.ones(batch, dtype=th.bool, device=obs.device))
+
+    def executed_action(self, a_z: th.Tensor | None, a_raw: th.Tensor | None, fired: th.Tensor | None = None) -> th.Tensor:
+        """The action the curriculum executes given both actors' actions: a_z (Phase 1), the gate's pick, the blend
+        (Phase 2) or a_raw (Phase 3)."""
+        phase = int(self.phase)
+        if phase == 1:
+            assert a_z is not None
+            return a_z
+        assert a_raw is not None
+        if fired is not None:
+            return th.where(fired.unsqueeze(-1), a_raw, a_z)
+        return blend_action(a_z, a_raw, self.alpha) if phase == 2 else a_raw
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; an episode that starts (``episode_start``) starts a fresh H-step window."""
+        if episode_start is not None:
+            self.end_windows(episode_start, caller="predict")
+        return super().predict(observation, state, episode_start, deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         assert isinstance(observation, th.Tensor)
-        return self.act(observation, deterministic, with_latent=False).action
+        return self.act(observation, deterministic, with_latent=False, caller="predict").action
 
-    def act(self, obs: th.Tensor, deterministic: bool = False, with_latent: bool = True) -> BehaviourAction:
-        """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env."""
+    def act(self, obs: th.Tensor, deterministic: bool = False, with_latent: bool = True, caller: str = "rollout") -> BehaviourAction:
+        """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env.
+
+        :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
+        """
         obs = obs.float()
         horizon = self.skill_model.horizon
         out = self.behaviour_action(obs, deterministic, with_latent=with_latent)
         if horizon == 1 or out.a_z is None:
             return out
         n = obs.shape[0]
-        held = self._held
+        held = self._held.get(caller)
         if held is None or held["z"].shape[0] != n:
-            held = self._held = {"z": None, "raw": th.zeros(n, dtype=th.bool), "left": np.zeros(n, dtype=np.int64)}
-        z_now = out.z
+            held = self._held[caller] = {"z": out.z, "raw": th.zeros(n, dtype=th.bool), "left": np.zeros(n, dtype=np.int64)}
         fresh = th.as_tensor(held["left"] <= 0, device=obs.device)
-        held["z"] = z_now if held["z"] is None else th.where(fresh.unsqueeze(-1), z_now, held["z"].to(obs.device))
+        held["z"] = th.where(fresh.unsqueeze(-1), out.z, held["z"].to(obs.device))
         if out.gate is not None:
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
-        a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
-        if out.gate is not None:
-            action = th.where(held["raw"].unsqueeze(-1), out.a_raw, a_z)
-        elif int(self.phase) == 1:
-            action = a_z
-        else:
-            action = blend_action(a_z, out.a_raw, self.alpha) if int(self.phase) == 2 else out.a_raw
-        out.action, out.a_z = action, a_z
+        out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
+        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None)
         return out
 
-    def end_windows(self, env_done: np.ndarray) -> None:
+    def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:
         """Episodes that ended start a fresh H-step window."""
-        if self._held is not None:
-            self._held["left"][np.asarray(env_done, dtype=bool)] = 0
+        held, done = self._held.get(caller), np.asarray(env_done, dtype=bool).reshape(-1)
+        if held is not None and held["left"].shape[0] != done.shape[0]:
+            del self._held[caller]  # another number of envs: every window starts fresh
+        elif held is not None:
+            held["left"][done] = 0

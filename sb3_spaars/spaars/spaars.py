@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -15,11 +16,51 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.callbacks import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
+from sb3_spaars.callbacks import ALPHA_KINDS, AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, fill_replay_buffer, resolve_offline_data
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
-from sb3_spaars.spaars.equations import actor_q_value, bc_loss, bc_std_nll, ensemble_target, sample_members
+from sb3_spaars.spaars.equations import actor_q_value, anchor_penalty, bc_loss, bc_std_nll, ensemble_target, sample_members
 from sb3_spaars.spaars.policies import VARIANTS, SPAARSPolicy
+
+
+CHECKED_SETTINGS = ("variant", "alpha_kind", "raw_anchor_coef", "gate_margin", "gate_sigma_max", "latent_ent_coef",
+                    "latent_target_entropy")
+
+
+def check_settings(**settings: Any) -> None:
+    """Fail on a bad value among the SPAARS settings given (construction and ``load`` both check before any work).
+
+    Checks ``variant``, ``alpha_kind``, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
+    ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number) and
+    ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number).
+    """
+
+    def number(value: Any) -> float | None:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            return None
+
+    variant = settings.get("variant", "schedule")
+    if variant not in VARIANTS:
+        raise ValueError(f"Unknown variant '{variant}'; choose one of {VARIANTS}.")
+    if settings.get("alpha_kind", "linear") not in ALPHA_KINDS:
+        raise ValueError(f"Unknown alpha_kind '{settings['alpha_kind']}'; choose one of {ALPHA_KINDS}.")
+    anchor = float(settings.get("raw_anchor_coef", 0.0))
+    if anchor < 0:
+        raise ValueError(f"raw_anchor_coef must be >= 0 (0 turns the anchor off), got {anchor}.")
+    if anchor > 0 and variant == "gate":
+        raise ValueError("raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0).")
+    for name in ("gate_margin", "gate_sigma_max"):
+        if name in settings and float(settings[name]) < 0:
+            raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
+    coef = settings.get("latent_ent_coef", "auto")
+    init = number(coef[len("auto_"):]) if isinstance(coef, str) and coef.startswith("auto_") else number(coef)
+    if coef != "auto" and not (init is not None and init > 0):
+        raise ValueError(f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a positive number.")
+    target = settings.get("latent_target_entropy", "prior")
+    if target not in ("prior", "auto") and number(target) is None:
+        raise ValueError(f"latent_target_entropy {target!r}: give 'prior', 'auto' or a number.")
 
 
 class SPAARS(OfflineDataLoadMixin, SAC):
@@ -28,7 +69,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     - **Phase 0**: the skill model (a path, an object, or ``None`` to pretrain a CVAE on the task's dataset)
       is frozen inside the policy, so pi_z's gradient flows through Dec(z, s) into the shared critic.
     - **Phase 1** (alpha = 0): act with ``a = Dec(pi_z(s), s)``; pi_z is trained by SAC in z-space against
-      the shared critic Q(s, a), with its own entropy coefficient (target entropy ``-k``); pi_raw by behaviour
+      the shared critic Q(s, a), with its own entropy coefficient (its target: the prior's entropy, see
+      ``latent_target_entropy``); pi_raw by behaviour
       cloning on the same buffer (the paper's squared error on its mean, plus a likelihood fit of its std so
       that it explores like pi_z when it takes over; it also inherits pi_z's temperature); the reward gets ``rnd_coef`` times the RND bonus over ``(s, z)``
       (:class:`~sb3_spaars.rnd.RND`). pi_z starts at the prior p(z|s), so the first episodes behave like the data.
@@ -59,6 +101,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param max_phase1_steps: Phase 1 never lasts longer than this many env steps.
     :param alpha_steps: Phase 2's ramp length in env steps.
     :param alpha_kind: ``"linear"`` or ``"cosine"``.
+    :param raw_anchor_coef: not in the paper (0 = the paper): during Phase 2, pi_raw's SAC loss also pays
+        ``raw_anchor_coef * (1 - alpha) * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``
+        (:func:`~sb3_spaars.spaars.equations.anchor_penalty`), which keeps the blend near the decoder's manifold
+        while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4.
     :param gate_margin: m >= 0.
     :param gate_sigma_max: sigma_max >= 0.
     :param warmup_steps: T_warm, the gate variant's lockout.
@@ -94,6 +140,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         max_phase1_steps: int = 100_000,
         alpha_steps: int = 50_000,
         alpha_kind: str = "linear",
+        raw_anchor_coef: float = 0.0,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         warmup_steps: int = 10_000,
@@ -106,10 +153,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
-        if variant not in VARIANTS:
-            raise ValueError(f"Unknown variant '{variant}'; choose one of {VARIANTS}.")
-        if gate_margin < 0 or gate_sigma_max < 0:
-            raise ValueError(f"gate_margin ({gate_margin}) and gate_sigma_max ({gate_sigma_max}) must be >= 0.")
+        # Every setting is checked here, before Phase 0 spends minutes pretraining a CVAE.
+        check_settings(variant=variant, alpha_kind=alpha_kind, raw_anchor_coef=raw_anchor_coef, gate_margin=gate_margin,
+                       gate_sigma_max=gate_sigma_max, latent_ent_coef=latent_ent_coef, latent_target_entropy=latent_target_entropy)
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
             raise ValueError(f"policy_kwargs['n_critics'] must be at least 1, got {n_critics}.")
@@ -118,9 +164,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("gate_margin", gate_margin)
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
         super().__init__(policy, env, learning_starts=learning_starts, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
+        accepted = inspect.signature(self.policy_class).parameters
+        unknown = sorted(set(self.policy_kwargs) - set(accepted))
+        if unknown and not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+            raise ValueError(f"policy_kwargs {unknown} are not arguments of {self.policy_class.__name__}; "
+                             f"it takes {sorted(k for k in accepted if k not in ('observation_space', 'action_space', 'lr_schedule'))}.")
         self.variant, self.rnd_coef = variant, rnd_coef
         self.epsilon_bc, self.max_phase1_steps = epsilon_bc, max_phase1_steps
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
+        self.raw_anchor_coef = raw_anchor_coef
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -185,6 +237,31 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.actor = self.policy.actor
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
+
+    @classmethod
+    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, print_system_info: bool = False,
+             force_reset: bool = True, **kwargs: Any) -> SPAARS:
+        """SB3's ``load``; settings held by the curriculum's parts are set on those parts.
+
+        SB3 sets every keyword as a model attribute, where ``plateau_*`` (the plateau detector's) and ``gate_*``
+        (the policy's) would do nothing. ``variant`` cannot change: the saved phase and actors follow their variant.
+        """
+        check_settings(**{key: kwargs[key] for key in CHECKED_SETTINGS if key in kwargs})
+        variant = kwargs.pop("variant", None)
+        fields = {"plateau_tau": "tau", "plateau_window": "window", "plateau_ema": "ema_coef"}
+        detector = {fields[key]: kwargs.pop(key) for key in list(kwargs) if key in fields}
+        gate = {key: float(kwargs.pop(key)) for key in ("gate_margin", "gate_sigma_max") if key in kwargs}
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if variant is not None and variant != model.variant:
+            raise ValueError(f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
+                             f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one).")
+        check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef)  # a loaded gate model given an anchor
+        for key, value in detector.items():
+            setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
+        for key, value in gate.items():
+            setattr(model.policy, key, value)
+            model.policy_kwargs[key] = value  # the next save keeps it
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "latent_actor", "_rollout_stats"]
@@ -322,6 +399,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             coef, coef_loss = self._entropy_coefficient(self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy))
             q_raw = self.critic(obs, a_raw, sample_members(k, device=self.device))
             loss = (coef * log_prob_raw - actor_q_value(q_raw, k)).mean()
+            anchored = self.raw_anchor_coef > 0 and self.phase == 2  # check_settings keeps it off the gate variant
+            weight = self.raw_anchor_coef * (1.0 - self.alpha) if anchored else 0.0
+            if weight > 0:
+                with th.no_grad():
+                    _, _, a_z = policy.latent_action(obs, deterministic=True)
+                anchor = anchor_penalty(self.actor(obs, deterministic=True), a_z, q_raw, weight)
+                loss = loss + anchor
+                log("anchor_penalty", float(anchor.detach()))
             log("ent_coef", float(coef))
             if coef_loss is not None:
                 log("ent_coef_loss", coef_loss)

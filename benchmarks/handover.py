@@ -1,0 +1,124 @@
+"""SPAARS's hand-over replayed: a benchmark checkpoint continued with other settings, in the harness's CSV format.
+
+    python -m benchmarks.handover walker2d-medium logs/benchmarks/checkpoints/walker2d-medium/spaars/seed2/step_000100000 \
+        --steps 50000 --set raw_anchor_coef=0.4 --label anchor0.4
+
+Phase 2 starts from the same model, replay buffer and counters as the benchmark run did, so the CSV it writes
+(``benchmarks/results/handover/<task>_<label>.csv``, the columns of :mod:`benchmarks.run`; falls keep counting from
+the checkpoint's) compares row by row with that run's own CSV after the checkpoint's step. ``--set`` gives SPAARS
+constructor settings (``raw_anchor_coef``, ``alpha_steps``, ``gate_margin``, ...), applied as ``SPAARS.load`` applies
+them, so they are checked the same way; a name SPAARS does not take is an error. A JSON beside the CSV records the
+checkpoint, the settings and the provenance; ``<label>_train/progress.csv`` holds the training internals (losses,
+entropy coefficients, the anchor's penalty).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import inspect
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+
+from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
+from benchmarks.run import COLUMNS, BenchmarkCallback, skill_model_path
+from sb3_spaars import SPAARS
+from sb3_spaars.provenance import provenance, result_path
+from sb3_spaars.skills.base import SkillModel
+from sb3_spaars.tasks import UnknownTaskError, get_task
+
+OUT_DIR = Path("benchmarks/results/handover")
+
+
+def parse_settings(items: list[str]) -> dict[str, Any]:
+    """``["raw_anchor_coef=0.4", "alpha_kind='cosine'"]`` -> ``{"raw_anchor_coef": 0.4, "alpha_kind": "cosine"}``."""
+    settings = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: give name=value, e.g. raw_anchor_coef=0.4")
+        try:
+            settings[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            settings[key] = value  # a bare word: a string
+    return settings
+
+
+def accepted_settings() -> set[str]:
+    """What ``--set`` may name: SPAARS's and SB3 SAC's constructor arguments, less the ones that make a new model."""
+    names = set(inspect.signature(SPAARS.__init__).parameters) | set(inspect.signature(SAC.__init__).parameters)
+    return names - {"self", "policy", "env", "kwargs", "_init_setup_model", "skill_model", "skill_kwargs", "task_id", "offline_data",
+                    "policy_kwargs", "seed", "device"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.handover", description=__doc__.split("\n")[0])
+    parser.add_argument("task", help="task id the checkpoint's run trained on, e.g. walker2d-medium")
+    parser.add_argument("checkpoint", type=Path, help="a benchmark checkpoint folder (step_<N>, with model.zip and its replay buffer)")
+    parser.add_argument("--steps", type=int, default=50_000, help="env steps to train past the checkpoint")
+    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="model attributes to change first")
+    parser.add_argument("--seed", type=int, default=None, help="default: the checkpoint's run's seed (from its folder name)")
+    parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--label", required=True, help="name of the output files")
+    parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
+    args = parser.parse_args(argv)
+    try:
+        get_task(args.task)
+        settings = parse_settings(args.set)
+        unknown = sorted(set(settings) - accepted_settings())
+        if unknown:
+            raise ValueError(f"SPAARS takes no setting {unknown} (see `help(sb3_spaars.SPAARS)`)")
+        csv_path = result_path(args.out / f"{args.task}_{args.label}.csv", args.overwrite, "--label or --out")
+        result_path(csv_path.with_suffix(".json"), args.overwrite, "--label or --out")
+        if not (args.checkpoint / STATE).is_file() or not (args.checkpoint / "model.zip").is_file():
+            raise ValueError(f"{args.checkpoint} is not a complete benchmark checkpoint (no {STATE} or model.zip)")
+        seed = args.seed if args.seed is not None else int(args.checkpoint.parent.name.removeprefix("seed"))
+    except (UnknownTaskError, ValueError, FileExistsError) as exc:
+        hint = "; pass --seed (the checkpoint's folder is not seed<N>)" if "invalid literal" in str(exc) else ""
+        print(f"error: {exc}{hint}", file=sys.stderr)
+        return 2
+    state = json.loads((args.checkpoint / STATE).read_text())
+    th.set_num_threads(1)
+    try:  # the saved replay buffer already holds the dataset: nothing to re-attach
+        model = load_checkpoint(args.checkpoint, SPAARS, Monitor(gym.make(args.task)), seed, offline_data=False, **settings)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    model.set_logger(configure(str(args.out / f"{args.task}_{args.label}_train"), ["csv"]))
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    with csv_path.open("w", newline="") as f:
+        csv.writer(f).writerow(COLUMNS)
+    skill_path = skill_model_path(args.task)
+    eval_env = Monitor(gym.make(args.task))
+    eval_env.reset(seed=seed + 10_000 + checkpoint_step(state))  # as the harness seeds a resumed run's evaluations
+    callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
+                                 None, state["counters"], state)
+    start = checkpoint_step(state)
+    model.learn(total_timesteps=args.steps, callback=callback, reset_num_timesteps=False)
+    if callback.env_steps > callback.steps_at_clock:  # the last stretch, when --steps is not a multiple of --eval-every
+        callback.evaluate()
+    record = provenance(
+        command="python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv),
+        task=args.task, checkpoint=str(args.checkpoint), from_step=start, steps=callback.env_steps - start, seed=seed,
+        settings=settings, eval_every=args.eval_every, eval_episodes=args.eval_episodes, phase_log=model.phase_log,
+        checkpoint_segments=state.get("segments"), skill_model=str(skill_path),
+    )
+    csv_path.with_suffix(".json").write_text(json.dumps(record, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
