@@ -31,7 +31,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
-from benchmarks.run import COLUMNS, BenchmarkCallback, skill_model_path
+from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
 from sb3_spaars import SPAARS
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills.base import SkillModel
@@ -102,14 +102,12 @@ def main(argv: list[str] | None = None) -> int:
     with csv_path.open("w", newline="") as f:
         csv.writer(f).writerow(COLUMNS)
     skill_path = skill_model_path(args.task)
-    eval_env = Monitor(gym.make(args.task))
-    eval_env.reset(seed=seed + 10_000 + checkpoint_step(state))  # as the harness seeds a resumed run's evaluations
+    eval_env = evaluation_env(gym.make(args.task), seed, checkpoint_step(state))
     callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
                                  None, state["counters"], state)
     start = checkpoint_step(state)
     model.learn(total_timesteps=args.steps, callback=callback, reset_num_timesteps=False)
-    if callback.env_steps > callback.steps_at_clock:  # the last stretch, when --steps is not a multiple of --eval-every
-        callback.evaluate()
+    callback.finish()
     record = provenance(
         command="python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv),
         task=args.task, checkpoint=str(args.checkpoint), from_step=start, steps=callback.env_steps - start, seed=seed,

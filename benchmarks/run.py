@@ -145,6 +145,11 @@ class BenchmarkCallback(BaseCallback):
             self.evaluate()
         return True
 
+    def finish(self) -> None:
+        """Evaluate the last stretch when the run's steps are not a multiple of ``eval_every``."""
+        if self.env_steps > self.steps_at_clock:
+            self.evaluate()
+
     def wall_s(self) -> float:
         """Wall time of the whole run so far: earlier segments plus this one."""
         return float(self.run_state.get("wall_s", 0.0)) + time.perf_counter() - self.segment_start
@@ -186,6 +191,13 @@ class BenchmarkCallback(BaseCallback):
             state = {**self.run_state, "counters": counters, "wall_s": self.wall_s()}
             save_checkpoint(self.checkpoint_folder, self.model, state)
         self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
+
+
+def evaluation_env(env: gym.Env, seed: int, from_step: int) -> Monitor:
+    """A run's evaluation env, seeded from its seed and the step it (re)starts at, so a repeated run repeats its evaluations."""
+    eval_env = Monitor(env)
+    eval_env.reset(seed=seed + 10_000 + from_step)
+    return eval_env
 
 
 def dataset_provenance(dataset: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -296,8 +308,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         run_state = {**state, "segments": [*state["segments"], {"from_step": checkpoint_step(state), **origin}]}
         resume_state = state["counters"]
     skill_model = SkillModel.load(skill_path)
-    eval_env = Monitor(make_env())
-    eval_env.reset(seed=seed + 10_000 + (resume_state or {}).get("env_steps", 0))  # evaluation episodes repeat when the run is repeated
+    eval_env = evaluation_env(make_env(), seed, (resume_state or {}).get("env_steps", 0))
     callback = BenchmarkCallback(task, eval_env, csv_path, eval_every, eval_episodes, skill_model, folder, resume_state, run_state)
     try:
         horizon = int(model.get_env().get_attr("horizon")[0])  # agent steps are H-step windows under a latent wrapper
@@ -305,8 +316,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         horizon = 1
     model.learn(total_timesteps=max(-(-steps // horizon) - model.num_timesteps, 0), callback=callback,
                 reset_num_timesteps=found is None)
-    if callback.env_steps > callback.steps_at_clock:
-        callback.evaluate()
+    callback.finish()
     dataset = getattr(model, "dataset_metadata", None)
     segments = run_state["segments"]
     record = dict(

@@ -395,7 +395,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             loss = cloned + bc_std_nll(mean, log_std, actions)
             log("bc_loss", float(cloned.detach()))
         else:
-            a_raw, log_prob_raw = self.actor.action_log_prob(obs)
+            # One forward pass gives the sample SAC needs and the mean the anchor pulls (what action_log_prob computes).
+            mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
+            a_raw, log_prob_raw = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
             coef, coef_loss = self._entropy_coefficient(self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy))
             q_raw = self.critic(obs, a_raw, sample_members(k, device=self.device))
             loss = (coef * log_prob_raw - actor_q_value(q_raw, k)).mean()
@@ -404,7 +406,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             if weight > 0:
                 with th.no_grad():
                     _, _, a_z = policy.latent_action(obs, deterministic=True)
-                anchor = anchor_penalty(self.actor(obs, deterministic=True), a_z, q_raw, weight)
+                anchor = anchor_penalty(th.tanh(mean), a_z, q_raw, weight)
                 loss = loss + anchor
                 log("anchor_penalty", float(anchor.detach()))
             log("ent_coef", float(coef))
