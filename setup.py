@@ -7,6 +7,8 @@ setup(
     long_description=open("README.md", encoding="utf-8").read(),
     long_description_content_type="text/markdown",
     packages=find_packages(include=["sb3_spaars", "sb3_spaars.*"]),
+    # The behaviour policies that generate the locomotion datasets, with their provenance files.
+    package_data={"sb3_spaars.data": ["behavior_policies/*.zip", "behavior_policies/*.json"]},
     python_requires=">=3.10",
     install_requires=[
         "stable-baselines3>=2.4,<3",
@@ -23,6 +25,7 @@ setup(
         "requests>=2.28",
         "numpy>=1.24",
         "tqdm>=4.60",
+        "rich>=10",  # SB3's progress bar (train.py shows it by default)
         "pyyaml>=6",
         "optuna>=3",
         "pandas>=2",  # rl-zoo3 -optimize writes its trial report through optuna's dataframe

@@ -27,6 +27,7 @@ import torch as th
 import sb3_spaars
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import blend_action
 
@@ -71,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.blend_stats", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id the model was trained on, e.g. hopper-medium")
     parser.add_argument("model", type=Path, help="a saved schedule-variant SPAARS model (.zip), e.g. a benchmark checkpoint's")
-    parser.add_argument("--episodes", type=int, default=5, help="deterministic episodes per alpha")
+    parser.add_argument("--episodes", type=positive_int, default=5, help="deterministic episodes per alpha")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(ALPHAS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")

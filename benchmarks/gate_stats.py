@@ -28,6 +28,7 @@ import torch as th
 
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
 
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.gate_stats", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id the model was trained on, e.g. walker2d-medium")
     parser.add_argument("model", type=Path, help="a saved SPAARS model (.zip), e.g. a benchmark checkpoint's model.zip")
-    parser.add_argument("--steps", type=int, default=3000, help="env steps to roll out")
+    parser.add_argument("--steps", type=positive_int, default=3000, help="env steps to roll out")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)

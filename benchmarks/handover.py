@@ -33,6 +33,7 @@ from stable_baselines3.common.monitor import Monitor
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
 from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
 from sb3_spaars import SPAARS
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.tasks import UnknownTaskError, get_task
@@ -65,11 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.handover", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id the checkpoint's run trained on, e.g. walker2d-medium")
     parser.add_argument("checkpoint", type=Path, help="a benchmark checkpoint folder (step_<N>, with model.zip and its replay buffer)")
-    parser.add_argument("--steps", type=int, default=50_000, help="env steps to train past the checkpoint")
+    parser.add_argument("--steps", type=positive_int, default=50_000, help="env steps to train past the checkpoint")
     parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="model attributes to change first")
     parser.add_argument("--seed", type=int, default=None, help="default: the checkpoint's run's seed (from its folder name)")
-    parser.add_argument("--eval-every", type=int, default=10_000)
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-every", type=positive_int, default=10_000)
+    parser.add_argument("--eval-episodes", type=positive_int, default=10)
     parser.add_argument("--label", required=True, help="name of the output files")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")

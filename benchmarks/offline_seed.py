@@ -21,6 +21,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_spaars
 from sb3_spaars import SPAARS
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.provenance import provenance, result_path
 
@@ -52,9 +53,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="hopper-medium")
     parser.add_argument("--skill-model", required=True)
-    parser.add_argument("--steps", type=int, default=15_000)
-    parser.add_argument("--eval-every", type=int, default=2500)
-    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--steps", type=positive_int, default=15_000)
+    parser.add_argument("--eval-every", type=positive_int, default=2500)
+    parser.add_argument("--eval-episodes", type=positive_int, default=5)
     parser.add_argument("--seed-buffer", type=int, choices=(0, 1), required=True)
     parser.add_argument("--critic-pretrain-steps", type=int, default=0)
     parser.add_argument("--latent-target-entropy", default="prior", help="prior, auto, or a number")

@@ -50,6 +50,7 @@ from benchmarks.checkpoints import (
     save_checkpoint,
 )
 from sb3_spaars.callbacks import GateRate
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, constructor_kwargs, load_hyperparams
@@ -342,11 +343,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", default=["hopper-medium", "walker2d-medium"])
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    parser.add_argument("--steps", type=int, default=100_000)
-    parser.add_argument("--eval-every", type=int, default=10_000)
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--steps", type=positive_int, default=100_000)
+    parser.add_argument("--eval-every", type=positive_int, default=10_000)
+    parser.add_argument("--eval-episodes", type=positive_int, default=10)
     parser.add_argument("--out", type=Path, default=RESULTS_DIR, help="results folder")
-    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process and one torch thread each")
+    parser.add_argument("--jobs", type=positive_int, default=1, help="runs in parallel, one process and one torch thread each")
     parser.add_argument("--checkpoints", type=Path, default=CHECKPOINTS_DIR, help="where runs checkpoint after every evaluation")
     parser.add_argument("--restart", action="store_true", help="run the unfinished runs again from step 0, deleting their checkpoints")
     args = parser.parse_args(argv)

@@ -22,6 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_spaars  # noqa: F401
 from sb3_spaars import SPAARS
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills import SkillModel
 
@@ -63,8 +64,8 @@ def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillMod
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=3000, help="timed env steps per configuration")
-    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--steps", type=positive_int, default=3000, help="timed env steps per configuration")
+    parser.add_argument("--learning-starts", type=positive_int, default=1000)
     parser.add_argument("--skill-model", required=True, help="a CVAE saved by sb3_spaars.skills.pretrain for Hopper")
     parser.add_argument("--phases", type=int, nargs="+", default=[1, 3])
     parser.add_argument("--seed", type=int, default=0)

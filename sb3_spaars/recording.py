@@ -12,6 +12,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecVideoRecorder
 
 import sb3_spaars
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.rendering import choose_mujoco_gl
 
 
@@ -81,7 +82,7 @@ def split_recording_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]
     parser.add_argument("--algo", default="ppo")
     parser.add_argument("-f", "--folder", default="rl-trained-agents")
     parser.add_argument("--exp-id", type=int, default=0)
-    parser.add_argument("-n", "--n-timesteps", type=int, default=1000)
+    parser.add_argument("-n", "--n-timesteps", type=positive_int, default=1000)
     ours, _ = parser.parse_known_args(argv)
     rest, skip = [], False
     for i, arg in enumerate(argv):

@@ -8,6 +8,7 @@ report the D4RL normalized score, and the run folder records the dataset the run
 
 from __future__ import annotations
 
+import argparse
 import difflib
 import inspect
 import json
@@ -25,6 +26,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 
 import sb3_spaars
 from sb3_spaars.callbacks import InternalsCSVCallback
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
 from sb3_spaars.iql import IQL
 from sb3_spaars.rlpd import RLPD
@@ -46,6 +48,20 @@ ZOO_KEYS = frozenset({
 
 class HyperparameterError(ValueError):
     """A hyperparameter file names a key the algorithm does not take, or has no entry for the task."""
+
+
+def check_train_argv(argv: list[str]) -> None:
+    """Exit with an argument error (status 2) on an explicit ``-n`` below 1: rl-zoo3 would train nothing and save."""
+    parser = argparse.ArgumentParser(prog="train.py", add_help=False)
+    parser.add_argument("-n", "--n-timesteps", type=positive_int)
+    parser.parse_known_args(argv)
+
+
+def with_progress_bar(argv: list[str]) -> list[str]:
+    """``argv`` with rl-zoo3's ``--progress`` on unless ``--no-progress`` (ours, removed here) asks for none."""
+    if "--no-progress" in argv:
+        return [arg for arg in argv if arg != "--no-progress"]
+    return argv if "--progress" in argv else [*argv, "--progress"]
 
 
 def with_default_conf_file(argv: list[str]) -> list[str]:

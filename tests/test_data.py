@@ -188,7 +188,7 @@ TINY = ["--train-steps", "600", "--learning-starts", "100", "--eval-freq", "300"
 
 
 def test_generator_writes_a_d4rl_protocol_dataset_with_provenance():
-    assert generate_main(["hopper-medium", "--n-steps", "2000", "--n-envs", "4", *TINY]) == 0
+    assert generate_main(["hopper-medium", "--n-steps", "2000", "--n-envs", "4", "--train-behavior", *TINY]) == 0
     ds = load_dataset("hopper-medium")
     assert ds.metadata["source"] == "generated"
     assert ds.metadata["dataset_id"] == "sb3_spaars/hopper/medium-v0"  # never D4RL's or Minari's id
@@ -239,7 +239,7 @@ def test_medium_replay_is_the_training_replay_buffer_and_medium_expert_concatena
     replay = load_dataset("hopper-medium-replay")
     assert replay.n_transitions == 600  # every step the behaviour training took
     assert generate_main(["hopper-medium-expert", "--n-steps", "100"]) == 2  # parts missing
-    assert generate_main(["hopper-medium", "--n-steps", "300", *TINY]) == 0
+    assert generate_main(["hopper-medium", "--n-steps", "300", "--train-behavior", *TINY]) == 0
     assert generate_main(["hopper-expert", "--n-steps", "200", *TINY]) == 0
     assert generate_main(["hopper-medium-expert"]) == 0
     both = load_dataset("hopper-medium-expert")

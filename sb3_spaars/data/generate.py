@@ -12,6 +12,10 @@ D4RL's recipe (Fu et al., 2020), per level:
 The result is written under this project's namespace (``sb3_spaars/<env>/<level>-v0``), never under
 D4RL's or Minari's ids: it is D4RL-*protocol* data, not D4RL's data, and its metadata says so.
 
+``medium`` collects with the behaviour policy this package ships for the task (:mod:`sb3_spaars.data.behavior`)
+unless ``--behavior-policy`` names another or ``--train-behavior`` asks for a fresh one. :func:`generate_on_first_use`
+is what :func:`sb3_spaars.data.load_dataset` calls when a task's dataset is nowhere on disk.
+
 CLI::
 
     python -m sb3_spaars.data.generate hopper-medium [--n-steps N] [--behavior-policy PATH.zip] [--seed S]
@@ -20,10 +24,13 @@ CLI::
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
+import os
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +43,23 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
-import sb3_spaars  # noqa: F401  (registers the task ids)
-from sb3_spaars.data.minari_source import local_minari_exists, minari_dataset_path, read_minari, write_minari
+import sb3_spaars
+from sb3_spaars.common.cli import positive_int
+from sb3_spaars.data.behavior import PackagedPolicyError, packaged_policy, packaged_policy_info, sha256
+from sb3_spaars.data.minari_source import (
+    local_minari_exists,
+    minari_dataset_path,
+    minari_root,
+    minari_root_at,
+    read_minari,
+    write_minari,
+)
 from sb3_spaars.provenance import provenance
 from sb3_spaars.tasks import TaskSpec, get_task
 
 MEDIUM_FRACTION = 1.0 / 3.0
+# The generator's flags on first use: none, so the dataset is the one `python -m sb3_spaars.data.generate TASK` makes.
+FIRST_USE_ARGS: tuple[str, ...] = ()
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
@@ -229,8 +247,36 @@ def _level(task: TaskSpec) -> str:
     return task.task_id.split("-", 1)[1]
 
 
+def behavior_source(task: TaskSpec, args: argparse.Namespace) -> Path | None:
+    """The checkpoint ``args`` asks to collect with: ``--behavior-policy``, else the packaged one (``medium`` only).
+
+    ``None`` means: train a behaviour policy here (``--train-behavior``, or no packaged policy for the task).
+    """
+    level = _level(task)
+    if args.behavior_policy:
+        if level == "medium-replay":
+            raise GenerationError("medium-replay is the replay buffer of the behaviour training; it needs training, not --behavior-policy.")
+        path = Path(args.behavior_policy).expanduser()
+        if not path.is_file():
+            raise GenerationError(
+                f"--behavior-policy {args.behavior_policy}: no such file ({path.resolve()}). Pass the path of an SB3 SAC "
+                f"checkpoint (.zip), or leave the flag out to use the packaged policy or train one."
+            )
+        return path
+    if level != "medium" or args.train_behavior:
+        return None
+    try:
+        return packaged_policy(task.task_id)
+    except PackagedPolicyError as exc:
+        raise GenerationError(str(exc)) from exc
+
+
 def generate(args: argparse.Namespace) -> Path:
-    """Generate ``args.task``'s dataset; returns the folder it was written to."""
+    """Generate ``args.task``'s dataset; returns the folder it was written to.
+
+    The dataset is written in a staging folder and moved into place when complete, so an interrupted run leaves
+    no half-written dataset, and with ``--overwrite`` the old one is only removed once the new one exists.
+    """
     task = get_task(args.task)
     if not task.generatable:
         raise GenerationError(
@@ -240,12 +286,11 @@ def generate(args: argparse.Namespace) -> Path:
     dataset_id = task.local_minari_id
     assert dataset_id is not None
     path = minari_dataset_path(dataset_id)
-    if path.exists():
-        if not args.overwrite:
-            raise GenerationError(f"A dataset already exists at {path} ({dataset_id}); pass --overwrite to replace it.")
-        shutil.rmtree(path)
+    if path.exists() and not args.overwrite:
+        raise GenerationError(f"A dataset already exists at {path} ({dataset_id}); pass --overwrite to replace it.")
     level, robot = _level(task), task.task_id.split("-", 1)[0]
     target = task.ref_min_score + MEDIUM_FRACTION * (task.ref_max_score - task.ref_min_score)
+    behavior_path = behavior_source(task, args) if level not in ("random", "medium-expert") else None
     start = time.time()
     origin = provenance()  # taken before the long work, so it names the code that did it
     info: dict[str, Any] = {}
@@ -268,11 +313,13 @@ def generate(args: argparse.Namespace) -> Path:
         episodes = collect_episodes(task.task_id, uniform_policy(env.action_space, args.seed), args.n_steps, args.n_envs, args.seed, "random")
         info["behavior_policy"] = "uniform random"
     else:
-        if args.behavior_policy:
-            if level == "medium-replay":
-                raise GenerationError("medium-replay is the replay buffer of the behaviour training; it needs training, not --behavior-policy.")
-            model = SAC.load(args.behavior_policy, device="cpu")
-            info["behavior_policy"] = str(Path(args.behavior_policy).resolve())
+        if behavior_path is not None:
+            model = SAC.load(behavior_path, device="cpu")
+            packaged = packaged_policy_info(task.task_id) if behavior_path == packaged_policy(task.task_id) else None
+            info["behavior_policy"] = f"packaged: {task.task_id}.zip of sb3_spaars" if packaged else str(behavior_path.resolve())
+            info["behavior_policy_sha256"] = sha256(behavior_path)
+            if packaged:
+                info["behavior_policy_provenance"] = packaged
         else:
             model, info = train_behavior(task, args, target if level in ("medium", "medium-replay") else None)
         env = gym.make(task.task_id)
@@ -311,16 +358,17 @@ def generate(args: argparse.Namespace) -> Path:
             **info,
         )
     }
-    write_minari(
-        dataset_id,
-        episodes,
-        env=task.task_id,
-        metadata=metadata,
-        description=f"{task.task_id} generated locally with D4RL's protocol ({level}); not D4RL's dataset.",
-        algorithm_name="uniform random" if level == "random" else "SB3 SAC (stochastic policy)",
-    )
-    if model is not None:
-        model.save(path / "behavior_policy.zip")
+    with staged_dataset(dataset_id) as staging:
+        write_minari(
+            dataset_id,
+            episodes,
+            env=task.task_id,
+            metadata=metadata,
+            description=f"{task.task_id} generated locally with D4RL's protocol ({level}); not D4RL's dataset.",
+            algorithm_name="uniform random" if level == "random" else "SB3 SAC (stochastic policy)",
+        )
+        if model is not None:
+            model.save(staging / "behavior_policy.zip")
     print(
         f"[generate] wrote {dataset_id} to {path}: {n_transitions} transitions, {len(episodes)} episodes, "
         f"mean return {info['dataset_episode_return_mean']}, normalized {info['dataset_normalized_score']}, "
@@ -328,6 +376,80 @@ def generate(args: argparse.Namespace) -> Path:
         flush=True,
     )
     return path
+
+
+@contextlib.contextmanager
+def staged_dataset(dataset_id: str) -> Iterator[Path]:
+    """Minari writes ``dataset_id`` under a staging root inside the real one; on success it replaces the real folder.
+
+    Yields the staged dataset folder. On an error the staging root is removed and the real folder is untouched.
+    """
+    root = minari_root()
+    root.mkdir(parents=True, exist_ok=True)
+    staging_root = root / f".staging-{os.getpid()}-{time.time_ns()}"
+    final, staged = root / dataset_id, staging_root / dataset_id
+    try:
+        with minari_root_at(staging_root):
+            yield staged
+        final.parent.mkdir(parents=True, exist_ok=True)
+        old = staging_root / "replaced"
+        if final.exists():
+            final.rename(old)  # same file system: both moves are atomic
+        staged.rename(final)
+    finally:
+        shutil.rmtree(staging_root, ignore_errors=True)
+
+
+def lock_path(task: TaskSpec) -> Path:
+    """The lock file that one process holds while it makes ``task``'s generated dataset."""
+    return minari_dataset_path(task.local_minari_id or task.task_id).with_suffix(".lock")
+
+
+@contextlib.contextmanager
+def generation_lock(task: TaskSpec, verbose: int = 1) -> Iterator[None]:
+    """Held by the one process that generates ``task``'s dataset; another one asking waits here, then reuses it."""
+    path = lock_path(task)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if verbose:
+                print(f"[sb3_spaars] {task.task_id}: another process is generating the dataset (lock {path}); waiting for it.", flush=True)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def first_use_command(task: TaskSpec) -> str:
+    return f"python -m sb3_spaars.data.generate {task.task_id}"
+
+
+def generate_on_first_use(task: TaskSpec, verbose: int = 1) -> bool:
+    """Make ``task``'s dataset from its packaged behaviour policy when it is not on disk; ``False`` if it has none.
+
+    Two processes that call this at once make one dataset: the first generates under :func:`generation_lock`, the
+    second waits and finds it made.
+    """
+    if not task.generatable or _level(task) != "medium" or packaged_policy_info(task.task_id) is None:
+        return False
+    with generation_lock(task, verbose):
+        if local_minari_exists(task.local_minari_id or ""):
+            return True  # made by the process we waited for
+        args = parse_args([task.task_id, *FIRST_USE_ARGS])
+        if verbose:
+            info = packaged_policy_info(task.task_id) or {}
+            print(
+                f"[sb3_spaars] {task.task_id}: no dataset on disk; generating it now with D4RL's protocol from the packaged "
+                f"behaviour policy ({info.get('env')}, {args.n_steps:,} transitions, seed {args.seed}) into "
+                f"{minari_dataset_path(task.local_minari_id or '')}: about 3-4 minutes on 2 cores, once. "
+                f"Set SB3_SPAARS_NO_GENERATE=1 to turn this off (then run: {first_use_command(task)}).",
+                flush=True,
+            )
+        generate(args)
+    return True
 
 
 def _dataset_episodes(ds: Any) -> list[dict]:
@@ -350,20 +472,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="python -m sb3_spaars.data.generate", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="locomotion task id, e.g. hopper-medium")
-    parser.add_argument("--n-steps", type=int, default=1_000_000, help="transitions to collect (D4RL: 1M)")
-    parser.add_argument("--behavior-policy", help="SB3 SAC checkpoint (.zip) to collect with; skips behaviour training")
+    parser.add_argument("--n-steps", type=positive_int, default=1_000_000, help="transitions to collect (D4RL: 1M)")
+    parser.add_argument(
+        "--behavior-policy",
+        help="SB3 SAC checkpoint (.zip) to collect with (default for medium: the policy packaged for the task; "
+        "without one, a policy is trained here)",
+    )
+    parser.add_argument("--train-behavior", action="store_true", help="train a behaviour policy even if one is packaged")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing generated dataset")
-    parser.add_argument("--n-envs", type=int, default=8, help="envs stepped together during collection")
-    parser.add_argument("--train-steps", type=int, default=1_000_000, help="behaviour training budget (env steps)")
-    parser.add_argument("--eval-freq", type=int, default=10_000, help="steps between stochastic evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--n-envs", type=positive_int, default=8, help="envs stepped together during collection")
+    parser.add_argument("--train-steps", type=positive_int, default=1_000_000, help="behaviour training budget (env steps)")
+    parser.add_argument("--eval-freq", type=positive_int, default=10_000, help="steps between stochastic evaluations")
+    parser.add_argument("--eval-episodes", type=positive_int, default=20, help="episodes per stochastic evaluation")
     parser.add_argument("--learning-starts", type=int, default=10_000)
-    parser.add_argument("--net-arch", type=int, nargs="*", help="behaviour policy hidden sizes (default SB3's 256 256)")
+    parser.add_argument(
+        "--net-arch", type=positive_int, nargs="*", help="behaviour policy hidden sizes (default SB3's 256 256)"
+    )
     args = parser.parse_args(argv)
     args.argv = argv
-    if args.n_steps < 1 or args.n_envs < 1:
-        parser.error("--n-steps and --n-envs must be positive")
+    if args.behavior_policy and args.train_behavior:
+        parser.error("--behavior-policy and --train-behavior exclude each other")
     return args
 
 
@@ -372,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     th.set_num_threads(1)
     try:
         generate(args)
-    except (GenerationError, sb3_spaars.tasks.UnknownTaskError) as exc:
+    except (GenerationError, PackagedPolicyError, sb3_spaars.tasks.UnknownTaskError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+
 import gymnasium as gym
 
 from sb3_spaars.data.dataset import DatasetError, OfflineDataset
@@ -18,6 +19,7 @@ def load_dataset(
     source: str | None = None,
     hdf5_path: str | os.PathLike | None = None,
     download: bool | None = None,
+    generate: bool | None = None,
     verbose: int = 1,
 ) -> OfflineDataset:
     """Load ``task_id``'s dataset in D4RL's q-learning layout.
@@ -29,7 +31,9 @@ def load_dataset(
     2. ``"hdf5"``: a D4RL HDF5 file, ``hdf5_path`` or one in ``$D4RL_DATASET_DIR`` / ``~/.d4rl/datasets``;
     3. ``"download"``: a Minari download, when the network allows;
     4. ``"generated"``: a dataset made here by ``python -m sb3_spaars.data.generate`` (D4RL's protocol,
-       stored under ``sb3_spaars/<env>/<level>-v0``; never D4RL's own data).
+       stored under ``sb3_spaars/<env>/<level>-v0``; never D4RL's own data). When none of the sources has the
+       data and the package ships a behaviour policy for the task (``hopper-``, ``walker2d-``,
+       ``halfcheetah-medium``), it is generated now, once (a few minutes), and then loaded.
 
     The source used is printed and stored in ``dataset.metadata["source"]``.
 
@@ -37,6 +41,8 @@ def load_dataset(
     :param source: use only this source.
     :param hdf5_path: an explicit D4RL HDF5 file; implies ``source="hdf5"``.
     :param download: allow a download (default: unless ``SB3_SPAARS_NO_DOWNLOAD`` is set).
+    :param generate: allow generating a missing dataset from the packaged behaviour policy (default: unless
+        ``SB3_SPAARS_NO_GENERATE`` is set).
     :param verbose: 0 for silence.
     """
     task = get_task(task_id)
@@ -46,6 +52,8 @@ def load_dataset(
         raise ValueError(f"Unknown dataset source '{source}'; choose one of {SOURCES}.")
     if download is None:
         download = not os.environ.get("SB3_SPAARS_NO_DOWNLOAD")
+    if generate is None:
+        generate = not os.environ.get("SB3_SPAARS_NO_GENERATE")
     tried: list[str] = []
     dataset: OfflineDataset | None = None
 
@@ -74,10 +82,19 @@ def load_dataset(
         else:
             tried.append("downloads disabled")
     if dataset is None and wanted("generated") and task.local_minari_id:
+        if not local_minari_exists(task.local_minari_id) and generate:
+            from sb3_spaars.data.generate import generate_on_first_use  # SB3 and the envs load only when needed
+
+            try:
+                generate_on_first_use(task, verbose=verbose)
+            except RuntimeError as exc:  # GenerationError, PackagedPolicyError: their message says what to change
+                raise DatasetError(f"Generating '{task.task_id}' on first use failed: {exc}") from exc
         if local_minari_exists(task.local_minari_id):
             dataset = read_minari(task, task.local_minari_id, source="generated")
         else:
             tried.append(f"no generated dataset at {minari_dataset_path(task.local_minari_id)}")
+            if not generate:
+                tried.append("generation on first use turned off (SB3_SPAARS_NO_GENERATE / generate=False)")
     if dataset is None:
         fix = (
             f" Generate one with: python -m sb3_spaars.data.generate {task.task_id}"

@@ -17,6 +17,7 @@ import torch as th
 from stable_baselines3.common.logger import configure
 
 import sb3_spaars  # noqa: F401  (registers the task ids)
+from sb3_spaars.common.cli import positive_int
 from sb3_spaars.data import DatasetError, OfflineDataset, load_dataset
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel, SkillShapeError, default_latent_dim
@@ -98,11 +99,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m sb3_spaars.skills.pretrain", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id, e.g. hopper-medium")
     parser.add_argument("--model", choices=("cvae", "opal"), default="cvae")
-    parser.add_argument("--latent-dim", type=int, help="k (CVAE default: half the action dim, rounded up; OPAL: 8)")
-    parser.add_argument("--horizon", type=int, help="OPAL's chunk length H (default 10)")
-    parser.add_argument("--steps", type=int, default=10_000, help="gradient steps")
-    parser.add_argument("--batch-size", type=int, default=1024)
-    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    parser.add_argument("--latent-dim", type=positive_int, help="k (CVAE default: half the action dim, rounded up; OPAL: 8)")
+    parser.add_argument("--horizon", type=positive_int, help="OPAL's chunk length H (default 10)")
+    parser.add_argument("--steps", type=positive_int, default=10_000, help="gradient steps")
+    parser.add_argument("--batch-size", type=positive_int, default=1024)
+    parser.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256])
     parser.add_argument("--beta", type=float, help="KL weight after annealing (CVAE 1.0, OPAL 0.1)")
     parser.add_argument("--free-bits", type=float, default=0.0, help="nats per latent dim free of KL penalty")
     parser.add_argument("--decoder-std", type=float, default=0.1, help="decoder noise scale (action units)")
