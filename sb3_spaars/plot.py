@@ -80,14 +80,52 @@ def load_runs(logdir: str | Path) -> list[Run]:
         returns = data["results"].mean(axis=1)
         internals_path = folder / "internals.csv"
         internals = _internals(_read_csv(internals_path)) if internals_path.is_file() else {}
-        runs.append(Run(task, folder.parent.name, folder.name, data["timesteps"].astype(float),
-                        np.asarray(sb3_spaars.get_normalized_score(task, returns), dtype=float), internals))
+        runs.append(
+            Run(
+                task,
+                folder.parent.name,
+                folder.name,
+                data["timesteps"].astype(float),
+                np.asarray(sb3_spaars.get_normalized_score(task, returns), dtype=float),
+                internals,
+            )
+        )
     return runs
 
 
 # Student t's 97.5% quantile by degrees of freedom (two-sided 95%); 1.96 beyond the table.
-T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+T_975 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 
 
 def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,9 +154,10 @@ def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     return steps, mean, half, counts
 
 
-def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None,
-                colors: dict[str, str] | None = None) -> Path:
-    """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (e.g. the data's score).
+def plot_curves(
+    runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None, colors: dict[str, str] | None = None
+) -> Path:
+    """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (the data's score).
 
     :param colors: a colour per method, so one method looks the same in every task's figure (default: matplotlib's cycle).
     """
@@ -137,8 +176,10 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
         full = counts == len(members)
         end = int(np.flatnonzero(full)[-1]) + 1 if full.any() else 0  # where the first run stops, the rest goes dashed
         fewer = f"; fewer after {steps[end - 1] / 1000:g}k, dashed" if 0 < end < len(steps) else ""
-        (line,) = ax.plot(steps[:end], mean[:end], label=f"{method} (n={len(members)}{fewer})", color=(colors or {}).get(method))
-        ax.plot(steps[max(end - 1, 0):], mean[max(end - 1, 0):], linestyle="--", color=line.get_color())
+        (line,) = ax.plot(
+            steps[:end], mean[:end], label=f"{method} (n={len(members)}{fewer})", color=(colors or {}).get(method)
+        )
+        ax.plot(steps[max(end - 1, 0) :], mean[max(end - 1, 0) :], linestyle="--", color=line.get_color())
         ax.fill_between(steps, mean - half, mean + half, alpha=0.12, color=line.get_color())
         low, high = min(low, float(np.nanmin(mean))), max(high, float(np.nanmax(mean)))
     for label, value in (references or {}).items():
@@ -146,7 +187,9 @@ def plot_curves(runs: list[Run], task: str, path: Path, references: dict[str, fl
         ax.annotate(label, (0, value), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
     # The view follows the means: with two seeds a 95% t band is +/- 12.7 sd wide and would flatten every curve.
     ax.set_ylim(low - 5.0, high + 10.0)
-    ax.set(xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs (bands clipped)")
+    ax.set(
+        xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs (bands clipped)"
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -165,7 +208,7 @@ def plot_internals(runs: list[Run], task: str, path: Path) -> Path | None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(INTERNAL_KEYS), 1, figsize=(7, 7), sharex=True)
-    for ax, key in zip(axes, INTERNAL_KEYS):
+    for ax, key in zip(axes, INTERNAL_KEYS, strict=True):
         for run in runs:
             if key in run.internals:
                 ax.plot(*run.internals[key], label=run.name, drawstyle="steps-post" if key == "phase" else "default")

@@ -14,7 +14,7 @@ PACKAGES = ("sb3_spaars", "stable-baselines3", "torch", "gymnasium", "gymnasium-
 
 
 def git_commit() -> str:
-    """The commit of the checkout this package runs from, with ``-dirty`` if its code (:data:`CODE_PATHS`) has local changes."""
+    """The commit of this package's checkout, with ``-dirty`` if its code (:data:`CODE_PATHS`) has local changes."""
     root = Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(

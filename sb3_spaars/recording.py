@@ -46,7 +46,11 @@ class ScoreReport(VecEnvWrapper):
         finished = bool(self.returns)
         values = self.returns if finished else [float(self.running[0])]
         mean, std = float(np.mean(values)), float(np.std(values))
-        line = f"{len(values)} episodes: mean return {mean:.2f} +/- {std:.2f}" if finished else f"partial episode: return {mean:.2f}"
+        line = (
+            f"{len(values)} episodes: mean return {mean:.2f} +/- {std:.2f}"
+            if finished
+            else f"partial episode: return {mean:.2f}"
+        )
         if self.task_id in sb3_spaars.TASKS:
             line += f", normalized score {float(sb3_spaars.get_normalized_score(self.task_id, mean)):.2f} (D4RL scale)"
         return line if finished else line + "; no episode finished within the rollout (use a larger -n)"
@@ -124,8 +128,13 @@ def enjoy_main(argv: list[str]) -> None:
         env = create_test_env(env_id, *args, **kwargs)
         if video_folder is not None:
             Path(video_folder).mkdir(parents=True, exist_ok=True)
-            env = VecVideoRecorder(env, video_folder, record_video_trigger=lambda step: step == 0,
-                                   video_length=ours.n_timesteps, name_prefix=f"{ours.algo}-{env_id}")
+            env = VecVideoRecorder(
+                env,
+                video_folder,
+                record_video_trigger=lambda step: step == 0,
+                video_length=ours.n_timesteps,
+                name_prefix=f"{ours.algo}-{env_id}",
+            )
             print(f"Recording {ours.n_timesteps} steps to {video_folder} (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
         return ScoreReport(env, env_id)
 

@@ -49,6 +49,7 @@ def choose_mujoco_gl() -> str:
             return backend
         failures.append(f"  {backend}: {error or 'failed'} (Debian package {package})")
     raise RenderingError(
-        "No offscreen OpenGL backend works, so videos cannot be recorded:\n" + "\n".join(failures)
+        "No offscreen OpenGL backend works, so videos cannot be recorded:\n"
+        + "\n".join(failures)
         + "\nInstall one: `sudo apt-get install libegl1` (EGL, preferred) or `sudo apt-get install libosmesa6` (OSMesa)."
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
-from sb3_spaars.skills.base import mlp
+from sb3_spaars.common.networks import mlp
 
 
 class RND(nn.Module):
@@ -25,7 +25,14 @@ class RND(nn.Module):
     :param learning_rate: the predictor's Adam step size.
     """
 
-    def __init__(self, input_dim: int, hidden: tuple[int, ...] = (128, 128), output_dim: int = 64, learning_rate: float = 1e-4) -> None:
+    optimizer: th.optim.Optimizer
+    err_count: th.Tensor
+    err_mean: th.Tensor
+    err_m2: th.Tensor
+
+    def __init__(
+        self, input_dim: int, hidden: tuple[int, ...] = (128, 128), output_dim: int = 64, learning_rate: float = 1e-4
+    ) -> None:
         super().__init__()
         self.target = mlp(input_dim, output_dim, hidden)
         self.predictor = mlp(input_dim, output_dim, hidden)

@@ -28,12 +28,13 @@ class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env, skill_model: SkillModel | str, gamma: float = 1.0) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, skill_model=skill_model, gamma=gamma)
         gym.Wrapper.__init__(self, env)
-        if isinstance(skill_model, (str, bytes)) or hasattr(skill_model, "__fspath__"):
+        if not isinstance(skill_model, SkillModel):
             skill_model = SkillModel.load(skill_model)
         skill_model.check_spaces(env.observation_space, env.action_space, what=f"env {env.spec.id if env.spec else env}")
         self.skill_model = skill_model.freeze()
         self.gamma = float(gamma)
-        self.action_space = skill_model.latent_space
+        self.latent_space = skill_model.latent_space
+        self.action_space = self.latent_space
         self._obs: np.ndarray | None = None
 
     @property
@@ -48,7 +49,7 @@ class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, z: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("Call reset() before step().")
-        z = np.clip(np.asarray(z, dtype=np.float32), self.action_space.low, self.action_space.high)
+        z = np.clip(np.asarray(z, dtype=np.float32), self.latent_space.low, self.latent_space.high)
         total, discount = 0.0, 1.0
         raw_actions = []
         terminated = truncated = False

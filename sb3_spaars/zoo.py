@@ -37,13 +37,25 @@ ALGOS["spaars_sac"] = SPAARS
 ALGOS["rlpd"] = RLPD
 ALGOS["iql"] = IQL
 HYPERPARAMS_SAMPLER["spaars_sac"] = sample_spaars_params
-HYPERPARAMS_CONVERTER["spaars_sac"] = convert_spaars_params
+HYPERPARAMS_CONVERTER["spaars_sac"] = convert_spaars_params  # type: ignore[assignment]  # its argument name differs
 
 # Keys rl-zoo3 consumes itself before the rest goes to the algorithm's constructor.
-ZOO_KEYS = frozenset({
-    "n_timesteps", "n_envs", "normalize", "normalize_kwargs", "env_wrapper", "vec_env_wrapper", "frame_stack",
-    "callback", "env_kwargs", "monitor_kwargs", "noise_type", "noise_std",
-})
+ZOO_KEYS = frozenset(
+    {
+        "n_timesteps",
+        "n_envs",
+        "normalize",
+        "normalize_kwargs",
+        "env_wrapper",
+        "vec_env_wrapper",
+        "frame_stack",
+        "callback",
+        "env_kwargs",
+        "monitor_kwargs",
+        "noise_type",
+        "noise_std",
+    }
+)
 
 
 class HyperparameterError(ValueError):
@@ -84,7 +96,7 @@ def constructor_keys(algo_class: type) -> set[str]:
     for cls in algo_class.__mro__:
         if "__init__" not in vars(cls):
             continue
-        params = inspect.signature(cls.__init__).parameters
+        params = inspect.signature(vars(cls)["__init__"]).parameters
         keys |= {name for name, p in params.items() if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL) and name != "self"}
         if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
             break
@@ -120,10 +132,22 @@ def load_hyperparams(algo: str, task: str, conf_file: str | Path | None = None) 
 def constructor_kwargs(hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any]:
     """Split a checked entry into the algorithm's keyword arguments and its env wrapper, as ``ExperimentManager`` does."""
     kwargs = {k: v for k, v in hyperparams.items() if k not in ZOO_KEYS}
-    unsupported = {"normalize", "normalize_kwargs", "frame_stack", "vec_env_wrapper", "callback", "env_kwargs", "n_envs",
-                   "noise_type", "noise_std", "monitor_kwargs"} & set(hyperparams)
+    unsupported = {
+        "normalize",
+        "normalize_kwargs",
+        "frame_stack",
+        "vec_env_wrapper",
+        "callback",
+        "env_kwargs",
+        "n_envs",
+        "noise_type",
+        "noise_std",
+        "monitor_kwargs",
+    } & set(hyperparams)
     if unsupported:
-        raise HyperparameterError(f"Keys {sorted(unsupported)} need rl-zoo3's train.py; the benchmark harness does not apply them.")
+        raise HyperparameterError(
+            f"Keys {sorted(unsupported)} need rl-zoo3's train.py; the benchmark harness does not apply them."
+        )
     for key in ("policy_kwargs", "replay_buffer_kwargs"):
         if isinstance(kwargs.get(key), str):
             kwargs[key] = eval(kwargs[key])  # rl-zoo3's own convention for these two keys
@@ -131,7 +155,7 @@ def constructor_kwargs(hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any
 
 
 def dataset_record(model: Any, task: str) -> dict[str, Any]:
-    """What the run folder's ``dataset.json`` says: the offline data in the replay buffer and the data the skill model was fit on."""
+    """The run folder's ``dataset.json``: the offline data in the replay buffer and the data the skill model was fit on."""
     metadata = getattr(model, "dataset_metadata", None)
     skill_model = getattr(getattr(model, "policy", None), "skill_model", None)
     record: dict[str, Any] = {"task": task, "algorithm": type(model).__name__}
@@ -164,7 +188,11 @@ class NormalizedEvalCallback(EvalCallback):
 
 
 def _patch_experiment_manager() -> None:
-    read, create_callbacks, learn = ExperimentManager.read_hyperparameters, ExperimentManager.create_callbacks, ExperimentManager.learn
+    read, create_callbacks, learn = (
+        ExperimentManager.read_hyperparameters,
+        ExperimentManager.create_callbacks,
+        ExperimentManager.learn,
+    )
 
     def read_hyperparameters(self: ExperimentManager) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved = read(self)
@@ -174,11 +202,11 @@ def _patch_experiment_manager() -> None:
     def create_callbacks_with_score(self: ExperimentManager) -> None:
         task = self.env_name.gym_id
         original = zoo_exp_manager.EvalCallback
-        zoo_exp_manager.EvalCallback = lambda *a, **kw: NormalizedEvalCallback(*a, task_id=task, **kw)
+        zoo_exp_manager.EvalCallback = lambda *a, **kw: NormalizedEvalCallback(*a, task_id=task, **kw)  # type: ignore[misc, assignment]
         try:
             create_callbacks(self)
         finally:
-            zoo_exp_manager.EvalCallback = original
+            zoo_exp_manager.EvalCallback = original  # type: ignore[misc]
 
     def learn_recording_dataset(self: ExperimentManager, model: Any) -> None:
         record = dataset_record(model, self.env_name.gym_id)
@@ -189,9 +217,10 @@ def _patch_experiment_manager() -> None:
             self.callbacks.append(InternalsCSVCallback(str(Path(self.save_path) / "internals.csv"), every=every))
         learn(self, model)
 
-    ExperimentManager.read_hyperparameters = read_hyperparameters
-    ExperimentManager.create_callbacks = create_callbacks_with_score
-    ExperimentManager.learn = learn_recording_dataset
+    # rl-zoo3 has no hook for these steps: its methods are replaced (type checkers reject assigning to methods).
+    ExperimentManager.read_hyperparameters = read_hyperparameters  # type: ignore[method-assign]
+    ExperimentManager.create_callbacks = create_callbacks_with_score  # type: ignore[method-assign]
+    ExperimentManager.learn = learn_recording_dataset  # type: ignore[method-assign]
 
 
 def _jsonable(value: Any) -> Any:

@@ -264,7 +264,9 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     assert gate_stats.main(["hopper-medium", str(tmp_path / "schedule.zip"), "--steps", "50", "--label", "s", "--out", str(tmp_path)]) == 0
     record = json.loads((tmp_path / "hopper-medium_s.json").read_text())
     assert record["fire_rate"] is None and record["variant"] == "schedule" and record["phase"] == 1
-    assert 0.0 <= record["fire_rate_absolute_margin"]["0.0"] <= 1.0
+    # What the gate would have done at m = 0: fire where A_exploit > 0 and the sigma filter passes.
+    at_zero, positive = record["fire_rate_absolute_margin"]["0.0"], record["advantage_positive_rate"]
+    assert at_zero == positive if record["sigma_filter_pass_rate"] == 1.0 else at_zero < positive
     model.learn(300)
     model.save(tmp_path / "gate.zip")
     assert gate_stats.main(["hopper-medium", str(tmp_path / "gate.zip"), "--steps", "200", "--label", "t", "--out", str(tmp_path)]) == 0

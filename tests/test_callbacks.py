@@ -8,7 +8,8 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_spaars import SPAARS
-from sb3_spaars.callbacks import RNDPlateauDetector, alpha_schedule, rnd_plateau
+from sb3_spaars.spaars.curriculum import RNDPlateauDetector
+from sb3_spaars.spaars.equations import alpha_schedule, rnd_plateau
 from sb3_spaars.skills import CVAE
 
 

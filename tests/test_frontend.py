@@ -183,7 +183,8 @@ def test_enjoy_takes_its_recording_flags_out_and_lists_them_in_its_help(tmp_path
     (tmp_path / "sac" / "hopper-medium_2").mkdir(parents=True)
     assert run_folder(str(tmp_path), "sac", "hopper-medium", 0) == tmp_path / "sac" / "hopper-medium_2"  # the latest run
     assert run_folder(str(tmp_path), "sac", "hopper-medium", -1) == tmp_path / "sac"  # rl-zoo3's "saved in <folder>/<algo>"
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         enjoy_main(["--help"])
+    assert exc.value.code == 0  # help, not an argument error
     out = capsys.readouterr().out
     assert "--record" in out and "--video-folder" in out and "--load-best" in out  # ours, then rl-zoo3's

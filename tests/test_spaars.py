@@ -11,7 +11,8 @@ from stable_baselines3.common.logger import configure
 from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, SkillShapeError
 from sb3_spaars.spaars import EnsembleCritic
-from sb3_spaars.spaars.equations import blend_action, ensemble_target, exploitation_advantage, gate_fires, sample_members
+from sb3_spaars.common.ensemble import sample_members
+from sb3_spaars.spaars.equations import blend_action, ensemble_target, exploitation_advantage, gate_fires
 
 
 
@@ -99,7 +100,8 @@ def test_gate_fires_exactly_when_both_conditions_hold(slopes, offsets, margin, s
     np.testing.assert_array_equal(out.action.numpy(), np.where(expected[:, None], out.a_raw.numpy(), out.a_z.numpy()))
     if offsets[1] == 50.0 or margin == 100.0:
         assert not expected.any()  # disagreement or margin blocks it everywhere
-    assert 0 <= expected.mean() <= 1
+    elif slopes[0] > 0:
+        assert expected.any() and not expected.all()  # the gate splits the states by which actor's action is larger
 
 
 def test_ensemble_critic_matches_its_members_and_the_targets():

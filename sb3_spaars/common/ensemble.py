@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch as th
@@ -19,14 +20,23 @@ class EnsembleCritic(nn.Module):
     :param activation_fn: the hidden layers' activation (SB3's ``policy_kwargs["activation_fn"]``).
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, n_critics: int, net_arch: list[int], layer_norm: bool = False,
-                 activation_fn: type[nn.Module] = nn.ReLU) -> None:
+    optimizer: th.optim.Optimizer
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        n_critics: int,
+        net_arch: list[int],
+        layer_norm: bool = False,
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
         super().__init__()
         sizes = [obs_dim + action_dim, *net_arch, 1]
         self.n_critics, self.layer_norm, self.activation = n_critics, layer_norm, activation_fn()
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialization, per member
             self.weights.append(nn.Parameter(th.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(th.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
@@ -38,7 +48,7 @@ class EnsembleCritic(nn.Module):
         n = self.n_critics if members is None else len(members)
         x = th.cat([obs.float(), actions.float()], dim=-1).unsqueeze(0).expand(n, -1, -1)
         last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if members is not None:
                 w, b = w[members], b[members]
             x = th.baddbmm(b, x, w)
@@ -53,3 +63,18 @@ class EnsembleCritic(nn.Module):
 
     def set_training_mode(self, mode: bool) -> None:
         self.train(mode)
+
+
+def sample_members(n_critics: int, n: int = 2, device: th.device | str = "cpu") -> th.Tensor | None:
+    """A random subset of ``n`` ensemble members (RLPD/REDQ), or ``None`` (all of them) when K <= n."""
+    return None if n_critics <= n else th.randperm(n_critics, device=device)[:n]
+
+
+def subset_min(q: th.Tensor) -> th.Tensor:
+    """The min over the members' Q-values, ``(M, B) -> (B,)``: SAC's clipped double-Q when ``M = 2``."""
+    return q.min(0).values
+
+
+def critic_regression_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """Every member's squared TD error, summed over members: ``0.5 * sum_k E_B (Q_k(s, a) - y)^2`` (SB3's SAC loss)."""
+    return 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+
+if TYPE_CHECKING:
+    from sb3_spaars.data.dataset import OfflineDataset
 
 
 def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.Box) -> int:
@@ -19,13 +22,17 @@ def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.
     """
     assert buffer.n_envs == 1, "offline data fills a single-env replay buffer"
     if getattr(buffer, "next_observations", None) is None:
-        raise ValueError("offline data cannot go into a replay buffer made with optimize_memory_usage=True (it takes s' from "
-                         "the next row, which is wrong at every dataset episode boundary); set optimize_memory_usage: false.")
+        raise ValueError(
+            "offline data cannot go into a replay buffer made with optimize_memory_usage=True (it takes s' from "
+            "the next row, which is wrong at every dataset episode boundary); set optimize_memory_usage: false."
+        )
     n = dataset.n_transitions
     free = buffer.buffer_size - buffer.pos if not buffer.full else 0
     if n > free:
-        raise ValueError(f"the replay buffer has room for {free} transitions but the offline dataset holds {n}: set buffer_size "
-                         f"to at least {buffer.pos + n} plus the online steps you will train for (e.g. {buffer.pos + n + 1_000_000}).")
+        raise ValueError(
+            f"the replay buffer has room for {free} transitions but the offline dataset holds {n}: set buffer_size "
+            f"to at least {buffer.pos + n} plus the online steps you will train for (e.g. {buffer.pos + n + 1_000_000})."
+        )
     rows = slice(buffer.pos, buffer.pos + n)
     low, high = action_space.low, action_space.high
     actions = np.clip(dataset["actions"][:n], low, high)
@@ -42,10 +49,23 @@ def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.
     return n
 
 
-def offline_replay_buffer(dataset: Any, observation_space: spaces.Space, action_space: spaces.Box, device: Any = "cpu") -> ReplayBuffer:
+def seed_replay_buffer(model: Any, dataset: OfflineDataset) -> None:
+    """Put ``dataset`` into ``model``'s own replay buffer (after checking its spaces) and record where it came from.
+
+    SPAARS and IQL learn from one buffer that holds the dataset and, later, the online transitions.
+    """
+    dataset.check_spaces(model.observation_space, model.action_space, what=f"{type(model).__name__}'s env")
+    fill_replay_buffer(model.replay_buffer, dataset, model.action_space)
+    model.dataset_metadata = dict(dataset.metadata)
+
+
+def offline_replay_buffer(
+    dataset: Any, observation_space: spaces.Space, action_space: spaces.Box, device: Any = "cpu"
+) -> ReplayBuffer:
     """A replay buffer holding exactly the dataset (RLPD's offline half of every batch)."""
-    buffer = ReplayBuffer(dataset.n_transitions, observation_space, action_space, device=device, n_envs=1,
-                          handle_timeout_termination=True)
+    buffer = ReplayBuffer(
+        dataset.n_transitions, observation_space, action_space, device=device, n_envs=1, handle_timeout_termination=True
+    )
     fill_replay_buffer(buffer, dataset, action_space)
     return buffer
 
@@ -80,8 +100,16 @@ class OfflineDataLoadMixin:
     load_only_kwargs: tuple[str, ...] = ()
 
     @classmethod
-    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, print_system_info: bool = False,
-             force_reset: bool = True, **kwargs: Any) -> Any:
+    def load(
+        cls,
+        path: Any,
+        env: Any = None,
+        device: Any = "auto",
+        custom_objects: Any = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> Any:
         offline_data, task_id = kwargs.pop("offline_data", None), kwargs.pop("task_id", None)
         for key in cls.load_only_kwargs:
             kwargs.pop(key, None)

@@ -48,7 +48,9 @@ def packaged_policy(task_id: str) -> Path | None:
         return None
     path = PACKAGED_DIR / f"{task_id}.zip"
     if not path.is_file():
-        raise PackagedPolicyError(f"{path} is missing although {path.with_suffix('.json')} describes it; reinstall sb3_spaars.")
+        raise PackagedPolicyError(
+            f"{path} is missing although {path.with_suffix('.json')} describes it; reinstall sb3_spaars."
+        )
     digest = sha256(path)
     if digest != info["sha256"]:
         raise PackagedPolicyError(

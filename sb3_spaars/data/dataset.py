@@ -66,9 +66,7 @@ class OfflineDataset(Mapping):
             value = np.asarray(arrays[name], dtype=np.float32)
             bad = int(np.size(value) - np.count_nonzero(np.isfinite(value)))
             if bad:
-                raise DatasetError(
-                    f"{origin}: field '{name}' holds {bad} NaN/inf values; clean or regenerate the dataset."
-                )
+                raise DatasetError(f"{origin}: field '{name}' holds {bad} NaN/inf values; clean or regenerate the dataset.")
             self._data[name] = value
         for name in BOOL_FIELDS:
             self._data[name] = np.asarray(arrays[name]).astype(bool)
@@ -129,10 +127,10 @@ class OfflineDataset(Mapping):
             ("observation", self.observation_shape, observation_space),
             ("action", self.action_shape, action_space),
         ):
-            if tuple(shape) != tuple(space.shape):
+            if tuple(shape) != tuple(space.shape or ()):
                 raise DatasetError(
                     f"{origin}: {name} shape {tuple(shape)} does not match {what}'s {name} space shape "
-                    f"{tuple(space.shape)}; the dataset was made for another env or observation layout."
+                    f"{tuple(space.shape or ())}; the dataset was made for another env or observation layout."
                 )
 
     def __repr__(self) -> str:

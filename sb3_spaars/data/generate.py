@@ -153,7 +153,7 @@ def replay_buffer_episodes(buffer: ReplayBuffer) -> list[dict]:
     obs, next_obs = buffer.observations[:n, 0], buffer.next_observations[:n, 0]
     actions, rewards = buffer.actions[:n, 0], buffer.rewards[:n, 0]
     dones, timeouts = buffer.dones[:n, 0].astype(bool), buffer.timeouts[:n, 0].astype(bool)
-    ends = list(np.flatnonzero(dones) + 1)
+    ends = [int(e) for e in np.flatnonzero(dones) + 1]
     if not ends or ends[-1] != n:
         ends.append(n)
     episodes, start = [], 0
@@ -195,6 +195,7 @@ class StochasticEvalStop(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps % self.eval_freq:
             return True
+        assert isinstance(self.model, SAC)
         returns = evaluate_stochastic(self.model, self.task_id, self.n_episodes, self.seed)
         mean, std = float(returns.mean()), float(returns.std())
         self.history.append((self.num_timesteps, mean, std))
@@ -255,7 +256,9 @@ def behavior_source(task: TaskSpec, args: argparse.Namespace) -> Path | None:
     level = _level(task)
     if args.behavior_policy:
         if level == "medium-replay":
-            raise GenerationError("medium-replay is the replay buffer of the behaviour training; it needs training, not --behavior-policy.")
+            raise GenerationError(
+                "medium-replay is the replay buffer of the behaviour training; it needs training, not --behavior-policy."
+            )
         path = Path(args.behavior_policy).expanduser()
         if not path.is_file():
             raise GenerationError(
@@ -310,13 +313,18 @@ def generate(args: argparse.Namespace) -> Path:
         info["parts"] = [ds.metadata["dataset_id"] for ds in parts]
     elif level == "random":
         env = gym.make(task.task_id)
-        episodes = collect_episodes(task.task_id, uniform_policy(env.action_space, args.seed), args.n_steps, args.n_envs, args.seed, "random")
+        assert isinstance(env.action_space, gym.spaces.Box)
+        episodes = collect_episodes(
+            task.task_id, uniform_policy(env.action_space, args.seed), args.n_steps, args.n_envs, args.seed, "random"
+        )
         info["behavior_policy"] = "uniform random"
     else:
         if behavior_path is not None:
             model = SAC.load(behavior_path, device="cpu")
             packaged = packaged_policy_info(task.task_id) if behavior_path == packaged_policy(task.task_id) else None
-            info["behavior_policy"] = f"packaged: {task.task_id}.zip of sb3_spaars" if packaged else str(behavior_path.resolve())
+            info["behavior_policy"] = (
+                f"packaged: {task.task_id}.zip of sb3_spaars" if packaged else str(behavior_path.resolve())
+            )
             info["behavior_policy_sha256"] = sha256(behavior_path)
             if packaged:
                 info["behavior_policy_provenance"] = packaged
@@ -329,6 +337,7 @@ def generate(args: argparse.Namespace) -> Path:
                 f"do not match '{task.task_id}' (obs {env.observation_space.shape}, act {env.action_space.shape})."
             )
         if level == "medium-replay":
+            assert model.replay_buffer is not None
             episodes = replay_buffer_episodes(model.replay_buffer)
         else:
             episodes = collect_episodes(task.task_id, stochastic_policy(model), args.n_steps, args.n_envs, args.seed, level)
@@ -337,7 +346,11 @@ def generate(args: argparse.Namespace) -> Path:
         info["behavior_stochastic_return_std"] = float(returns.std())
         info["behavior_normalized_score"] = float(task.normalized_score(returns.mean()))
 
-    full = [float(np.sum(ep["rewards"])) for ep in episodes if ep["terminations"][-1] or len(ep["rewards"]) == task.max_episode_steps]
+    full = [
+        float(np.sum(ep["rewards"]))
+        for ep in episodes
+        if ep["terminations"][-1] or len(ep["rewards"]) == task.max_episode_steps
+    ]
     n_transitions = int(sum(len(ep["rewards"]) for ep in episodes))
     info.update(
         dataset_episode_return_mean=float(np.mean(full)) if full else None,
@@ -415,7 +428,10 @@ def generation_lock(task: TaskSpec, verbose: int = 1) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             if verbose:
-                print(f"[sb3_spaars] {task.task_id}: another process is generating the dataset (lock {path}); waiting for it.", flush=True)
+                print(
+                    f"[sb3_spaars] {task.task_id}: another process is generating the dataset (lock {path}); waiting for it.",
+                    flush=True,
+                )
             fcntl.flock(handle, fcntl.LOCK_EX)
         try:
             yield
@@ -448,7 +464,12 @@ def generate_on_first_use(task: TaskSpec, verbose: int = 1) -> bool:
                 f"Set SB3_SPAARS_NO_GENERATE=1 to turn this off (then run: {first_use_command(task)}).",
                 flush=True,
             )
-        generate(args)
+        threads = th.get_num_threads()
+        th.set_num_threads(1)  # batches of 8 observations: a second thread only adds synchronisation (as the CLI)
+        try:
+            generate(args)
+        finally:
+            th.set_num_threads(threads)
     return True
 
 

@@ -66,8 +66,7 @@ def read_d4rl_hdf5(task: TaskSpec, path: str | os.PathLike) -> OfflineDataset:
     for key in ("actions", "rewards", "terminals", "timeouts"):
         if len(data[key]) != n:
             raise DatasetError(
-                f"D4RL HDF5 file {path}: '{key}' has {len(data[key])} rows but 'observations' has {n}; "
-                "the file is truncated."
+                f"D4RL HDF5 file {path}: '{key}' has {len(data[key])} rows but 'observations' has {n}; the file is truncated."
             )
     obs = data["observations"]
     if task.family == "antmaze":

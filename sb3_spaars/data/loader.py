@@ -9,7 +9,7 @@ import gymnasium as gym
 from sb3_spaars.data.dataset import DatasetError, OfflineDataset
 from sb3_spaars.data.hdf5_source import d4rl_dataset_dirs, find_d4rl_hdf5, read_d4rl_hdf5
 from sb3_spaars.data.minari_source import download_minari, local_minari_exists, minari_dataset_path, read_minari
-from sb3_spaars.tasks import get_task
+from sb3_spaars.tasks import TaskSpec, get_task
 
 SOURCES = ("minari", "hdf5", "download", "generated")
 
@@ -54,47 +54,13 @@ def load_dataset(
         download = not os.environ.get("SB3_SPAARS_NO_DOWNLOAD")
     if generate is None:
         generate = not os.environ.get("SB3_SPAARS_NO_GENERATE")
-    tried: list[str] = []
+    tried: list[str] = []  # why each source had nothing, for the error
     dataset: OfflineDataset | None = None
-
-    def wanted(name: str) -> bool:
-        return source is None or source == name
-
-    if dataset is None and wanted("minari") and task.minari_id:
-        if local_minari_exists(task.minari_id):
-            dataset = read_minari(task, task.minari_id, source="minari")
-        else:
-            tried.append(f"no local Minari dataset at {minari_dataset_path(task.minari_id)}")
-    if dataset is None and wanted("hdf5"):
-        path = hdf5_path or find_d4rl_hdf5(task)
-        if path is not None:
-            dataset = read_d4rl_hdf5(task, path)
-        else:
-            dirs = ", ".join(str(d) for d in d4rl_dataset_dirs())
-            tried.append(f"no D4RL HDF5 file {' or '.join(task.hdf5_names)} in {dirs}")
-    if dataset is None and wanted("download") and task.minari_id:
-        if download:
-            try:
-                download_minari(task.minari_id)
-                dataset = read_minari(task, task.minari_id, source="minari-download")
-            except DatasetError as exc:
-                tried.append(str(exc))
-        else:
-            tried.append("downloads disabled")
-    if dataset is None and wanted("generated") and task.local_minari_id:
-        if not local_minari_exists(task.local_minari_id) and generate:
-            from sb3_spaars.data.generate import generate_on_first_use  # SB3 and the envs load only when needed
-
-            try:
-                generate_on_first_use(task, verbose=verbose)
-            except RuntimeError as exc:  # GenerationError, PackagedPolicyError: their message says what to change
-                raise DatasetError(f"Generating '{task.task_id}' on first use failed: {exc}") from exc
-        if local_minari_exists(task.local_minari_id):
-            dataset = read_minari(task, task.local_minari_id, source="generated")
-        else:
-            tried.append(f"no generated dataset at {minari_dataset_path(task.local_minari_id)}")
-            if not generate:
-                tried.append("generation on first use turned off (SB3_SPAARS_NO_GENERATE / generate=False)")
+    for name in SOURCES:
+        if source in (None, name):
+            dataset = _read_source(name, task, tried, hdf5_path, download, generate, verbose)
+            if dataset is not None:
+                break
     if dataset is None:
         fix = (
             f" Generate one with: python -m sb3_spaars.data.generate {task.task_id}"
@@ -115,3 +81,48 @@ def load_dataset(
             f"from {dataset.metadata['source']} ({dataset.metadata.get('path')})"
         )
     return dataset
+
+
+def _read_source(
+    name: str,
+    task: TaskSpec,
+    tried: list[str],
+    hdf5_path: str | os.PathLike | None,
+    download: bool,
+    generate: bool,
+    verbose: int,
+) -> OfflineDataset | None:
+    """The dataset source ``name`` holds for ``task``, or ``None`` with the reason appended to ``tried``."""
+    if name == "minari" and task.minari_id:
+        if local_minari_exists(task.minari_id):
+            return read_minari(task, task.minari_id, source="minari")
+        tried.append(f"no local Minari dataset at {minari_dataset_path(task.minari_id)}")
+    elif name == "hdf5":
+        path = hdf5_path or find_d4rl_hdf5(task)
+        if path is not None:
+            return read_d4rl_hdf5(task, path)
+        dirs = ", ".join(str(d) for d in d4rl_dataset_dirs())
+        tried.append(f"no D4RL HDF5 file {' or '.join(task.hdf5_names)} in {dirs}")
+    elif name == "download" and task.minari_id:
+        if not download:
+            tried.append("downloads disabled")
+            return None
+        try:
+            download_minari(task.minari_id)
+            return read_minari(task, task.minari_id, source="minari-download")
+        except DatasetError as exc:
+            tried.append(str(exc))
+    elif name == "generated" and task.local_minari_id:
+        if not local_minari_exists(task.local_minari_id) and generate:
+            from sb3_spaars.data.generate import generate_on_first_use  # SB3 and the envs load only when needed
+
+            try:
+                generate_on_first_use(task, verbose=verbose)
+            except RuntimeError as exc:  # GenerationError, PackagedPolicyError: their message says what to change
+                raise DatasetError(f"Generating '{task.task_id}' on first use failed: {exc}") from exc
+        if local_minari_exists(task.local_minari_id):
+            return read_minari(task, task.local_minari_id, source="generated")
+        tried.append(f"no generated dataset at {minari_dataset_path(task.local_minari_id)}")
+        if not generate:
+            tried.append("generation on first use turned off (SB3_SPAARS_NO_GENERATE / generate=False)")
+    return None

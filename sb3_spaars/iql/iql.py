@@ -1,9 +1,8 @@
-"""Implicit Q-Learning (Kostrikov et al., 2022): offline training on a dataset, then online fine-tuning, as an SB3 algorithm."""
+"""Implicit Q-Learning (Kostrikov et al., 2022) in SB3: offline training on a dataset, then online fine-tuning."""
 
 from __future__ import annotations
 
 import time
-
 from typing import Any, ClassVar
 
 import numpy as np
@@ -14,8 +13,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, fill_replay_buffer, resolve_offline_data
-from sb3_spaars.iql.policies import IQLPolicy
+from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, subset_min
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
+from sb3_spaars.iql.policies import IQLActor, IQLPolicy, ValueMLP
 
 
 def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
@@ -57,6 +57,10 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": IQLPolicy}
     policy: IQLPolicy
+    actor: IQLActor
+    critic: EnsembleCritic
+    critic_target: EnsembleCritic
+    value: ValueMLP
     load_only_kwargs = ("reward_scale",)  # fixed by the offline data the model was trained on
 
     def __init__(
@@ -91,10 +95,25 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
-            policy, env, learning_rate, buffer_size=buffer_size, learning_starts=learning_starts, batch_size=batch_size,
-            tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps, policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, support_multi_env=True,
-            sde_support=False, supported_action_spaces=(spaces.Box,), **kwargs,
+            policy,
+            env,
+            learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            support_multi_env=True,
+            sde_support=False,
+            supported_action_spaces=(spaces.Box,),
+            **kwargs,
         )
         self.offline_steps, self.offline_steps_done = offline_steps, 0
         self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
@@ -111,13 +130,15 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         super()._setup_model()
         self.actor, self.critic, self.critic_target, self.value = (
-            self.policy.actor, self.policy.critic, self.policy.critic_target, self.policy.value)
+            self.policy.actor,
+            self.policy.critic,
+            self.policy.critic_target,
+            self.policy.value,
+        )
 
     def add_offline_data(self, dataset: Any) -> None:
         """Put the dataset's transitions into the replay buffer (offline training and fine-tuning both sample it)."""
-        dataset.check_spaces(self.observation_space, self.action_space, what="IQL's env")
-        fill_replay_buffer(self.replay_buffer, dataset, self.action_space)  # type: ignore[arg-type]
-        self.dataset_metadata = dict(dataset.metadata)
+        seed_replay_buffer(self, dataset)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor", "critic", "critic_target", "value"]
@@ -151,7 +172,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             not_done = 1.0 - data.dones.reshape(-1)
 
             with th.no_grad():
-                q_target = self.critic_target(obs, actions).min(0).values
+                q_target = subset_min(self.critic_target(obs, actions))
             v = self.value(obs).squeeze(-1)
             value_loss = expectile_loss(q_target - v, self.expectile)
             self.value.optimizer.zero_grad()
@@ -161,7 +182,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             with th.no_grad():
                 td_target = rewards + not_done * self.gamma * self.value(data.next_observations.float()).squeeze(-1)
             q = self.critic(obs, actions)
-            critic_loss = ((q - td_target.unsqueeze(0)) ** 2).mean(-1).sum()
+            critic_loss = critic_regression_loss(q, td_target)  # IQL's has no 0.5: the same step under Adam
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             self.critic.optimizer.step()
@@ -175,8 +196,12 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
 
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             self._n_updates += 1
-            for key, value in (("value_loss", value_loss), ("critic_loss", critic_loss), ("actor_loss", actor_loss),
-                               ("advantage", advantage.mean())):
+            for key, value in (
+                ("value_loss", value_loss),
+                ("critic_loss", critic_loss),
+                ("actor_loss", actor_loss),
+                ("advantage", advantage.mean()),
+            ):
                 logs[key].append(float(value.detach()))
         for key, values in logs.items():
             self.logger.record(f"{prefix}/{key}", float(np.mean(values)))

@@ -8,11 +8,17 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
-from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_spaars.common.ensemble import EnsembleCritic
-from sb3_spaars.skills.base import mlp
+from sb3_spaars.common.networks import GAUSSIAN_LOG_STD_BOUNDS, mlp
+
+
+class ValueMLP(nn.Sequential):
+    """V(s): an :func:`~sb3_spaars.common.networks.mlp` that carries its optimizer (its state-dict keys are the MLP's)."""
+
+    optimizer: th.optim.Optimizer
 
 
 class IQLActor(nn.Module):
@@ -23,7 +29,7 @@ class IQLActor(nn.Module):
     :param net_arch: hidden sizes.
     """
 
-    LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+    optimizer: th.optim.Optimizer
 
     def __init__(self, obs_dim: int, action_dim: int, net_arch: list[int]) -> None:
         super().__init__()
@@ -31,7 +37,7 @@ class IQLActor(nn.Module):
         self.log_std = nn.Parameter(th.zeros(action_dim))
 
     def distribution(self, obs: th.Tensor) -> th.distributions.Normal:
-        log_std = self.log_std.clamp(self.LOG_STD_MIN, self.LOG_STD_MAX)
+        log_std = self.log_std.clamp(*GAUSSIAN_LOG_STD_BOUNDS)
         return th.distributions.Normal(th.tanh(self.mean_net(obs)), log_std.exp())
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
@@ -63,8 +69,14 @@ class IQLPolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = False,
     ) -> None:
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs,
-                         squash_output=True, normalize_images=normalize_images)
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+            normalize_images=normalize_images,
+        )
         self.net_arch, self.n_critics = list(net_arch or [256, 256]), n_critics
         obs_dim, action_dim = get_flattened_obs_dim(observation_space), action_space.shape[0]
         self.actor = IQLActor(obs_dim, action_dim, self.net_arch)
@@ -72,12 +84,13 @@ class IQLPolicy(BasePolicy):
         self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, self.net_arch)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.value = mlp(obs_dim, 1, tuple(self.net_arch))
+        self.value = ValueMLP(*mlp(obs_dim, 1, tuple(self.net_arch)))
         for net in (self.actor, self.critic, self.value):
-            net.optimizer = self.optimizer_class(net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[assignment]
+            net.optimizer = self.optimizer_class(net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.to(self.device)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        assert isinstance(observation, th.Tensor)
         return self.actor(observation.float().flatten(1), deterministic)
 
     def set_training_mode(self, mode: bool) -> None:
@@ -86,6 +99,11 @@ class IQLPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(net_arch=self.net_arch, n_critics=self.n_critics, optimizer_class=self.optimizer_class,
-                    optimizer_kwargs=self.optimizer_kwargs, lr_schedule=self._dummy_schedule)
+        data.update(
+            net_arch=self.net_arch,
+            n_critics=self.n_critics,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+            lr_schedule=self._dummy_schedule,
+        )
         return data

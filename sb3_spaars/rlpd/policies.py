@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_spaars.common.ensemble import EnsembleCritic
@@ -25,11 +25,11 @@ class RLPDPolicy(SACPolicy):
     def make_critic(self, features_extractor: Any = None) -> EnsembleCritic:  # type: ignore[override]
         return EnsembleCritic(
             get_flattened_obs_dim(self.observation_space),
-            self.action_space.shape[0],
-            self.critic_kwargs["n_critics"],
-            list(self.critic_kwargs["net_arch"]),
+            get_action_dim(self.action_space),
+            int(self.critic_kwargs["n_critics"]),  # type: ignore[call-overload]
+            list(self.critic_kwargs["net_arch"]),  # type: ignore[call-overload]
             layer_norm=self.layer_norm,
-            activation_fn=self.critic_kwargs["activation_fn"],
+            activation_fn=self.critic_kwargs["activation_fn"],  # type: ignore[arg-type]
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -6,20 +6,23 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
+from sb3_spaars.common.ensemble import critic_regression_loss, sample_members, subset_min
+from sb3_spaars.common.entropy import temperature_step
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, offline_replay_buffer, resolve_offline_data
 from sb3_spaars.rlpd.policies import RLPDPolicy
-from sb3_spaars.spaars.equations import ensemble_target, sample_members
 
 
 def symmetric_batch(online: ReplayBufferSamples, offline: ReplayBufferSamples) -> ReplayBufferSamples:
     """RLPD's symmetric sampling: one batch made of an online and an offline half."""
-    return ReplayBufferSamples(*(th.cat([a, b]) for a, b in zip(online[:5], offline[:5])))
+    return ReplayBufferSamples(*(th.cat([a, b]) for a, b in zip(online[:5], offline[:5], strict=True)))
 
 
 class RLPD(OfflineDataLoadMixin, SAC):
@@ -43,7 +46,8 @@ class RLPD(OfflineDataLoadMixin, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": RLPDPolicy}
-    policy: RLPDPolicy
+    policy: RLPDPolicy  # type: ignore[assignment]
+    log_ent_coef: th.Tensor
     load_only_kwargs = ("offline_ratio", "target_entropy")
 
     def __init__(
@@ -73,13 +77,14 @@ class RLPD(OfflineDataLoadMixin, SAC):
                 self.add_offline_data(dataset)
 
     def _setup_model(self) -> None:
-        target, dim = getattr(self, "_target_entropy_arg", "half"), float(np.prod(self.action_space.shape))
+        target, dim = getattr(self, "_target_entropy_arg", "half"), float(get_action_dim(self.action_space))
         self.target_entropy = -dim / 2.0 if target == "half" else -dim if target == "auto" else float(target)
         super()._setup_model()
 
     def add_offline_data(self, dataset: Any) -> None:
         """Use ``dataset`` for the offline half of every batch (replacing any earlier one; it is not saved with the model)."""
         dataset.check_spaces(self.observation_space, self.action_space, what="RLPD's env")
+        assert isinstance(self.action_space, spaces.Box)
         self.offline_buffer = offline_replay_buffer(dataset, self.observation_space, self.action_space, self.device)
         self.dataset_metadata = dict(dataset.metadata)
 
@@ -89,7 +94,7 @@ class RLPD(OfflineDataLoadMixin, SAC):
     def _sample(self, batch_size: int) -> ReplayBufferSamples:
         n_offline = int(batch_size * self.offline_ratio) if self.offline_buffer is not None else 0
         online = self.replay_buffer.sample(batch_size - n_offline, env=self._vec_normalize_env)  # type: ignore[union-attr]
-        if n_offline == 0:
+        if n_offline == 0 or self.offline_buffer is None:
             return online
         return symmetric_batch(online, self.offline_buffer.sample(n_offline, env=self._vec_normalize_env))
 
@@ -107,11 +112,13 @@ class RLPD(OfflineDataLoadMixin, SAC):
             data = self._sample(batch_size)
             with th.no_grad():
                 next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
-                q_next = self.critic_target(data.next_observations, next_actions, sample_members(self.critic.n_critics, device=self.device))
-                next_q = ensemble_target(q_next) - ent_coef * next_log_prob.reshape(-1)
+                q_next = self.critic_target(
+                    data.next_observations, next_actions, sample_members(self.critic.n_critics, device=self.device)
+                )
+                next_q = subset_min(q_next) - ent_coef * next_log_prob.reshape(-1)
                 target_q = data.rewards.reshape(-1) + (1.0 - data.dones.reshape(-1)) * self.gamma * next_q
             current_q = self.critic(data.observations, data.actions)
-            critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
+            critic_loss = critic_regression_loss(current_q, target_q)
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             self.critic.optimizer.step()
@@ -131,11 +138,10 @@ class RLPD(OfflineDataLoadMixin, SAC):
         actor_loss.backward()
         self.actor.optimizer.step()
         if self.ent_coef_optimizer is not None:
-            ent_coef_loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
-            self.logger.record("train/ent_coef_loss", float(ent_coef_loss.detach()))
+            _, ent_coef_loss = temperature_step(
+                self.log_ent_coef, self.ent_coef_optimizer, log_prob, float(self.target_entropy)
+            )
+            self.logger.record("train/ent_coef_loss", ent_coef_loss)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", float(ent_coef))

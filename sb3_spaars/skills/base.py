@@ -12,7 +12,8 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+from sb3_spaars.common.networks import GAUSSIAN_LOG_STD_BOUNDS
+
 # PLAS's latent range: the latent policy acts in [-2, 2]^k, where a N(0, 1) prior puts almost all its mass.
 DEFAULT_LATENT_BOUND = 2.0
 
@@ -21,19 +22,10 @@ class SkillShapeError(ValueError):
     """A skill model used with data or an env of other shapes; the message names the numbers."""
 
 
-def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.ReLU()]
-        in_dim = width
-    layers.append(nn.Linear(in_dim, out_dim))
-    return nn.Sequential(*layers)
-
-
 def gaussian_params(out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """Split a network's ``2k`` outputs into a Gaussian's mean and (clamped) log-std."""
     mean, log_std = out.chunk(2, dim=-1)
-    return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    return mean, log_std.clamp(*GAUSSIAN_LOG_STD_BOUNDS)
 
 
 def constructor_config(arguments: dict[str, Any]) -> dict[str, Any]:
@@ -81,6 +73,10 @@ class SkillModel(nn.Module, abc.ABC):
     kind: ClassVar[str] = "skill"
     horizon: int = 1
     registry: ClassVar[dict[str, type[SkillModel]]] = {}
+    # Registered buffers and the subclass's networks, declared for the type checker.
+    action_low: th.Tensor
+    action_high: th.Tensor
+    prior_net: nn.Module
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

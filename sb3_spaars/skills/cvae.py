@@ -7,13 +7,13 @@ from typing import Any
 import torch as th
 from torch import nn
 
+from sb3_spaars.common.networks import mlp
 from sb3_spaars.skills.base import (
     DEFAULT_LATENT_BOUND,
     SkillModel,
     check_latent_dim,
     constructor_config,
     gaussian_params,
-    mlp,
 )
 
 
@@ -70,4 +70,3 @@ class CVAE(SkillModel):
 
     def decode(self, z: th.Tensor, obs: th.Tensor) -> th.Tensor:
         return self.squash_action(self.decoder(th.cat([obs, z], dim=-1)))
-

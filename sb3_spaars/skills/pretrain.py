@@ -1,7 +1,7 @@
 """Phase 0 from the command line: fit a CVAE or OPAL on a task's dataset and save it, frozen.
 
-    python -m sb3_spaars.skills.pretrain hopper-medium --model cvae [--latent-dim K] [--steps N] [-o PATH]
-    python -m sb3_spaars.skills.pretrain kitchen-mixed --model opal --horizon 10 --latent-dim 8
+python -m sb3_spaars.skills.pretrain hopper-medium --model cvae [--latent-dim K] [--steps N] [-o PATH]
+python -m sb3_spaars.skills.pretrain kitchen-mixed --model opal --horizon 10 --latent-dim 8
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 
 import sb3_spaars  # noqa: F401  (registers the task ids)
 from sb3_spaars.common.cli import positive_int
@@ -32,7 +34,9 @@ OPAL_DEFAULT_LATENT, OPAL_DEFAULT_HORIZON = 8, 10
 
 def build_skill_model(kind: str, env: gym.Env, latent_dim: int | None, horizon: int | None, **kwargs: Any) -> SkillModel:
     """A fresh CVAE or OPAL sized for ``env``; ``latent_dim`` defaults to :func:`default_latent_dim` / 8."""
-    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    if not isinstance(env.action_space, spaces.Box):
+        raise SkillShapeError(f"Skill models decode into a Box action space; {env} has {env.action_space}.")
+    obs_dim, action_dim = get_flattened_obs_dim(env.observation_space), get_action_dim(env.action_space)
     low, high = env.action_space.low, env.action_space.high
     if kind == "cvae":
         if horizon not in (None, 1):
@@ -40,7 +44,15 @@ def build_skill_model(kind: str, env: gym.Env, latent_dim: int | None, horizon: 
         return CVAE(obs_dim, action_dim, latent_dim or default_latent_dim(action_dim), low, high, **kwargs)
     if kind == "opal":
         kwargs.pop("mu_batchnorm_gamma", None)
-        return OPAL(obs_dim, action_dim, latent_dim or OPAL_DEFAULT_LATENT, low, high, horizon=horizon or OPAL_DEFAULT_HORIZON, **kwargs)
+        return OPAL(
+            obs_dim,
+            action_dim,
+            latent_dim or OPAL_DEFAULT_LATENT,
+            low,
+            high,
+            horizon=horizon or OPAL_DEFAULT_HORIZON,
+            **kwargs,
+        )
     raise ValueError(f"Unknown skill model '{kind}'; choose cvae or opal.")
 
 
@@ -73,7 +85,13 @@ def pretrain(
     get_task(task_id)  # an unknown id fails with the closest known ones, not with gymnasium's NameNotFound
     env = gym.make(task_id)
     model = build_skill_model(
-        kind, env, latent_dim, horizon, hidden=hidden, mu_batchnorm_gamma=mu_batchnorm_gamma, allow_large_latent=allow_large_latent
+        kind,
+        env,
+        latent_dim,
+        horizon,
+        hidden=hidden,
+        mu_batchnorm_gamma=mu_batchnorm_gamma,
+        allow_large_latent=allow_large_latent,
     )
     dataset = dataset if dataset is not None else load_dataset(task_id)
     dataset.check_spaces(env.observation_space, env.action_space, what=f"env '{task_id}'")
@@ -158,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     output.with_suffix(".json").write_text(json.dumps(record, indent=2))
     print(
-        f"[pretrain] {args.model} on {args.task}: eps_rec {report.epsilon_rec:.4f} (prior mean: {report.epsilon_rec_prior:.4f}), "
+        f"[pretrain] {args.model} on {args.task}: eps_rec {report.epsilon_rec:.4f} "
+        f"(prior mean: {report.epsilon_rec_prior:.4f}), "
         f"KL/dim {[round(k, 3) for k in report.kl_per_dim]}, active dims {report.active_dims}/{model.latent_dim}, "
         f"{report.wall_time_s:.0f} s -> {output}"
     )

@@ -17,9 +17,7 @@ from sb3_spaars.skills.training_data import ChunkData, PairData
 MAX_HOLDOUT = 20_000
 
 
-def negative_elbo(
-    recon: th.Tensor, kl_per_dim: th.Tensor, beta: float, free_bits: float, decoder_std: float
-) -> th.Tensor:
+def negative_elbo(recon: th.Tensor, kl_per_dim: th.Tensor, beta: float, free_bits: float, decoder_std: float) -> th.Tensor:
     """-ELBO (up to a constant) with free bits: ``E||a - Dec(z, s)||^2 / (2 sigma^2) + beta * sum_j max(KL_j, free_bits)``.
 
     ``sigma`` is the decoder's Gaussian noise scale: it sets what a nat of KL is worth in squared action error
@@ -134,7 +132,7 @@ def train_skill_model(
     :param progress_bar: show a tqdm bar.
     """
     n = len(data)
-    n_holdout = min(MAX_HOLDOUT, max(1, int(round(holdout_fraction * n)))) if holdout_fraction > 0 else 0
+    n_holdout = min(MAX_HOLDOUT, max(1, round(holdout_fraction * n))) if holdout_fraction > 0 else 0
     n_train = n - n_holdout
     if n_train < batch_size:
         what = "chunks" if isinstance(data, ChunkData) else "pairs"
@@ -171,7 +169,13 @@ def train_skill_model(
         optimizer.step()
         if (step + 1) % log_interval == 0 or step + 1 == steps:
             loss_value = float(loss.detach())
-            row = dict(step=step + 1, loss=loss_value, recon=float(recon.detach().mean()), kl=float(kl_per_dim.detach().mean(0).sum()), beta=current_beta)
+            row = dict(
+                step=step + 1,
+                loss=loss_value,
+                recon=float(recon.detach().mean()),
+                kl=float(kl_per_dim.detach().mean(0).sum()),
+                beta=current_beta,
+            )
             history.append(row)
             bar.set_postfix(loss=f"{loss_value:.4f}", kl=f"{row['kl']:.3f}")
             if logger is not None:

@@ -1,17 +1,72 @@
-"""The paper's equations, one function each, named after them. Actions here are in SB3's [-1, 1] scale."""
+"""SPAARS's equations and choices, one function each, named after them. Actions here are in SB3's [-1, 1] scale.
+
+Each docstring says whether the function is the paper's (arXiv 2603.09378) or this package's addition. The
+ensemble's member sampling and the critic's regression loss, which RLPD shares, live in
+:mod:`sb3_spaars.common.ensemble`; which of these functions a phase uses is :mod:`sb3_spaars.spaars.phases`.
+"""
 
 from __future__ import annotations
 
+import math
+
 import torch as th
+
+from sb3_spaars.common.ensemble import subset_min
+
+ALPHA_KINDS = ("linear", "cosine")
+
+
+# -- the curriculum -------------------------------------------------------------------------------------------
+def rnd_plateau(ema_now: float, ema_before: float, tau: float) -> bool:
+    """The paper's Definition 1: ``|r_int(T) - r_int(T - W)| / |r_int(T - W)| < tau``.
+
+    An average that was exactly 0 has plateaued only if it still is (the relative change is undefined).
+    """
+    if ema_before == 0.0:
+        return ema_now == 0.0
+    return abs(ema_now - ema_before) / abs(ema_before) < tau
+
+
+def phase1_exit(
+    plateaued: bool, bc_loss_ema: float | None, epsilon_bc: float, steps_in_phase: int, max_steps: int
+) -> str | None:
+    """Why Phase 1 ends now, or ``None``: the paper's exit test (RND plateau *and* BC loss below epsilon_BC), or
+    this package's cap of ``max_steps`` env steps, which the paper does not have."""
+    if plateaued and bc_loss_ema is not None and bc_loss_ema < epsilon_bc:
+        return "RND plateau and BC loss below epsilon_BC"
+    if steps_in_phase >= max_steps:
+        return "max_phase1_steps"
+    return None
+
+
+def alpha_schedule(step: int, start: int, length: int, kind: str = "linear") -> float:
+    """The paper's Phase 2 mixing weight: 0 at ``start``, 1 after ``length`` more steps (``"cosine"``, smooth at both
+    ends, is this package's option).
+
+    :param step: current env step.
+    :param start: env step at which Phase 2 began.
+    :param length: ramp length in env steps.
+    :param kind: ``"linear"`` or ``"cosine"``.
+    """
+    if length <= 0:
+        return 1.0
+    progress = min(1.0, max(0.0, (step - start) / length))
+    if kind == "linear":
+        return progress
+    if kind == "cosine":
+        return 0.5 * (1.0 - math.cos(math.pi * progress))
+    raise ValueError(f"Unknown alpha schedule '{kind}'; choose one of {ALPHA_KINDS}.")
 
 
 def blend_action(a_z: th.Tensor, a_raw: th.Tensor, alpha: float | th.Tensor) -> th.Tensor:
-    """The curriculum's executed action: ``a = (1 - alpha) Dec(pi_z(s), s) + alpha pi_raw(s)``."""
+    """The paper's executed action in Phase 2: ``a = (1 - alpha) Dec(pi_z(s), s) + alpha pi_raw(s)``."""
     return (1.0 - alpha) * a_z + alpha * a_raw
 
 
+# -- the gate -------------------------------------------------------------------------------------------------
 def exploitation_advantage(q_raw: th.Tensor, q_z: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """Ensemble gate statistics: ``A_exploit = mean_k Q_k(s, a_raw) - mean_k Q_k(s, a_z)`` and ``sigma_raw = std_k Q_k(s, a_raw)``.
+    """The paper's gate statistics: ``A_exploit = mean_k Q_k(s, a_raw) - mean_k Q_k(s, a_z)`` and
+    ``sigma_raw = std_k Q_k(s, a_raw)``.
 
     :param q_raw: ``(K, B)`` Q-values of the raw policy's action.
     :param q_z: ``(K, B)`` Q-values of the decoded latent action.
@@ -21,45 +76,97 @@ def exploitation_advantage(q_raw: th.Tensor, q_z: th.Tensor) -> tuple[th.Tensor,
 
 
 def gate_fires(advantage: th.Tensor, sigma_raw: th.Tensor, margin: float, sigma_max: float) -> th.Tensor:
-    """The gate condition: use pi_raw iff ``A_exploit > m`` and ``sigma_raw < sigma_max``."""
+    """The paper's gate condition: use pi_raw iff ``A_exploit > m`` and ``sigma_raw < sigma_max``."""
     return (advantage > margin) & (sigma_raw < sigma_max)
 
 
-def sample_members(n_critics: int, n: int = 2, device: th.device | str = "cpu") -> th.Tensor | None:
-    """A random subset of ``n`` ensemble members, or ``None`` (all of them) when K <= n."""
-    return None if n_critics <= n else th.randperm(n_critics, device=device)[:n]
-
-
+# -- the critic -----------------------------------------------------------------------------------------------
 def ensemble_target(q_next: th.Tensor) -> th.Tensor:
-    """Bootstrap value from the target Q-values of a random pair of members (:func:`sample_members`): their min.
+    """The bootstrap value: the min over a random pair of target members (drawn by
+    :func:`~sb3_spaars.common.ensemble.sample_members`; all of them when K <= 2).
 
-    With K = 2 this is SAC's clipped double-Q; with larger K it is RLPD/REDQ's subset min, which keeps the
-    target from growing more pessimistic as the ensemble grows. The critic update evaluates only the pair;
-    the gate, which needs every member's Q for its mean and std, hands the pair its own values.
+    With K = 2 this is SAC's clipped double-Q, the paper's critic; for larger K the random pair (RLPD/REDQ's
+    subset min, this package's choice) keeps the target from growing more pessimistic as the ensemble grows.
     """
-    return q_next.min(0).values
+    return subset_min(q_next)
 
 
+def entropy_charge(
+    charges: str,
+    log_prob_z: th.Tensor | None,
+    log_prob_raw: th.Tensor | None,
+    ent_z: th.Tensor,
+    ent_raw: th.Tensor,
+    uses_raw: th.Tensor,
+) -> th.Tensor:
+    """What the soft TD target subtracts at s': ``temperature * log pi(a' | s')`` of the actor the phase names.
+
+    ``"latent"``: pi_z's z-space density with pi_z's temperature (Phase 1, the paper's SAC in latent space);
+    ``"raw"``: pi_raw's with its own (Phases 2-3: the blend is charged pi_raw's density, as the paper's SAC on
+    pi_raw); ``"chosen"``: per state, the actor the gate picked (``uses_raw``), so the two densities and their two
+    temperatures meet in one critic. The paper does not say which density a blended or gated action is charged.
+    """
+    if charges == "latent":
+        assert log_prob_z is not None
+        return ent_z * log_prob_z
+    assert log_prob_raw is not None
+    if charges == "raw":
+        return ent_raw * log_prob_raw
+    assert log_prob_z is not None
+    return th.where(uses_raw, ent_raw * log_prob_raw, ent_z * log_prob_z)
+
+
+def soft_td_target(
+    rewards: th.Tensor, not_done: th.Tensor, discounts: th.Tensor | float, next_value: th.Tensor, charge: th.Tensor
+) -> th.Tensor:
+    """SAC's soft target ``y = r + gamma (1 - d) (V(s') - temperature * log pi(a' | s'))`` (the paper's critic)."""
+    return rewards + not_done * discounts * (next_value - charge)
+
+
+# -- the actors -----------------------------------------------------------------------------------------------
 def actor_q_value(q: th.Tensor, n_critics: int) -> th.Tensor:
-    """The value an actor ascends: SAC's min for K <= 2; beyond, the mean of a random pair of members.
+    """The value an actor ascends, from the Q-values of a random pair of members (``(2, B)``; all when K <= 2).
 
-    The pair's mean is an unbiased estimate of REDQ's ensemble mean, at 2/K of the cost of evaluating (and
-    back-propagating through) every member.
+    K <= 2: their min, SAC's clipped double-Q (the paper's). K > 2: their mean, an unbiased estimate of REDQ's
+    ensemble mean at 2/K of the cost (this package's choice), which is less pessimistic than the target's min.
     """
-    return q.min(0).values if n_critics <= 2 else q.mean(0)
+    return subset_min(q) if n_critics <= 2 else q.mean(0)
+
+
+def sac_actor_loss(coef: th.Tensor, log_prob: th.Tensor, q_value: th.Tensor) -> th.Tensor:
+    """SAC's actor loss ``E[temperature * log pi(a | s) - Q(s, a)]``: pi_z's in z-space (through the frozen decoder)
+    and pi_raw's in action space, the paper's both."""
+    return (coef * log_prob - q_value).mean()
 
 
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:
-    """Phase 1's behaviour cloning of pi_raw: ``E ||pi_raw(s) - a||^2`` over the shared buffer."""
+    """The paper's Phase 1 behaviour cloning of pi_raw: ``E ||pi_raw(s) - a||^2`` over the shared buffer."""
     return ((a_pred - a_buffer) ** 2).sum(-1).mean()
 
 
+def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:
+    """Not in the paper: the Gaussian NLL of the buffer actions (pre-tanh) under pi_raw's std, the mean held fixed.
+
+    :func:`bc_loss` fits only pi_raw's mean, so its exploration noise would enter Phase 2 untrained (std ~ 1
+    before the squash). Fitting the std to the buffer's spread around the cloned mean hands over a policy that
+    explores like the one it replaces.
+    """
+    u = th.atanh(a_buffer.clamp(-0.999, 0.999))
+    return (0.5 * ((u - mean.detach()) / log_std.exp()) ** 2 + log_std).sum(-1).mean()
+
+
+def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int) -> float:
+    """Not in the paper: the anchor's weight, ``raw_anchor_coef * (1 - alpha)`` during Phase 2's ramp, else 0."""
+    return raw_anchor_coef * (1.0 - alpha) if phase == 2 and raw_anchor_coef > 0 else 0.0
+
+
 def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:
-    """Not in the paper: Phase 2's pull of pi_raw toward the latent actor, ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
+    """Not in the paper: Phase 2's pull of pi_raw toward the latent actor,
+    ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
 
     Proposition 2 bounds the blend's distance from the manifold by ``alpha ||pi_raw(s) - Dec(pi_z(s), s)||``, which
-    Phase 1's BC keeps small only until Phase 2 trains pi_raw by SAC against a critic calibrated on the manifold alone.
-    Scaling by the batch's mean |Q| (TD3+BC's normalisation) makes ``weight`` independent of the reward scale.
+    Phase 1's BC keeps small only until Phase 2 trains pi_raw by SAC against a critic calibrated on the manifold
+    alone. Scaling by the batch's mean |Q| (TD3+BC's normalisation) makes ``weight`` independent of the reward scale.
 
     :param a_raw: pi_raw's mean action.
     :param a_z: Dec(pi_z(s), s), the anchor (no gradient).
@@ -67,14 +174,3 @@ def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float
     :param weight: the penalty's weight (SPAARS: ``raw_anchor_coef * (1 - alpha)``).
     """
     return weight * q.abs().mean().detach() * bc_loss(a_raw, a_z.detach())
-
-
-def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:
-    """Gaussian NLL of the buffer actions (pre-tanh) under pi_raw's std, with the mean held fixed.
-
-    Not in the paper: :func:`bc_loss` fits only pi_raw's mean, so its exploration noise would enter Phase 2
-    untrained (std ~ 1 before the squash). Fitting the std to the buffer's spread around the cloned mean
-    hands over a policy that explores like the one it replaces.
-    """
-    u = th.atanh(a_buffer.clamp(-0.999, 0.999))
-    return (0.5 * ((u - mean.detach()) / log_std.exp()) ** 2 + log_std).sum(-1).mean()

@@ -10,17 +10,17 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor
 from torch import nn
 
 from sb3_spaars.common.ensemble import EnsembleCritic
+from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
-from sb3_spaars.skills.base import SkillModel, mlp
+from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.spaars.equations import blend_action, exploitation_advantage, gate_fires
-
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
-VARIANTS = ("schedule", "gate")
+from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
 
 class LatentActor(nn.Module):
@@ -38,19 +38,24 @@ class LatentActor(nn.Module):
     :param spread: c, the reach in prior standard deviations.
     """
 
+    optimizer: th.optim.Optimizer
+    trunk: nn.Sequential
+
     def __init__(self, obs_dim: int, skill_model: SkillModel, net_arch: list[int], spread: float = 2.0) -> None:
         super().__init__()
         self.latent_dim, self.bound, self.spread = skill_model.latent_dim, skill_model.latent_bound, spread
         self.trunk = mlp(obs_dim, 2 * self.latent_dim, tuple(net_arch))
-        nn.init.zeros_(self.trunk[-1].weight)
-        nn.init.zeros_(self.trunk[-1].bias)
+        last = self.trunk[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
         self._prior = skill_model.prior  # a bound method: the skill model stays registered once, on the policy
 
     def sample(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
         """``z`` (reparameterised) and ``log pi_z(z | s)`` in z-space, ``(B,)``."""
         prior_mean, prior_log_std = self._prior(obs)
         mean, log_std = self.trunk(obs).chunk(2, dim=-1)
-        log_std = (log_std - math.log(self.spread)).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
         u = mean if deterministic else mean + log_std.exp() * th.randn_like(mean)
         squashed = th.tanh(u)
         scale = self.spread * prior_log_std.exp()
@@ -99,6 +104,9 @@ class SPAARSPolicy(BasePolicy):
     :param use_sde: must stay False (SB3 passes it to every SAC policy).
     """
 
+    alpha: th.Tensor  # buffers: saved with the policy, so predict() and a reloaded model follow the curriculum
+    phase: th.Tensor
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -119,25 +127,33 @@ class SPAARSPolicy(BasePolicy):
         if use_sde:
             raise ValueError("SPAARS does not support gSDE (use_sde=True).")
         # Fused Adam: one kernel per step instead of one per parameter tensor (measurably faster on CPU).
-        optimizer_kwargs = {"fused": True, **(optimizer_kwargs or {})} if optimizer_class is th.optim.Adam else optimizer_kwargs
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        optimizer_kwargs = (
+            {"fused": True, **(optimizer_kwargs or {})} if optimizer_class is th.optim.Adam else optimizer_kwargs
+        )
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
         net_arch = [256, 256] if net_arch is None else net_arch
         pi_arch, qf_arch = (net_arch["pi"], net_arch["qf"]) if isinstance(net_arch, dict) else (net_arch, net_arch)
         self.net_arch, self.n_critics, self.variant = net_arch, n_critics, variant
         self.gate_margin, self.gate_sigma_max = gate_margin, gate_sigma_max
         self.skill_model_spec = skill_model_spec
         self.rnd_hidden, self.rnd_learning_rate = tuple(rnd_hidden), rnd_learning_rate
-        obs_dim, action_dim = int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
+        obs_dim, action_dim = get_flattened_obs_dim(observation_space), get_action_dim(action_space)
 
         self.skill_model = SkillModel.registry[skill_model_spec["kind"]](**skill_model_spec["config"]).freeze()
         self.skill_model.train_report = dict(skill_model_spec.get("train_report", {}))
         lr = lr_schedule(1)
         self.actor = Actor(observation_space, action_space, pi_arch, self.make_features_extractor(), obs_dim)
-        self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
+        self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch)
-        self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)
+        self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch)
-        self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)
+        self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
@@ -202,43 +218,58 @@ class SPAARSPolicy(BasePolicy):
         obs = obs.float()
         return th.cat([obs, self.skill_model.embed_step(obs, self.to_env_scale(unit_actions))], dim=-1)
 
+    @property
+    def role(self) -> PhaseRole:
+        """This phase's row of the phase table (:mod:`sb3_spaars.spaars.phases`)."""
+        return phase_role(self.variant, int(self.phase))
+
     def behaviour_action(
         self, obs: th.Tensor, deterministic: bool = False, critic: EnsembleCritic | None = None, with_latent: bool = True
     ) -> BehaviourAction:
-        """The action the current curriculum executes at ``obs`` (per state; see :meth:`act` for H-step holding).
+        """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
-        ``with_latent=False`` skips Dec(pi_z(s), s) in Phase 3, where only the rollouts' manifold distance uses it.
+        ``with_latent=False`` skips Dec(pi_z(s), s) where the executed action does not need it (Phase 3), where only
+        the rollouts' manifold distance would use it.
         """
         obs = obs.float()
-        phase, variant = int(self.phase), self.variant
+        role = self.role
         z = a_z = lp_z = a_raw = lp_raw = None
-        if with_latent or phase < 3 or variant == "gate":
+        if with_latent or role.needs_latent:
             z, lp_z, a_z = self.latent_action(obs, deterministic)
-        if phase >= 2:
+        if role.needs_raw:
             a_raw, lp_raw = self.raw_action(obs, deterministic)
         batch = obs.shape[0]
-        if phase == 1:
+        if role.acts == "latent":
+            assert a_z is not None
             return BehaviourAction(a_z, z, a_z, None, lp_z, None, th.zeros(batch, dtype=th.bool, device=obs.device))
-        if variant == "gate":
+        assert a_raw is not None
+        if role.acts == "gate":
+            assert a_z is not None
             critic = critic if critic is not None else self.critic
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
             q_chosen = th.where(fired.unsqueeze(0), q_raw, q_z)
-            return BehaviourAction(self.executed_action(a_z, a_raw, fired), z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
-        return BehaviourAction(self.executed_action(a_z, a_raw), z, a_z, a_raw, lp_z, lp_raw, th.ones(batch, dtype=th.bool, device=obs.device))
+            action = self.executed_action(a_z, a_raw, fired)
+            return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
+        uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
+        return BehaviourAction(self.executed_action(a_z, a_raw), z, a_z, a_raw, lp_z, lp_raw, uses_raw)
 
     def executed_action(self, a_z: th.Tensor | None, a_raw: th.Tensor | None, fired: th.Tensor | None = None) -> th.Tensor:
-        """The action the curriculum executes given both actors' actions: a_z (Phase 1), the gate's pick, the blend
-        (Phase 2) or a_raw (Phase 3)."""
-        phase = int(self.phase)
-        if phase == 1:
+        """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
+        (``fired``: per state, pi_raw's)."""
+        acts = self.role.acts
+        if acts == "latent":
             assert a_z is not None
             return a_z
         assert a_raw is not None
-        if fired is not None:
+        if acts == "raw":
+            return a_raw
+        assert a_z is not None
+        if acts == "gate":
+            assert fired is not None
             return th.where(fired.unsqueeze(-1), a_raw, a_z)
-        return blend_action(a_z, a_raw, self.alpha) if phase == 2 else a_raw
+        return blend_action(a_z, a_raw, self.alpha)
 
     def predict(
         self,
@@ -256,7 +287,9 @@ class SPAARSPolicy(BasePolicy):
         assert isinstance(observation, th.Tensor)
         return self.act(observation, deterministic, with_latent=False, caller="predict").action
 
-    def act(self, obs: th.Tensor, deterministic: bool = False, with_latent: bool = True, caller: str = "rollout") -> BehaviourAction:
+    def act(
+        self, obs: th.Tensor, deterministic: bool = False, with_latent: bool = True, caller: str = "rollout"
+    ) -> BehaviourAction:
         """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env.
 
         :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
@@ -267,6 +300,7 @@ class SPAARSPolicy(BasePolicy):
         if horizon == 1 or out.a_z is None:
             return out
         n = obs.shape[0]
+        assert out.z is not None
         held = self._held.get(caller)
         if held is None or held["z"].shape[0] != n:
             held = self._held[caller] = {"z": out.z, "raw": th.zeros(n, dtype=th.bool), "left": np.zeros(n, dtype=np.int64)}

@@ -16,15 +16,36 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.callbacks import ALPHA_KINDS, AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
-from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, fill_replay_buffer, resolve_offline_data
+from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, sample_members
+from sb3_spaars.common.entropy import temperature_step
+from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
+from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
-from sb3_spaars.spaars.equations import actor_q_value, anchor_penalty, bc_loss, bc_std_nll, ensemble_target, sample_members
-from sb3_spaars.spaars.policies import VARIANTS, SPAARSPolicy
+from sb3_spaars.spaars.curriculum import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
+from sb3_spaars.spaars.equations import (
+    ALPHA_KINDS,
+    actor_q_value,
+    anchor_penalty,
+    anchor_weight,
+    bc_loss,
+    bc_std_nll,
+    ensemble_target,
+    entropy_charge,
+    sac_actor_loss,
+    soft_td_target,
+)
+from sb3_spaars.spaars.phases import VARIANTS
+from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 
-
-CHECKED_SETTINGS = ("variant", "alpha_kind", "raw_anchor_coef", "gate_margin", "gate_sigma_max", "latent_ent_coef",
-                    "latent_target_entropy")
+CHECKED_SETTINGS = (
+    "variant",
+    "alpha_kind",
+    "raw_anchor_coef",
+    "gate_margin",
+    "gate_sigma_max",
+    "latent_ent_coef",
+    "latent_target_entropy",
+)
 
 
 def check_settings(**settings: Any) -> None:
@@ -50,14 +71,18 @@ def check_settings(**settings: Any) -> None:
     if anchor < 0:
         raise ValueError(f"raw_anchor_coef must be >= 0 (0 turns the anchor off), got {anchor}.")
     if anchor > 0 and variant == "gate":
-        raise ValueError("raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0).")
+        raise ValueError(
+            "raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0)."
+        )
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
     coef = settings.get("latent_ent_coef", "auto")
-    init = number(coef[len("auto_"):]) if isinstance(coef, str) and coef.startswith("auto_") else number(coef)
+    init = number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else number(coef)
     if coef != "auto" and not (init is not None and init > 0):
-        raise ValueError(f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a positive number.")
+        raise ValueError(
+            f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a positive number."
+        )
     target = settings.get("latent_target_entropy", "prior")
     if target not in ("prior", "auto") and number(target) is None:
         raise ValueError(f"latent_target_entropy {target!r}: give 'prior', 'auto' or a number.")
@@ -70,10 +95,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
       is frozen inside the policy, so pi_z's gradient flows through Dec(z, s) into the shared critic.
     - **Phase 1** (alpha = 0): act with ``a = Dec(pi_z(s), s)``; pi_z is trained by SAC in z-space against
       the shared critic Q(s, a), with its own entropy coefficient (its target: the prior's entropy, see
-      ``latent_target_entropy``); pi_raw by behaviour
-      cloning on the same buffer (the paper's squared error on its mean, plus a likelihood fit of its std so
-      that it explores like pi_z when it takes over; it also inherits pi_z's temperature); the reward gets ``rnd_coef`` times the RND bonus over ``(s, z)``
-      (:class:`~sb3_spaars.rnd.RND`). pi_z starts at the prior p(z|s), so the first episodes behave like the data.
+      ``latent_target_entropy``); pi_raw by behaviour cloning on the same buffer (the paper's squared error on its
+      mean, plus a likelihood fit of its std so that it explores like pi_z when it takes over; it also inherits pi_z's
+      temperature); the reward gets ``rnd_coef`` times the RND bonus over ``(s, z)`` (:class:`~sb3_spaars.rnd.RND`).
+      pi_z starts at the prior p(z|s), so the first episodes behave like the data. Which actor acts and trains by
+      which loss in each phase is the phase table, :mod:`sb3_spaars.spaars.phases`.
     - **Phase 1 -> 2** when the RND plateau (Definition 1) holds and the BC loss is below ``epsilon_bc``, or
       after ``max_phase1_steps``.
     - **Phase 2** (schedule variant): alpha ramps 0 -> 1 over ``alpha_steps``; the executed action is the blend;
@@ -121,7 +147,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SPAARSPolicy}
-    policy: SPAARSPolicy
+    policy: SPAARSPolicy  # type: ignore[assignment]
+    critic: EnsembleCritic  # type: ignore[assignment]
+    critic_target: EnsembleCritic  # type: ignore[assignment]
+    log_ent_coef: th.Tensor
     load_only_kwargs = ("skill_model", "skill_kwargs")  # the frozen skill model is saved inside the policy
 
     def __init__(
@@ -154,8 +183,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         **kwargs: Any,
     ) -> None:
         # Every setting is checked here, before Phase 0 spends minutes pretraining a CVAE.
-        check_settings(variant=variant, alpha_kind=alpha_kind, raw_anchor_coef=raw_anchor_coef, gate_margin=gate_margin,
-                       gate_sigma_max=gate_sigma_max, latent_ent_coef=latent_ent_coef, latent_target_entropy=latent_target_entropy)
+        check_settings(
+            variant=variant,
+            alpha_kind=alpha_kind,
+            raw_anchor_coef=raw_anchor_coef,
+            gate_margin=gate_margin,
+            gate_sigma_max=gate_sigma_max,
+            latent_ent_coef=latent_ent_coef,
+            latent_target_entropy=latent_target_entropy,
+        )
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
             raise ValueError(f"policy_kwargs['n_critics'] must be at least 1, got {n_critics}.")
@@ -163,12 +199,21 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("variant", variant)
         policy_kwargs.setdefault("gate_margin", gate_margin)
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
-        super().__init__(policy, env, learning_starts=learning_starts, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
+        super().__init__(
+            policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
+            env,
+            learning_starts=learning_starts,
+            policy_kwargs=policy_kwargs,
+            _init_setup_model=False,
+            **kwargs,
+        )
         accepted = inspect.signature(self.policy_class).parameters
         unknown = sorted(set(self.policy_kwargs) - set(accepted))
         if unknown and not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
-            raise ValueError(f"policy_kwargs {unknown} are not arguments of {self.policy_class.__name__}; "
-                             f"it takes {sorted(k for k in accepted if k not in ('observation_space', 'action_space', 'lr_schedule'))}.")
+            raise ValueError(
+                f"policy_kwargs {unknown} are not arguments of {self.policy_class.__name__}; "
+                f"it takes {sorted(k for k in accepted if k not in ('observation_space', 'action_space', 'lr_schedule'))}."
+            )
         self.variant, self.rnd_coef = variant, rnd_coef
         self.epsilon_bc, self.max_phase1_steps = epsilon_bc, max_phase1_steps
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
@@ -183,10 +228,18 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.phase_log: list[tuple[int, int, str]] = []
         self._rollout_stats: dict[str, list[float]] = {}
         self.gate_tally = np.zeros(2, dtype=np.int64)  # (decisions for pi_raw, decisions) since construction
+        # Each env's running episode: summed RND error and length, for Definition 1's detector. Held here, not in the
+        # callback, so a later learn() call (and a saved model) continues the episode it was in.
+        self.rnd_episode_sum = np.zeros(0)
+        self.rnd_episode_len = np.zeros(0)
         if _init_setup_model:
             model = self._resolve_skill_model(skill_model, task_id, skill_kwargs or {})
             model.check_spaces(self.observation_space, self.action_space, what="the env")
-            self.policy_kwargs["skill_model_spec"] = {"kind": model.kind, "config": model.config, "train_report": model.train_report}
+            self.policy_kwargs["skill_model_spec"] = {
+                "kind": model.kind,
+                "config": model.config,
+                "train_report": model.train_report,
+            }
             self._setup_model()
             self.policy.set_skill_model(model)
             dataset = resolve_offline_data(offline_data, self._task_id(task_id) if offline_data is True else task_id)
@@ -211,12 +264,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """The task whose dataset Phase 0 and ``offline_data=True`` use: ``task_id``, else the env's id."""
         task_id = task_id or env_task_id(self.env)
         if task_id is None:
-            raise SkillShapeError("No task id to load a dataset for: pass task_id=, a skill_model and offline data explicitly.")
+            raise SkillShapeError(
+                "No task id to load a dataset for: pass task_id=, a skill_model and offline data explicitly."
+            )
         return task_id
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self.latent_actor = self.policy.latent_actor
         if self.ent_coef_optimizer is None:  # a fixed SAC temperature, held like the learned one (never stepped)
             self.log_ent_coef = th.log(self.ent_coef_tensor).reshape(1)
         if self.latent_target_entropy == "auto":
@@ -239,8 +293,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.critic_target = self.policy.critic_target
 
     @classmethod
-    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, print_system_info: bool = False,
-             force_reset: bool = True, **kwargs: Any) -> SPAARS:
+    def load(
+        cls,
+        path: Any,
+        env: Any = None,
+        device: Any = "auto",
+        custom_objects: Any = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SPAARS:
         """SB3's ``load``; settings held by the curriculum's parts are set on those parts.
 
         SB3 sets every keyword as a model attribute, where ``plateau_*`` (the plateau detector's) and ``gate_*``
@@ -253,8 +315,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         gate = {key: float(kwargs.pop(key)) for key in ("gate_margin", "gate_sigma_max") if key in kwargs}
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if variant is not None and variant != model.variant:
-            raise ValueError(f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
-                             f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one).")
+            raise ValueError(
+                f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
+                f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one)."
+            )
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef)  # a loaded gate model given an anchor
         for key, value in detector.items():
             setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
@@ -264,7 +328,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         return model
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "latent_actor", "_rollout_stats"]
+        return [*super()._excluded_save_params(), "_rollout_stats"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -273,11 +337,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             state_dicts.append("latent_ent_coef_optimizer")
         return state_dicts, [*variables, "log_latent_ent_coef"]
 
-    def add_offline_data(self, dataset: Any) -> None:
+    def add_offline_data(self, dataset: OfflineDataset) -> None:
         """Seed the replay buffer with an offline dataset's transitions (actions rescaled to [-1, 1])."""
-        dataset.check_spaces(self.observation_space, self.action_space, what="SPAARS's env")
-        fill_replay_buffer(self.replay_buffer, dataset, self.action_space)  # type: ignore[arg-type]
-        self.dataset_metadata = dict(dataset.metadata)
+        seed_replay_buffer(self, dataset)
 
     # -- curriculum state -------------------------------------------------------------------------------------
     @property
@@ -287,6 +349,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     @property
     def alpha(self) -> float:
         return float(self.policy.alpha)
+
+    def intrinsic_errors(self, unit_actions: np.ndarray) -> np.ndarray:
+        """The raw RND error of each env's current step: ``(s, z)`` with s the observation the rollout acted on and z
+        the latent embedding of its action (``unit_actions``, [-1, 1] scale); what Definition 1's detector averages."""
+        with th.no_grad():
+            assert self._last_obs is not None
+            obs = self.policy.obs_to_tensor(self._last_obs)[0]
+            assert isinstance(obs, th.Tensor)
+            actions = th.as_tensor(unit_actions, device=self.device, dtype=th.float32)
+            return self.policy.rnd.prediction_error(self.policy.rnd_input(obs, actions)).cpu().numpy()
 
     def set_alpha(self, alpha: float) -> None:
         self.policy.alpha.fill_(float(np.clip(alpha, 0.0, 1.0)))
@@ -307,9 +379,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         print(f"[SPAARS] step {self.num_timesteps}: Phase {old} -> {label} ({reason})", flush=True)
 
     # -- rollouts ---------------------------------------------------------------------------------------------
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         # No uniform warm-up: the point of SPAARS is that even the first actions stay on the behaviour manifold.
+        assert self._last_obs is not None
         obs = self.policy.obs_to_tensor(self._last_obs)[0]
+        assert isinstance(obs, th.Tensor)
         # In Phase 3 Dec(pi_z(s), s) only feeds the manifold-distance log: sample it every 10th step.
         with_latent = self.phase < 3 or self.num_timesteps % 10 == 0
         with th.no_grad():
@@ -320,23 +396,39 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self._record_rollout(out)
         return self.policy.unscale_action(scaled), scaled
 
-    def _record_rollout(self, out: Any) -> None:
+    def _record_rollout(self, out: BehaviourAction) -> None:
         stats = self._rollout_stats
         if out.a_z is not None:
             distance = (self.policy.to_env_scale(out.action) - self.policy.to_env_scale(out.a_z)).norm(dim=-1)
             stats.setdefault("manifold_distance", []).append(float(distance.mean()))
         if out.gate is not None:
+            assert out.advantage is not None and out.sigma_raw is not None
             self.gate_tally += (int(out.gate.sum()), out.gate.numel())
             stats.setdefault("gate_fire_rate", []).append(float(out.gate.float().mean()))
             stats.setdefault("a_exploit", []).extend(out.advantage.cpu().tolist())
             stats.setdefault("sigma_raw", []).append(float(out.sigma_raw.mean()))
 
-    def _store_transition(self, replay_buffer: ReplayBuffer, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self.policy.end_windows(dones)
 
-    def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4, tb_log_name: str = "SPAARS",
-              reset_num_timesteps: bool = True, progress_bar: bool = False) -> SPAARS:
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SPAARS",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SPAARS:
         if self.variant == "schedule":
             curriculum: list[BaseCallback] = [RNDPlateauCallback(), AlphaScheduleCallback()]
         else:
@@ -349,135 +441,150 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             user = [callback]
         else:
             raise TypeError("callback must be a BaseCallback, a list of them, or None (SPAARS adds its curriculum callbacks).")
-        return super().learn(total_timesteps, CallbackList(curriculum + user), log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        return super().learn(
+            total_timesteps, CallbackList(curriculum + user), log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        last_obs = self._last_obs
         result = super()._setup_learn(*args, **kwargs)
+        if self._last_obs is not last_obs or len(self.rnd_episode_sum) != self.n_envs:  # the envs were reset
+            self.rnd_episode_sum, self.rnd_episode_len = np.zeros(self.n_envs), np.zeros(self.n_envs)
         buffer = self.replay_buffer
-        if self.critic_pretrain_steps > 0 and not self.critic_pretrained and buffer is not None and buffer.size() >= self.batch_size:
+        if (
+            self.critic_pretrain_steps > 0
+            and not self.critic_pretrained
+            and buffer is not None
+            and buffer.size() >= self.batch_size
+        ):
             self.train(self.critic_pretrain_steps, self.batch_size, update_actors=False)
             self.critic_pretrained = True
-            print(f"[SPAARS] critic pretrained for {self.critic_pretrain_steps} steps on {buffer.size()} buffered transitions", flush=True)
+            print(
+                f"[SPAARS] critic pretrained for {self.critic_pretrain_steps} steps on {buffer.size()} buffered transitions",
+                flush=True,
+            )
         return result
 
     # -- updates ----------------------------------------------------------------------------------------------
-    def _entropy_coefficient(self, log_coef: th.Tensor, optimizer: th.optim.Optimizer | None, log_prob: th.Tensor, target: float) -> tuple[th.Tensor, float | None]:
-        """SAC's temperature step for one actor; returns the (detached) coefficient and its loss."""
-        if optimizer is None:
-            return log_coef.detach().exp(), None
-        loss = -(log_coef * (log_prob.detach() + target)).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        return log_coef.detach().exp(), float(loss.detach())
+    @th.no_grad()
+    def critic_target_values(
+        self, rewards: th.Tensor, not_done: th.Tensor, discounts: th.Tensor | float, next_obs: th.Tensor
+    ) -> th.Tensor:
+        """The soft TD target y of a batch in this phase (one draw of a' and of the target members).
 
-    def _update_actors(self, obs: th.Tensor, actions: th.Tensor, trains_latent: bool, raw_by_bc: bool, log: Any) -> None:
-        """One step of each actor the phase trains, against a critic whose parameters need no gradient."""
-        policy, k = self.policy, self.critic.n_critics
-        self.critic.requires_grad_(False)
-        if trains_latent:
-            _, log_prob_z, a_z = policy.latent_action(obs)
-            if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
-                self.target_latent_entropy = float(-log_prob_z.detach().mean())
-            coef, coef_loss = self._entropy_coefficient(self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy)
-            q_z = self.critic(obs, a_z, sample_members(k, device=self.device))
-            latent_loss = (coef * log_prob_z - actor_q_value(q_z, k)).mean()
-            policy.latent_actor.optimizer.zero_grad()
-            latent_loss.backward()
-            policy.latent_actor.optimizer.step()
-            log("latent_actor_loss", float(latent_loss.detach()))
-            log("latent_ent_coef", float(coef))
-            if coef_loss is not None:
-                log("latent_ent_coef_loss", coef_loss)
-        if raw_by_bc:
-            mean, log_std, _ = self.actor.get_action_dist_params(obs)
-            cloned = bc_loss(th.tanh(mean), actions)
-            loss = cloned + bc_std_nll(mean, log_std, actions)
-            log("bc_loss", float(cloned.detach()))
+        a' is the phase's behaviour action at s' under the target critic; the charge is the entropy the phase table
+        names (:func:`~sb3_spaars.spaars.equations.entropy_charge`); the value is :func:`ensemble_target`.
+        """
+        policy, critic_target = self.policy, self.critic_target
+        ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
+        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic_target, with_latent=False)
+        charge = entropy_charge(policy.role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+        members = sample_members(critic_target.n_critics, device=self.device)
+        if nxt.q_values is not None:  # the gate already evaluated every target member at (s', a')
+            q_next = nxt.q_values if members is None else nxt.q_values[members]
         else:
-            # One forward pass gives the sample SAC needs and the mean the anchor pulls (what action_log_prob computes).
-            mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
-            a_raw, log_prob_raw = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
-            coef, coef_loss = self._entropy_coefficient(self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy))
-            q_raw = self.critic(obs, a_raw, sample_members(k, device=self.device))
-            loss = (coef * log_prob_raw - actor_q_value(q_raw, k)).mean()
-            anchored = self.raw_anchor_coef > 0 and self.phase == 2  # check_settings keeps it off the gate variant
-            weight = self.raw_anchor_coef * (1.0 - self.alpha) if anchored else 0.0
-            if weight > 0:
-                with th.no_grad():
-                    _, _, a_z = policy.latent_action(obs, deterministic=True)
-                anchor = anchor_penalty(th.tanh(mean), a_z, q_raw, weight)
-                loss = loss + anchor
-                log("anchor_penalty", float(anchor.detach()))
-            log("ent_coef", float(coef))
-            if coef_loss is not None:
-                log("ent_coef_loss", coef_loss)
-        self.actor.optimizer.zero_grad()
-        loss.backward()
-        self.actor.optimizer.step()
-        log("actor_loss", float(loss.detach()))
-        self.critic.requires_grad_(True)
+            q_next = critic_target(next_obs, nxt.action, members)
+        return soft_td_target(rewards, not_done, discounts, ensemble_target(q_next), charge)
 
     def train(self, gradient_steps: int, batch_size: int = 64, update_actors: bool = True) -> None:
-        policy = self.policy
+        """``gradient_steps`` SPAARS updates; what each step does in this phase is its row of the phase table.
+
+        :param update_actors: ``False`` fits the critic alone (``critic_pretrain_steps`` on the offline data).
+        """
+        policy, critic, critic_target = self.policy, self.critic, self.critic_target
         policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer, policy.latent_actor.optimizer]
+        optimizers = [self.actor.optimizer, critic.optimizer, policy.latent_actor.optimizer]
         optimizers += [o for o in (self.ent_coef_optimizer, self.latent_ent_coef_optimizer) if o is not None]
         self._update_learning_rate(optimizers)
-        phase = self.phase
-        trains_latent = phase == 1 or self.variant == "gate"
-        raw_by_bc = phase == 1
+        phase, role, k = self.phase, policy.role, critic.n_critics
         logs: dict[str, list[float]] = {}
 
-        def log(key: str, value: float) -> None:
-            logs.setdefault(key, []).append(value)
+        def log(key: str, value: float | None) -> None:
+            if value is not None:  # a fixed temperature has no loss
+                logs.setdefault(key, []).append(value)
 
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             obs, actions, next_obs = data.observations, data.actions, data.next_observations
-            rewards = data.rewards.squeeze(-1)
-            not_done = 1.0 - data.dones.squeeze(-1)
+            rewards, not_done = data.rewards.squeeze(-1), 1.0 - data.dones.squeeze(-1)
             discounts = data.discounts.squeeze(-1) if data.discounts is not None else self.gamma
 
-            if phase == 1 and self.rnd_coef > 0:
+            # Phase 1's intrinsic reward: r + beta * r_int(s, z), RND over the state and the action's latent embedding.
+            if role.intrinsic_reward and self.rnd_coef > 0:
                 with th.no_grad():
                     rnd_x = policy.rnd_input(obs, actions)
                 r_int, rnd_loss = policy.rnd.update(rnd_x)
+                rewards = rewards + self.rnd_coef * r_int
                 log("rnd_loss", rnd_loss)
                 log("intrinsic_reward", float(r_int.mean()))
-                rewards = rewards + self.rnd_coef * r_int
 
-            ent_z = self.log_latent_ent_coef.detach().exp()
-            ent_raw = self.log_ent_coef.detach().exp()
-
-            # Critic: soft TD target from the behaviour policy's action at s'.
-            k = self.critic.n_critics
-            with th.no_grad():
-                nxt = policy.behaviour_action(next_obs, deterministic=False, critic=self.critic_target, with_latent=False)
-                charge = ent_z * nxt.log_prob_z if nxt.log_prob_z is not None else ent_raw * nxt.log_prob_raw
-                if nxt.log_prob_raw is not None and nxt.log_prob_z is not None:
-                    charge = th.where(nxt.uses_raw, ent_raw * nxt.log_prob_raw, charge)
-                members = sample_members(k, device=self.device)
-                if nxt.q_values is not None:  # the gate already evaluated the whole target ensemble
-                    q_next = nxt.q_values if members is None else nxt.q_values[members]
-                else:
-                    q_next = self.critic_target(next_obs, nxt.action, members)
-                next_q = ensemble_target(q_next) - charge
-                target_q = rewards + not_done * discounts * next_q
-            current_q = self.critic(obs, actions)
-            critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
-            self.critic.optimizer.zero_grad()
+            # Shared critic: soft TD target from the phase's behaviour action at s', charged the density the table names.
+            target_q = self.critic_target_values(rewards, not_done, discounts, next_obs)
+            critic_loss = critic_regression_loss(critic(obs, actions), target_q)
+            critic.optimizer.zero_grad()
             critic_loss.backward()
-            self.critic.optimizer.step()
+            critic.optimizer.step()
             log("critic_loss", float(critic_loss.detach()))
 
             if update_actors:
-                self._update_actors(obs, actions, trains_latent, raw_by_bc, log)
+                critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
+                # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic.
+                if role.trains_latent:
+                    _, log_prob_z, a_z = policy.latent_action(obs)
+                    if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
+                        self.target_latent_entropy = float(-log_prob_z.detach().mean())
+                    coef_z, coef_z_loss = temperature_step(
+                        self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
+                    )
+                    latent_loss = sac_actor_loss(
+                        coef_z, log_prob_z, actor_q_value(critic(obs, a_z, sample_members(k, device=self.device)), k)
+                    )
+                    policy.latent_actor.optimizer.zero_grad()
+                    latent_loss.backward()
+                    policy.latent_actor.optimizer.step()
+                    log("latent_actor_loss", float(latent_loss.detach()))
+                    log("latent_ent_coef", float(coef_z))
+                    log("latent_ent_coef_loss", coef_z_loss)
+
+                mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
+                if role.raw_loss == "bc":
+                    # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood.
+                    cloned = bc_loss(th.tanh(mean), actions)
+                    raw_loss = cloned + bc_std_nll(mean, log_std, actions)
+                    log("bc_loss", float(cloned.detach()))
+                else:
+                    # pi_raw: SAC in action space against the shared critic (one forward gives the sample and the mean).
+                    a_raw, log_prob_raw = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
+                    coef, coef_loss = temperature_step(
+                        self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy)
+                    )
+                    q_raw = critic(obs, a_raw, sample_members(k, device=self.device))
+                    raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k))
+                    # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
+                    weight = anchor_weight(self.raw_anchor_coef, self.alpha, phase)
+                    if weight > 0:
+                        with th.no_grad():
+                            _, _, a_z_mean = policy.latent_action(obs, deterministic=True)
+                        anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, weight)
+                        raw_loss = raw_loss + anchor
+                        log("anchor_penalty", float(anchor.detach()))
+                    log("ent_coef", float(coef))
+                    log("ent_coef_loss", coef_loss)
+                self.actor.optimizer.zero_grad()
+                raw_loss.backward()
+                self.actor.optimizer.step()
+                log("actor_loss", float(raw_loss.detach()))
+                critic.requires_grad_(True)
 
             if self._n_updates % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(critic.parameters(), critic_target.parameters(), self.tau)
             self._n_updates += 1
 
+        self._record_update(logs, phase)
+
+    def _record_update(self, logs: dict[str, list[float]], phase: int) -> None:
+        """Log one ``train`` call's losses and the rollouts' statistics since the last one; the BC loss's EMA is what
+        Phase 1's exit test reads."""
         if "bc_loss" in logs:
             bc = float(np.mean(logs["bc_loss"]))
             self.bc_loss_ema = bc if self.bc_loss_ema is None else 0.99 * self.bc_loss_ema + 0.01 * bc

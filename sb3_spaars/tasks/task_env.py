@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -9,6 +10,16 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_spaars.tasks.specs import TaskSpec, get_task
+
+# :func:`sb3_spaars.data.load_dataset`, set by ``import sb3_spaars``: the data package builds on this one, so this one
+# does not import it.
+_dataset_loader: Callable[..., Any] | None = None
+
+
+def set_dataset_loader(loader: Callable[..., Any]) -> None:
+    """What ``env.unwrapped.get_dataset(**kwargs)`` calls as ``loader(task_id, **kwargs)``."""
+    global _dataset_loader
+    _dataset_loader = loader
 
 
 def flatten_observation(family: str, obs: Any) -> np.ndarray:
@@ -92,11 +103,11 @@ class D4RLTaskEnv(gym.Env):
     def close(self) -> None:
         self.inner_env.close()
 
-    def get_dataset(self, **kwargs: Any):
+    def get_dataset(self, **kwargs: Any) -> Any:
         """This task's offline dataset, from :func:`sb3_spaars.data.load_dataset` (same keyword arguments)."""
-        from sb3_spaars.data import load_dataset
-
-        return load_dataset(self.task.task_id, **kwargs)
+        if _dataset_loader is None:
+            raise RuntimeError("No dataset loader: import sb3_spaars (which connects sb3_spaars.data to the task envs).")
+        return _dataset_loader(self.task.task_id, **kwargs)
 
     def get_normalized_score(self, score: Any) -> Any:
         """D4RL's convention: ``(score - ref_min) / (ref_max - ref_min)``, 0-1 scale."""

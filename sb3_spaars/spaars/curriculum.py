@@ -1,0 +1,130 @@
+"""The SPAARS curriculum as SB3 callbacks: the RND plateau detector (Definition 1), the alpha schedule, the gate's lockout.
+
+The state they drive (phase, alpha, the detector's moving average) lives on the model, so ``SPAARS.save`` keeps it
+and a loaded model resumes where it stopped; ``SPAARS.learn`` adds these callbacks itself. They see the model only
+through :class:`CurriculumHost`, the part of ``SPAARS``'s public interface a curriculum needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_spaars.spaars.equations import alpha_schedule, phase1_exit, rnd_plateau
+
+
+@dataclass
+class RNDPlateauDetector:
+    """Exponential moving average of the episodic intrinsic reward, and Definition 1 over a window of W episodes.
+
+    The episodic value is the episode's *mean* per-step RND error: a sum would grow with episode length, which
+    changes as the agent improves, and read as novelty.
+
+    :param tau: relative-change threshold (paper: 0.01).
+    :param window: W, in episodes.
+    :param ema_coef: weight of the old average in each update.
+    """
+
+    tau: float = 0.01
+    window: int = 20
+    ema_coef: float = 0.9
+    ema: float | None = None
+    history: list[float] = field(default_factory=list)
+
+    def add_episode(self, episodic_intrinsic: float) -> None:
+        value = float(episodic_intrinsic)
+        self.ema = value if self.ema is None else self.ema_coef * self.ema + (1.0 - self.ema_coef) * value
+        self.history.append(self.ema)
+        # Only the last W + 1 averages are ever compared.
+        del self.history[: -(self.window + 1)]
+
+    @property
+    def plateaued(self) -> bool:
+        if len(self.history) <= self.window:
+            return False
+        return rnd_plateau(self.history[-1], self.history[-1 - self.window], self.tau)
+
+
+class CurriculumHost(Protocol):
+    """What the curriculum callbacks read and call on the model (``SPAARS`` provides it)."""
+
+    num_timesteps: int
+    plateau_detector: RNDPlateauDetector
+    bc_loss_ema: float | None
+    epsilon_bc: float
+    max_phase1_steps: int
+    alpha_steps: int
+    alpha_kind: str
+    warmup_steps: int
+    rnd_episode_sum: np.ndarray
+    rnd_episode_len: np.ndarray
+
+    @property
+    def phase(self) -> int: ...
+
+    @property
+    def alpha(self) -> float: ...
+
+    @property
+    def phase_start(self) -> int: ...
+
+    def set_alpha(self, alpha: float) -> None: ...
+
+    def start_phase(self, phase: int, reason: str) -> None: ...
+
+    def intrinsic_errors(self, unit_actions: np.ndarray) -> np.ndarray: ...
+
+
+class RNDPlateauCallback(BaseCallback):
+    """Feeds each finished episode's mean RND error to the model's detector and ends Phase 1
+    (:func:`~sb3_spaars.spaars.equations.phase1_exit`)."""
+
+    model: CurriculumHost  # type: ignore[assignment]
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if model.phase != 1:
+            return True
+        episode_sum, episode_len = model.rnd_episode_sum, model.rnd_episode_len  # updated in place
+        episode_sum += model.intrinsic_errors(self.locals["buffer_actions"])
+        episode_len += 1
+        for i, done in enumerate(self.locals["dones"]):
+            if done:
+                model.plateau_detector.add_episode(episode_sum[i] / max(1.0, episode_len[i]))
+                episode_sum[i] = episode_len[i] = 0.0
+        detector = model.plateau_detector
+        if detector.ema is not None:
+            self.logger.record("spaars/rnd_ema", detector.ema)
+        steps_in_phase = model.num_timesteps - model.phase_start
+        reason = phase1_exit(detector.plateaued, model.bc_loss_ema, model.epsilon_bc, steps_in_phase, model.max_phase1_steps)
+        if reason is not None:
+            model.start_phase(2, reason)
+        return True
+
+
+class AlphaScheduleCallback(BaseCallback):
+    """Sets alpha on the schedule during Phase 2 and enters Phase 3 when it reaches 1 (schedule variant only)."""
+
+    model: CurriculumHost  # type: ignore[assignment]
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if model.phase == 2:
+            model.set_alpha(alpha_schedule(model.num_timesteps, model.phase_start, model.alpha_steps, model.alpha_kind))
+            if model.alpha >= 1.0:
+                model.start_phase(3, "alpha reached 1")
+        return True
+
+
+class GateLockoutCallback(BaseCallback):
+    """The gate variant's warm-up lockout: pi_z alone drives for ``warmup_steps``, then the gate decides."""
+
+    model: CurriculumHost  # type: ignore[assignment]
+
+    def _on_step(self) -> bool:
+        if self.model.phase == 1 and self.model.num_timesteps >= self.model.warmup_steps:
+            self.model.start_phase(2, f"warm-up lockout of {self.model.warmup_steps} steps over")
+        return True
