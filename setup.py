@@ -34,5 +34,6 @@ setup(
         "matplotlib>=3.5",
         "tensorboard>=2.9",  # --tensorboard-log
     ],
-    extras_require={"test": ["pytest>=7"]},
+    # ruff and mypy pinned: a new release's rules or formatting must not fail CI on unchanged code.
+    extras_require={"test": ["pytest>=7", "ruff==0.17.7", "mypy==2.4.1"]},
 )

@@ -27,7 +27,7 @@ import torch as th
 import sb3_spaars
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import blend_action
 

@@ -28,7 +28,7 @@ import torch as th
 
 from benchmarks.checkpoints import load_saved_spaars
 from sb3_spaars import SPAARS
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
 

@@ -33,7 +33,7 @@ from stable_baselines3.common.monitor import Monitor
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
 from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
 from sb3_spaars import SPAARS
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.tasks import UnknownTaskError, get_task

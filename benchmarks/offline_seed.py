@@ -21,7 +21,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_spaars
 from sb3_spaars import SPAARS
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.provenance import provenance, result_path
 

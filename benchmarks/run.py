@@ -50,7 +50,7 @@ from benchmarks.checkpoints import (
     save_checkpoint,
 )
 from sb3_spaars.callbacks import GateRate
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, constructor_kwargs, load_hyperparams

@@ -22,7 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_spaars  # noqa: F401
 from sb3_spaars import SPAARS
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills import SkillModel
 

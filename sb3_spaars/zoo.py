@@ -26,7 +26,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 
 import sb3_spaars
 from sb3_spaars.callbacks import InternalsCSVCallback
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
 from sb3_spaars.iql import IQL
 from sb3_spaars.rlpd import RLPD

@@ -5,6 +5,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_spaars import SPAARS
@@ -106,3 +107,26 @@ def test_gate_lockout_holds_for_warmup_steps():
     assert model.phase_log == [(300, 2, "warm-up lockout of 300 steps over")]
     assert model.phase == 2  # the gate never enters Phase 3
     assert np.isclose(model.alpha, 0.0)
+
+
+def test_definition_1_is_a_relative_threshold_on_a_live_rnd_signal():
+    """The predictor learns, so the errors are real and non-zero: Phase 1 ends at the third episode iff the relative
+    change of the EMA over W = 2 episodes is below tau, here set just above and just below the run's own change."""
+    settings = dict(plateau_window=2, epsilon_bc=1e9, max_phase1_steps=10**6, alpha_steps=10**6)
+
+    def run(tau):
+        th.manual_seed(0)  # the same CVAE each time
+        model = pendulum_spaars(plateau_tau=tau, **settings)
+        model.learn(600)
+        return model
+
+    probe = run(1e-12)
+    history = probe.plateau_detector.history
+    assert probe.phase == 1 and len(history) == 3 and history[0] > 0  # not the 0/0 branch
+    change = abs(history[2] - history[0]) / abs(history[0])
+    assert 1e-3 < change < 1.0
+    above = run(change * 1.01)
+    assert above.plateau_detector.history == history  # the same run up to the decision
+    assert above.phase_log == [(600, 2, "RND plateau and BC loss below epsilon_BC")]
+    below = run(change * 0.99)
+    assert below.phase == 1 and below.phase_log == []

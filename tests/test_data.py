@@ -259,3 +259,53 @@ def test_env_get_dataset_is_load_dataset(tmp_path):
 def test_kitchen_and_antmaze_cannot_be_generated(capsys):
     assert generate_main(["kitchen-mixed"]) == 2
     assert "only locomotion" in capsys.readouterr().err
+
+
+def test_hdf5_without_a_required_field_names_it(tmp_path):
+    path = tmp_path / "hopper_medium-v2.hdf5"
+    write_d4rl_hdf5(path)
+    with h5py.File(path, "a") as f:
+        del f["rewards"]
+    with pytest.raises(DatasetError, match=r"lacks the field\(s\) \['rewards'\]"):
+        load_dataset("hopper-medium", hdf5_path=path)
+
+
+def test_antmaze_hdf5_without_goals_is_refused(tmp_path):
+    path = tmp_path / "antmaze.hdf5"
+    write_d4rl_hdf5(path, obs_dim=29, act_dim=8, goal=False)
+    with pytest.raises(DatasetError, match="lacks 'infos/goal'"):
+        load_dataset("antmaze-umaze", hdf5_path=path)
+
+
+def test_empty_minari_dataset_is_refused():
+    write_minari("mujoco/hopper/medium-v0", [], env="hopper-medium", metadata={}, description="t", algorithm_name="u")
+    with pytest.raises(DatasetError, match="holds no episodes"):
+        load_dataset("hopper-medium", source="minari")
+
+
+def test_actions_outside_the_bounds_are_an_error_not_a_silent_clip(tmp_path):
+    path = tmp_path / "hopper_medium-v2.hdf5"
+    write_d4rl_hdf5(path)
+    with h5py.File(path, "a") as f:
+        actions = f["actions"][()]
+        actions[5, 1] = 1.5  # a dataset recorded with another action scaling
+        actions[7, 0] = -1.0 - 1e-5  # float noise of a squashed action: accepted
+        del f["actions"]
+        f["actions"] = actions
+    with pytest.raises(DatasetError, match=r"1 of 57 actions lie outside env 'hopper-medium''s action bounds \[-1, 1\] \(by up to 0.5\)"):
+        load_dataset("hopper-medium", hdf5_path=path)
+
+
+def test_clipping_out_of_bounds_actions_is_explicit_and_recorded():
+    n = 4
+    ds = OfflineDataset(
+        observations=np.zeros((n, 11)), actions=np.array([[0.0, 1.5, -3.0]] * n), rewards=np.zeros(n),
+        next_observations=np.zeros((n, 11)), terminals=np.zeros(n), timeouts=np.ones(n), metadata={"source": "test"},
+    )
+    space = gym.make("hopper-medium").action_space
+    with pytest.raises(DatasetError, match="outside"):
+        ds.check_spaces(space.__class__(-np.inf, np.inf, (11,)), space)
+    clipped = ds.with_actions_clipped(space.low, space.high)
+    clipped.check_spaces(space.__class__(-np.inf, np.inf, (11,)), space)
+    np.testing.assert_array_equal(clipped["actions"][0], [0.0, 1.0, -1.0])
+    assert clipped.metadata["actions_clipped_to"] == [[-1.0] * 3, [1.0] * 3] and clipped.metadata["source"] == "test"

@@ -281,10 +281,7 @@ def test_temporal_skills_hold_z_and_the_gate_for_h_steps():
     with th.no_grad():
         policy.act(obs)
     assert not th.equal(policy._held["rollout"]["z"][0], held[3][0]) and th.equal(policy._held["rollout"]["z"][1:], held[3][1:])
-    model.start_phase(2, "test")  # gate: the choice is held for the window too
-    with th.no_grad():
-        choices = [policy.act(obs) and policy._held["rollout"]["raw"].clone() for _ in range(3)]
-    assert th.equal(choices[0], choices[1]) and th.equal(choices[1], choices[2])
+    # The gate's choice is held for the window too: test_update_step drives a gate that fires and one that refuses.
 
 
 def test_predict_holds_its_own_windows_and_restarts_them_at_episode_start():
@@ -350,3 +347,75 @@ def test_fixed_temperatures_stay_fixed(tmp_path):
     assert float(model.log_latent_ent_coef.exp()) == pytest.approx(0.2)
     model.save(tmp_path / "fixed.zip")
     assert float(SPAARS.load(tmp_path / "fixed.zip").log_ent_coef.exp()) == pytest.approx(0.05)
+
+
+def test_latent_actor_log_prob_is_the_change_of_variables_density():
+    """z = mu_p(s) + c sigma_p(s) tanh(u), u ~ N(m(s), s(s)): its density is torch's transformed distribution's."""
+    model = hopper_spaars()
+    actor = model.policy.latent_actor
+    th.manual_seed(3)
+    with th.no_grad():
+        for param in actor.trunk.parameters():  # away from the zero init, so m(s) and s(s) vary with s
+            param.normal_(0.0, 0.3)
+    obs = observations(256, seed=4)
+    th.manual_seed(5)
+    z, log_prob = actor.sample(obs)
+    prior_mean, prior_log_std = model.policy.skill_model.prior(obs)
+    mean, log_std = actor.trunk(obs).chunk(2, dim=-1)
+    log_std = (log_std - np.log(actor.spread)).clamp(-20.0, 2.0)
+    density = th.distributions.TransformedDistribution(
+        th.distributions.Normal(mean, log_std.exp()),
+        [th.distributions.TanhTransform(), th.distributions.AffineTransform(prior_mean, actor.spread * prior_log_std.exp())],
+    )
+    inside = (z.abs() < actor.bound - 1e-3).all(-1) & (((z - prior_mean) / (actor.spread * prior_log_std.exp())).abs() < 0.99).all(-1)
+    assert inside.float().mean() > 0.5  # most samples are neither clamped to the box nor saturated
+    expected = density.log_prob(z).sum(-1)
+    th.testing.assert_close(log_prob[inside], expected[inside], rtol=1e-3, atol=1e-3)
+
+
+def test_rnd_running_moments_match_numpy():
+    from sb3_spaars.rnd import RND
+
+    th.manual_seed(0)
+    rnd = RND(6, hidden=(16,), output_dim=8)
+    rng = np.random.default_rng(0)
+    errors, bonuses = [], []
+    for size in (17, 64, 5, 128):
+        x = th.as_tensor(rng.normal(size=(size, 6)), dtype=th.float32)
+        before = rnd.prediction_error(x).detach()  # what update() scores, before its own step
+        previous_std = np.std(np.concatenate(errors)) if errors else None
+        bonus, _ = rnd.update(x)
+        errors.append(before.numpy())
+        bonuses.append((bonus.numpy(), before.numpy(), previous_std))
+    everything = np.concatenate(errors)
+    assert float(rnd.err_count) == len(everything)
+    np.testing.assert_allclose(float(rnd.err_mean), everything.mean(), rtol=1e-5)
+    np.testing.assert_allclose(float(rnd.err_m2) / len(everything), everything.var(), rtol=1e-4)
+    for bonus, raw, std in bonuses[1:]:  # the bonus is the error over the running std of every earlier error
+        np.testing.assert_allclose(bonus, raw / std, rtol=1e-4)
+    np.testing.assert_allclose(bonuses[0][0], bonuses[0][1])  # no statistics yet: the raw error
+
+
+def test_actions_are_rescaled_between_env_bounds_and_sb3s_unit_box():
+    """Pendulum's torque is in [-2, 2]: every place that moves an action between the env's scale and SB3's [-1, 1]."""
+    from sb3_spaars.data import OfflineDataset
+
+    env = gym.make("Pendulum-v1")
+    th.manual_seed(0)
+    cvae = CVAE(3, 1, 1, env.action_space.low, env.action_space.high, hidden=(16,), allow_large_latent=True)
+    n, rng = 200, np.random.default_rng(0)
+    dataset = OfflineDataset(rng.normal(size=(n, 3)), rng.uniform(-2, 2, (n, 1)), rng.normal(size=n), rng.normal(size=(n, 3)),
+                             np.zeros(n, dtype=bool), np.arange(n) % 50 == 49)
+    model = SPAARS("MlpPolicy", env, skill_model=cvae, offline_data=dataset, learning_starts=10, seed=0,
+                   policy_kwargs={"net_arch": [16]})
+    np.testing.assert_allclose(model.replay_buffer.actions[:n, 0], dataset["actions"] / 2.0, atol=1e-6)  # stored in [-1, 1]
+    obs = th.as_tensor(10.0 * rng.normal(size=(64, 3)), dtype=th.float32)  # far out: the decoder spans [-2, 2]
+    with th.no_grad():
+        z, _, a_z = model.policy.latent_action(obs, deterministic=True)
+        decoded = cvae.decode(z, obs)  # env scale
+    assert decoded.abs().max() > 1.0  # the decoder uses the whole [-2, 2] range here, so a missing rescale would show
+    th.testing.assert_close(a_z, decoded / 2.0)
+    predicted, _ = model.predict(obs.numpy(), deterministic=True)  # back in the env's scale
+    np.testing.assert_allclose(predicted, decoded.numpy(), rtol=1e-5, atol=1e-5)
+    # The RND input embeds the executed action from its unit-scale buffer value, as the encoder was trained: env scale.
+    th.testing.assert_close(model.policy.rnd_input(obs, a_z)[:, 3:], cvae.embed_step(obs, decoded))

@@ -12,7 +12,7 @@ if TYPE_CHECKING:
     from sb3_spaars.data.dataset import OfflineDataset
 
 
-def fill_replay_buffer(buffer: ReplayBuffer, dataset: Any, action_space: spaces.Box) -> int:
+def fill_replay_buffer(buffer: ReplayBuffer, dataset: OfflineDataset, action_space: spaces.Box) -> int:
     """Append a dataset's transitions to a single-env buffer (actions rescaled to [-1, 1], as SB3 stores them).
 
     Returns how many were written.
@@ -60,7 +60,7 @@ def seed_replay_buffer(model: Any, dataset: OfflineDataset) -> None:
 
 
 def offline_replay_buffer(
-    dataset: Any, observation_space: spaces.Space, action_space: spaces.Box, device: Any = "cpu"
+    dataset: OfflineDataset, observation_space: spaces.Space, action_space: spaces.Box, device: Any = "cpu"
 ) -> ReplayBuffer:
     """A replay buffer holding exactly the dataset (RLPD's offline half of every batch)."""
     buffer = ReplayBuffer(
@@ -70,7 +70,7 @@ def offline_replay_buffer(
     return buffer
 
 
-def resolve_offline_data(offline_data: Any, task_id: str | None) -> Any:
+def resolve_offline_data(offline_data: Any, task_id: str | None) -> OfflineDataset | None:
     """``True`` -> the task's dataset (:func:`sb3_spaars.data.load_dataset`); ``None`` / ``False`` -> None; a dataset as is."""
     if offline_data is None or offline_data is False:
         return None

@@ -17,6 +17,10 @@ class DatasetError(ValueError):
     """A dataset that cannot be used as it is: the message names the file or field, and the fix."""
 
 
+# Actions within this fraction of the bound range beyond a bound are float noise of a recorded, squashed action.
+ACTION_BOUND_TOLERANCE = 1e-3
+
+
 class OfflineDataset(Mapping):
     """Transitions ``(s, a, r, s', terminal, timeout)`` as float32 / bool arrays, D4RL's q-learning layout.
 
@@ -132,6 +136,31 @@ class OfflineDataset(Mapping):
                     f"{origin}: {name} shape {tuple(shape)} does not match {what}'s {name} space shape "
                     f"{tuple(space.shape or ())}; the dataset was made for another env or observation layout."
                 )
+
+        if isinstance(action_space, spaces.Box) and self.n_transitions:
+            self._check_action_bounds(action_space, what, origin)
+
+    def _check_action_bounds(self, action_space: spaces.Box, what: str, origin: str) -> None:
+        """Actions outside the env's bounds mean another action scaling: an error, never a silent clip."""
+        low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
+        slack = ACTION_BOUND_TOLERANCE * np.where(np.isfinite(high - low), high - low, 1.0)
+        actions = self._data["actions"]
+        outside = (actions < low - slack) | (actions > high + slack)
+        if outside.any():
+            worst = float(np.max(np.maximum(low - actions, actions - high)))
+            raise DatasetError(
+                f"{origin}: {int(outside.any(-1).sum())} of {len(actions)} actions lie outside {what}'s action bounds "
+                f"[{action_space.low.min():g}, {action_space.high.max():g}] (by up to {worst:.3g}); the data was recorded "
+                "with another action scaling or for another env. Rescale it, or clip it deliberately with "
+                "dataset.with_actions_clipped(low, high) if the excess is noise."
+            )
+
+    def with_actions_clipped(self, low: np.ndarray, high: np.ndarray) -> OfflineDataset:
+        """A copy whose actions are clipped to ``[low, high]`` (the metadata says so)."""
+        fields = {name: self._data[name] for name in FIELDS}
+        fields["actions"] = np.clip(fields["actions"], low, high)
+        metadata = {**self.metadata, "actions_clipped_to": [np.asarray(low).tolist(), np.asarray(high).tolist()]}
+        return OfflineDataset(**fields, episode_ends=self.episode_ends, metadata=metadata)
 
     def __repr__(self) -> str:
         return (

@@ -44,7 +44,7 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 import sb3_spaars
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.data.behavior import PackagedPolicyError, packaged_policy, packaged_policy_info, sha256
 from sb3_spaars.data.minari_source import (
     local_minari_exists,

@@ -15,6 +15,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, subset_min
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
+from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.iql.policies import IQLActor, IQLPolicy, ValueMLP
 
 
@@ -29,7 +30,7 @@ def awr_weights(advantage: th.Tensor, beta: float, max_weight: float) -> th.Tens
     return th.exp(beta * advantage).clamp(max=max_weight)
 
 
-def return_range_scale(dataset: Any, target: float = 1000.0) -> float:
+def return_range_scale(dataset: OfflineDataset, target: float = 1000.0) -> float:
     """IQL's locomotion reward scaling: ``target / (max episode return - min episode return)`` over the dataset."""
     returns = dataset.episode_returns()
     spread = float(returns.max() - returns.min()) if len(returns) > 1 else 0.0
@@ -136,7 +137,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             self.policy.value,
         )
 
-    def add_offline_data(self, dataset: Any) -> None:
+    def add_offline_data(self, dataset: OfflineDataset) -> None:
         """Put the dataset's transitions into the replay buffer (offline training and fine-tuning both sample it)."""
         seed_replay_buffer(self, dataset)
 

@@ -17,6 +17,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_spaars.common.ensemble import critic_regression_loss, sample_members, subset_min
 from sb3_spaars.common.entropy import temperature_step
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, offline_replay_buffer, resolve_offline_data
+from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.rlpd.policies import RLPDPolicy
 
 
@@ -81,7 +82,7 @@ class RLPD(OfflineDataLoadMixin, SAC):
         self.target_entropy = -dim / 2.0 if target == "half" else -dim if target == "auto" else float(target)
         super()._setup_model()
 
-    def add_offline_data(self, dataset: Any) -> None:
+    def add_offline_data(self, dataset: OfflineDataset) -> None:
         """Use ``dataset`` for the offline half of every batch (replacing any earlier one; it is not saved with the model)."""
         dataset.check_spaces(self.observation_space, self.action_space, what="RLPD's env")
         assert isinstance(self.action_space, spaces.Box)

@@ -19,7 +19,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 
 import sb3_spaars  # noqa: F401  (registers the task ids)
-from sb3_spaars.common.cli import positive_int
+from sb3_spaars.cli import positive_int
 from sb3_spaars.data import DatasetError, OfflineDataset, load_dataset
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel, SkillShapeError, default_latent_dim

@@ -320,6 +320,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one)."
             )
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef)  # a loaded gate model given an anchor
+        model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
         for key, value in detector.items():
             setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
         for key, value in gate.items():

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from sb3_spaars.tasks.specs import TaskSpec, get_task
+
+if TYPE_CHECKING:
+    from sb3_spaars.data.dataset import OfflineDataset
 
 # :func:`sb3_spaars.data.load_dataset`, set by ``import sb3_spaars``: the data package builds on this one, so this one
 # does not import it.
@@ -103,7 +106,7 @@ class D4RLTaskEnv(gym.Env):
     def close(self) -> None:
         self.inner_env.close()
 
-    def get_dataset(self, **kwargs: Any) -> Any:
+    def get_dataset(self, **kwargs: Any) -> OfflineDataset:
         """This task's offline dataset, from :func:`sb3_spaars.data.load_dataset` (same keyword arguments)."""
         if _dataset_loader is None:
             raise RuntimeError("No dataset loader: import sb3_spaars (which connects sb3_spaars.data to the task envs).")
