@@ -125,7 +125,8 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     rows = list(csv.DictReader(csv_path.open()))
     assert [int(r["step"]) for r in rows] == [0, 100, 200, 300]
     assert tuple(rows[0]) == bench.COLUMNS
-    assert all(float(r["manifold_distance"]) >= 0 for r in rows[1:])  # measured with the task's CVAE
+    # Measured with the task's CVAE: decoded actions re-encode close to, but not exactly onto, themselves.
+    assert all(0 < float(r["manifold_distance"]) < 2 * np.sqrt(3) for r in rows[1:])
     assert [int(r["falls"]) for r in rows] == sorted(int(r["falls"]) for r in rows)
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert meta["status"] == "finished" and meta["steps"] == 300 and meta["seed"] == 0 and "commit" in meta
