@@ -4,14 +4,17 @@
         --steps 15000 --eval-every 2500 --seed-buffer 1 --critic-pretrain-steps 5000 --latent-target-entropy prior
 
 Evaluates the deterministic policy (5 episodes) at step 0 and every ``--eval-every`` steps and writes
-``benchmarks/results/offline_seed_<task>_<tag>.json`` (after every evaluation) with the dataset's
-provenance and the commit.
+``<--out>/offline_seed_<task>_<tag>.json`` (after every evaluation; default ``--out`` is ``benchmarks/results``) with
+the dataset's provenance and the commit. The tag names the choices (and ``--set`` / ``--label`` and the seed when not 0).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import shlex
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +27,8 @@ from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.provenance import provenance, result_path
+
+from benchmarks.handover import parse_settings
 
 
 class Evaluator(BaseCallback):
@@ -61,23 +66,35 @@ def main() -> None:
     parser.add_argument("--latent-target-entropy", default="prior", help="prior, auto, or a number")
     parser.add_argument("--rnd-coef", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="other SPAARS settings, e.g. policy_kwargs=\"{'critic_layer_norm': True}\" (named in the file)")
+    parser.add_argument("--label", help="names the --set settings in the file name (default: the settings themselves)")
+    parser.add_argument("--out", default="benchmarks/results", help="folder for the result file")
     parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args()
+    try:
+        extra = parse_settings(args.set)
+    except ValueError as exc:
+        parser.error(str(exc))
     th.set_num_threads(1)
     tag = f"buffer{args.seed_buffer}_pretrain{args.critic_pretrain_steps}_entropy-{args.latent_target_entropy}"
     tag += f"_rnd{args.rnd_coef:g}" if args.rnd_coef != 0.1 else ""
+    tag += f"_{args.label}" if args.label else re.sub(r"[^A-Za-z0-9_.=-]", "", "".join(f"_{item}" for item in args.set))
+    tag += f"_seed{args.seed}" if args.seed != 0 else ""  # seed 0 keeps the earlier files' names
     try:
-        out = result_path(f"benchmarks/results/offline_seed_{args.task}_{tag}.json", args.overwrite)
+        out = result_path(f"{args.out}/offline_seed_{args.task}_{tag}.json", args.overwrite)
     except FileExistsError as exc:
         parser.error(str(exc))
     dataset = load_dataset(args.task)
     entropy = args.latent_target_entropy if args.latent_target_entropy in ("prior", "auto") else float(args.latent_target_entropy)
     model = SPAARS("MlpPolicy", args.task, skill_model=args.skill_model, seed=args.seed, device="cpu",
                    offline_data=dataset if args.seed_buffer else None, buffer_size=2_000_000,
-                   critic_pretrain_steps=args.critic_pretrain_steps, latent_target_entropy=entropy, rnd_coef=args.rnd_coef)
+                   critic_pretrain_steps=args.critic_pretrain_steps, latent_target_entropy=entropy, rnd_coef=args.rnd_coef,
+                   **extra)
     out.parent.mkdir(parents=True, exist_ok=True)
     origin = provenance(
-        command="python -m benchmarks.offline_seed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "overwrite"),
+        command="python -m benchmarks.offline_seed " + shlex.join(sys.argv[1:]),
+        settings=extra,
         task=args.task, seed=args.seed, steps=args.steps, seed_buffer=bool(args.seed_buffer),
         critic_pretrain_steps=args.critic_pretrain_steps, latent_target_entropy=args.latent_target_entropy, rnd_coef=args.rnd_coef,
         dataset={k: v for k, v in dataset.metadata.items() if k != "minari_metadata"},

@@ -419,3 +419,16 @@ def test_actions_are_rescaled_between_env_bounds_and_sb3s_unit_box():
     np.testing.assert_allclose(predicted, decoded.numpy(), rtol=1e-5, atol=1e-5)
     # The RND input embeds the executed action from its unit-scale buffer value, as the encoder was trained: env scale.
     th.testing.assert_close(model.policy.rnd_input(obs, a_z)[:, 3:], cvae.embed_step(obs, decoded))
+
+
+def test_critic_layer_norm_is_an_opt_in_policy_setting_that_survives_save_load(tmp_path):
+    plain = hopper_spaars()
+    assert not plain.policy.critic.layer_norm and len(plain.policy.critic.norm_scales) == 0
+    model = hopper_spaars(policy_kwargs={"critic_layer_norm": True, "n_critics": 3})
+    for critic in (model.policy.critic, model.policy.critic_target):
+        assert critic.layer_norm and critic.norm_scales[0].shape == (3, 1, 16)
+    obs, actions = observations(8), th.zeros(8, 3)
+    model.save(tmp_path / "ln.zip")
+    loaded = SPAARS.load(tmp_path / "ln.zip")
+    assert loaded.policy.critic.layer_norm
+    th.testing.assert_close(loaded.policy.critic(obs, actions), model.policy.critic(obs, actions))

@@ -95,6 +95,8 @@ class SPAARSPolicy(BasePolicy):
     :param variant: ``"schedule"`` or ``"gate"``.
     :param net_arch: hidden sizes of the actors and critics (list, or dict with ``pi`` and ``qf``).
     :param n_critics: K, the ensemble size.
+    :param critic_layer_norm: LayerNorm after each hidden layer of every critic member (not in the paper: RLPD's
+        critic, whose normalised features bound how far Q can extrapolate off the data).
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
     :param rnd_hidden: hidden sizes of the RND networks.
@@ -116,6 +118,7 @@ class SPAARSPolicy(BasePolicy):
         variant: str = "schedule",
         net_arch: list[int] | dict[str, list[int]] | None = None,
         n_critics: int = 2,
+        critic_layer_norm: bool = False,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         rnd_hidden: tuple[int, ...] = (128, 128),
@@ -152,9 +155,10 @@ class SPAARSPolicy(BasePolicy):
         self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch)
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch)
+        self.critic_layer_norm = bool(critic_layer_norm)
+        self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
         self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch)
+        self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
@@ -170,6 +174,7 @@ class SPAARSPolicy(BasePolicy):
             variant=self.variant,
             net_arch=self.net_arch,
             n_critics=self.n_critics,
+            critic_layer_norm=self.critic_layer_norm,
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
             rnd_hidden=self.rnd_hidden,
