@@ -408,7 +408,12 @@ def staged_dataset(dataset_id: str) -> Iterator[Path]:
         old = staging_root / "replaced"
         if final.exists():
             final.rename(old)  # same file system: both moves are atomic
-        staged.rename(final)
+        try:
+            staged.rename(final)
+        except OSError:
+            if old.exists():
+                old.rename(final)  # put the previous dataset back before the staging root goes
+            raise
     finally:
         shutil.rmtree(staging_root, ignore_errors=True)
 
