@@ -6,6 +6,9 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+# Models saved before the curriculum moved to sb3_spaars.spaars.curriculum pickled their detector under this module.
+from sb3_spaars.spaars.curriculum import RNDPlateauDetector  # noqa: F401
+
 
 class GateRate:
     """The fraction of gate decisions that chose pi_raw since the previous :meth:`read` (NaN when there were none)."""

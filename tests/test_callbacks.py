@@ -130,3 +130,15 @@ def test_definition_1_is_a_relative_threshold_on_a_live_rnd_signal():
     assert above.phase_log == [(600, 2, "RND plateau and BC loss below epsilon_BC")]
     below = run(change * 0.99)
     assert below.phase == 1 and below.phase_log == []
+
+
+def test_a_detector_pickled_by_a_model_saved_before_the_curriculum_moved_still_loads():
+    import pickle
+
+    detector = RNDPlateauDetector(tau=0.2, window=3, ema=1.5, history=[2.0, 1.5])
+    RNDPlateauDetector.__module__ = "sb3_spaars.callbacks"  # where models saved before the move pickled it from
+    try:
+        old_bytes = pickle.dumps(detector)
+    finally:
+        RNDPlateauDetector.__module__ = "sb3_spaars.spaars.curriculum"
+    assert pickle.loads(old_bytes) == detector
