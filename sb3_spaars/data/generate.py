@@ -45,6 +45,7 @@ from tqdm.auto import tqdm
 
 import sb3_spaars
 from sb3_spaars.cli import positive_int
+from sb3_spaars.data import behavior
 from sb3_spaars.data.behavior import PackagedPolicyError, packaged_policy, packaged_policy_info, sha256
 from sb3_spaars.data.minari_source import (
     local_minari_exists,
@@ -321,11 +322,12 @@ def generate(args: argparse.Namespace) -> Path:
     else:
         if behavior_path is not None:
             model = SAC.load(behavior_path, device="cpu")
-            packaged = packaged_policy_info(task.task_id) if behavior_path == packaged_policy(task.task_id) else None
+            # behavior_source checked a packaged zip's hash already; its record carries the hash.
+            packaged = packaged_policy_info(task.task_id) if behavior_path.parent == behavior.PACKAGED_DIR else None
             info["behavior_policy"] = (
                 f"packaged: {task.task_id}.zip of sb3_spaars" if packaged else str(behavior_path.resolve())
             )
-            info["behavior_policy_sha256"] = sha256(behavior_path)
+            info["behavior_policy_sha256"] = packaged["sha256"] if packaged else sha256(behavior_path)
             if packaged:
                 info["behavior_policy_provenance"] = packaged
         else:
@@ -454,14 +456,14 @@ def generate_on_first_use(task: TaskSpec, verbose: int = 1) -> bool:
     Two processes that call this at once make one dataset: the first generates under :func:`generation_lock`, the
     second waits and finds it made.
     """
-    if not task.generatable or _level(task) != "medium" or packaged_policy_info(task.task_id) is None:
+    info = packaged_policy_info(task.task_id)
+    if not task.generatable or _level(task) != "medium" or info is None:
         return False
     with generation_lock(task, verbose):
         if local_minari_exists(task.local_minari_id or ""):
             return True  # made by the process we waited for
         args = parse_args([task.task_id, *FIRST_USE_ARGS])
         if verbose:
-            info = packaged_policy_info(task.task_id) or {}
             print(
                 f"[sb3_spaars] {task.task_id}: no dataset on disk; generating it now with D4RL's protocol from the packaged "
                 f"behaviour policy ({info.get('env')}, {args.n_steps:,} transitions, seed {args.seed}) into "

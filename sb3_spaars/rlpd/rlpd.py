@@ -93,11 +93,12 @@ class RLPD(OfflineDataLoadMixin, SAC):
         return [*super()._excluded_save_params(), "offline_buffer"]
 
     def _sample(self, batch_size: int) -> ReplayBufferSamples:
-        n_offline = int(batch_size * self.offline_ratio) if self.offline_buffer is not None else 0
+        offline = self.offline_buffer
+        n_offline = int(batch_size * self.offline_ratio) if offline is not None else 0
         online = self.replay_buffer.sample(batch_size - n_offline, env=self._vec_normalize_env)  # type: ignore[union-attr]
-        if n_offline == 0 or self.offline_buffer is None:
+        if offline is None or n_offline == 0:
             return online
-        return symmetric_batch(online, self.offline_buffer.sample(n_offline, env=self._vec_normalize_env))
+        return symmetric_batch(online, offline.sample(n_offline, env=self._vec_normalize_env))
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         if gradient_steps <= 0:

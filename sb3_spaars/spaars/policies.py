@@ -229,15 +229,21 @@ class SPAARSPolicy(BasePolicy):
         return phase_role(self.variant, int(self.phase))
 
     def behaviour_action(
-        self, obs: th.Tensor, deterministic: bool = False, critic: EnsembleCritic | None = None, with_latent: bool = True
+        self,
+        obs: th.Tensor,
+        deterministic: bool = False,
+        critic: EnsembleCritic | None = None,
+        with_latent: bool = True,
+        role: PhaseRole | None = None,
     ) -> BehaviourAction:
         """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
         ``with_latent=False`` skips Dec(pi_z(s), s) where the executed action does not need it (Phase 3), where only
-        the rollouts' manifold distance would use it.
+        the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
+        phase buffer costs a sync per call).
         """
         obs = obs.float()
-        role = self.role
+        role = role if role is not None else self.role
         z = a_z = lp_z = a_raw = lp_raw = None
         if with_latent or role.needs_latent:
             z, lp_z, a_z = self.latent_action(obs, deterministic)
@@ -255,15 +261,21 @@ class SPAARSPolicy(BasePolicy):
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
             q_chosen = th.where(fired.unsqueeze(0), q_raw, q_z)
-            action = self.executed_action(a_z, a_raw, fired)
+            action = self.executed_action(a_z, a_raw, fired, role)
             return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
-        return BehaviourAction(self.executed_action(a_z, a_raw), z, a_z, a_raw, lp_z, lp_raw, uses_raw)
+        return BehaviourAction(self.executed_action(a_z, a_raw, role=role), z, a_z, a_raw, lp_z, lp_raw, uses_raw)
 
-    def executed_action(self, a_z: th.Tensor | None, a_raw: th.Tensor | None, fired: th.Tensor | None = None) -> th.Tensor:
+    def executed_action(
+        self,
+        a_z: th.Tensor | None,
+        a_raw: th.Tensor | None,
+        fired: th.Tensor | None = None,
+        role: PhaseRole | None = None,
+    ) -> th.Tensor:
         """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
         (``fired``: per state, pi_raw's)."""
-        acts = self.role.acts
+        acts = (role if role is not None else self.role).acts
         if acts == "latent":
             assert a_z is not None
             return a_z
@@ -301,7 +313,8 @@ class SPAARSPolicy(BasePolicy):
         """
         obs = obs.float()
         horizon = self.skill_model.horizon
-        out = self.behaviour_action(obs, deterministic, with_latent=with_latent)
+        role = self.role
+        out = self.behaviour_action(obs, deterministic, with_latent=with_latent, role=role)
         if horizon == 1 or out.a_z is None:
             return out
         n = obs.shape[0]
@@ -315,7 +328,7 @@ class SPAARSPolicy(BasePolicy):
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
         out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
-        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None)
+        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role)
         return out
 
     def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:

@@ -34,7 +34,7 @@ from sb3_spaars.spaars.equations import (
     sac_actor_loss,
     soft_td_target,
 )
-from sb3_spaars.spaars.phases import VARIANTS
+from sb3_spaars.spaars.phases import VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 
 CHECKED_SETTINGS = (
@@ -469,17 +469,24 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     # -- updates ----------------------------------------------------------------------------------------------
     @th.no_grad()
     def critic_target_values(
-        self, rewards: th.Tensor, not_done: th.Tensor, discounts: th.Tensor | float, next_obs: th.Tensor
+        self,
+        rewards: th.Tensor,
+        not_done: th.Tensor,
+        discounts: th.Tensor | float,
+        next_obs: th.Tensor,
+        role: PhaseRole | None = None,
     ) -> th.Tensor:
-        """The soft TD target y of a batch in this phase (one draw of a' and of the target members).
+        """The soft TD target y of a batch in this phase (one draw of a' and of the target members); ``role`` is the
+        phase's row when the caller holds it.
 
         a' is the phase's behaviour action at s' under the target critic; the charge is the entropy the phase table
         names (:func:`~sb3_spaars.spaars.equations.entropy_charge`); the value is :func:`ensemble_target`.
         """
         policy, critic_target = self.policy, self.critic_target
+        role = role if role is not None else policy.role
         ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
-        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic_target, with_latent=False)
-        charge = entropy_charge(policy.role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic_target, with_latent=False, role=role)
+        charge = entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
         members = sample_members(critic_target.n_critics, device=self.device)
         if nxt.q_values is not None:  # the gate already evaluated every target member at (s', a')
             q_next = nxt.q_values if members is None else nxt.q_values[members]
@@ -520,7 +527,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 log("intrinsic_reward", float(r_int.mean()))
 
             # Shared critic: soft TD target from the phase's behaviour action at s', charged the density the table names.
-            target_q = self.critic_target_values(rewards, not_done, discounts, next_obs)
+            target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role)
             critic_loss = critic_regression_loss(critic(obs, actions), target_q)
             critic.optimizer.zero_grad()
             critic_loss.backward()
