@@ -14,6 +14,7 @@ import torch as th
 from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")
+LATENT_DIVERGENCES = ("entropy", "prior_kl")
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------
@@ -131,6 +132,18 @@ def actor_q_value(q: th.Tensor, n_critics: int) -> th.Tensor:
     ensemble mean at 2/K of the cost (this package's choice), which is less pessimistic than the target's min.
     """
     return subset_min(q) if n_critics <= 2 else q.mean(0)
+
+
+def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
+    """Not in the paper (SPiRL's and SUPE's latent regulariser): ``log pi_z(z | s) - log p(z | s)`` at ``z ~ pi_z``,
+    whose mean is KL(pi_z(. | s) || p(z | s)).
+
+    With ``latent_divergence="prior_kl"`` pi_z's SAC charges this in place of ``log pi_z`` (actor loss, temperature,
+    soft target). ``log pi_z`` alone depends on the coordinates z is written in: pi_z lives in the prior's own
+    coordinates, so its entropy holds ``sum log sigma_p(s)`` and the soft target pays a bonus wherever the prior is
+    wide. The ratio does not (the Jacobians cancel), and it charges pi_z for leaving the data's latent distribution.
+    """
+    return log_prob_z - log_prior_z
 
 
 def sac_actor_loss(coef: th.Tensor, log_prob: th.Tensor, q_value: th.Tensor) -> th.Tensor:

@@ -19,7 +19,7 @@ from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
 from sb3_spaars.skills.base import SkillModel
-from sb3_spaars.spaars.equations import blend_action, exploitation_advantage, gate_fires
+from sb3_spaars.spaars.equations import LATENT_DIVERGENCES, blend_action, exploitation_advantage, gate_fires, prior_log_ratio
 from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
 
@@ -36,14 +36,24 @@ class LatentActor(nn.Module):
     :param skill_model: the frozen skill model whose prior it follows (held by reference, not owned).
     :param net_arch: hidden sizes of the network that outputs u's mean and log-std.
     :param spread: c, the reach in prior standard deviations.
+    :param relative_to_prior: :meth:`sample` returns ``log pi_z(z | s) - log p(z | s)`` (a one-sample estimate of
+        KL(pi_z || p), :func:`~sb3_spaars.spaars.equations.prior_log_ratio`) instead of ``log pi_z(z | s)``.
     """
 
     optimizer: th.optim.Optimizer
     trunk: nn.Sequential
 
-    def __init__(self, obs_dim: int, skill_model: SkillModel, net_arch: list[int], spread: float = 2.0) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        skill_model: SkillModel,
+        net_arch: list[int],
+        spread: float = 2.0,
+        relative_to_prior: bool = False,
+    ) -> None:
         super().__init__()
         self.latent_dim, self.bound, self.spread = skill_model.latent_dim, skill_model.latent_bound, spread
+        self.relative_to_prior = relative_to_prior
         self.trunk = mlp(obs_dim, 2 * self.latent_dim, tuple(net_arch))
         last = self.trunk[-1]
         assert isinstance(last, nn.Linear)
@@ -52,7 +62,8 @@ class LatentActor(nn.Module):
         self._prior = skill_model.prior  # a bound method: the skill model stays registered once, on the policy
 
     def sample(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
-        """``z`` (reparameterised) and ``log pi_z(z | s)`` in z-space, ``(B,)``."""
+        """``z`` (reparameterised) and ``log pi_z(z | s)`` in z-space, ``(B,)`` (minus ``log p(z | s)`` when
+        ``relative_to_prior``)."""
         prior_mean, prior_log_std = self._prior(obs)
         mean, log_std = self.trunk(obs).chunk(2, dim=-1)
         log_std = (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
@@ -62,7 +73,12 @@ class LatentActor(nn.Module):
         z = (prior_mean + scale * squashed).clamp(-self.bound, self.bound)
         gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2) - log_std - 0.5 * math.log(2 * math.pi)
         log_det = th.log(scale * (1.0 - squashed**2) + 1e-6)
-        return z, (gauss - log_det).sum(-1)
+        log_prob = (gauss - log_det).sum(-1)
+        if not self.relative_to_prior:
+            return z, log_prob
+        whitened = self.spread * squashed  # (z - mu_p(s)) / sigma_p(s), before the box's clamp
+        log_prior = (-0.5 * whitened**2 - prior_log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        return z, prior_log_ratio(log_prob, log_prior)
 
 
 @dataclass
@@ -99,6 +115,9 @@ class SPAARSPolicy(BasePolicy):
         critic, whose normalised features bound how far Q can extrapolate off the data).
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
+    :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``) or
+        ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``, see :class:`LatentActor`); it is the ``log_prob_z`` of
+        every :class:`BehaviourAction`.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.
@@ -121,6 +140,7 @@ class SPAARSPolicy(BasePolicy):
         critic_layer_norm: bool = False,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
+        latent_divergence: str = "entropy",
         rnd_hidden: tuple[int, ...] = (128, 128),
         rnd_learning_rate: float = 1e-4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -129,6 +149,8 @@ class SPAARSPolicy(BasePolicy):
     ) -> None:
         if use_sde:
             raise ValueError("SPAARS does not support gSDE (use_sde=True).")
+        if latent_divergence not in LATENT_DIVERGENCES:
+            raise ValueError(f"Unknown latent_divergence '{latent_divergence}'; choose one of {LATENT_DIVERGENCES}.")
         # Fused Adam: one kernel per step instead of one per parameter tensor (measurably faster on CPU).
         optimizer_kwargs = (
             {"fused": True, **(optimizer_kwargs or {})} if optimizer_class is th.optim.Adam else optimizer_kwargs
@@ -153,7 +175,10 @@ class SPAARSPolicy(BasePolicy):
         lr = lr_schedule(1)
         self.actor = Actor(observation_space, action_space, pi_arch, self.make_features_extractor(), obs_dim)
         self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch)
+        self.latent_divergence = latent_divergence
+        self.latent_actor = LatentActor(
+            obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl"
+        )
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_layer_norm = bool(critic_layer_norm)
         self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
@@ -177,6 +202,7 @@ class SPAARSPolicy(BasePolicy):
             critic_layer_norm=self.critic_layer_norm,
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
+            latent_divergence=self.latent_divergence,
             rnd_hidden=self.rnd_hidden,
             rnd_learning_rate=self.rnd_learning_rate,
         )

@@ -24,6 +24,7 @@ from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.curriculum import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
+    LATENT_DIVERGENCES,
     actor_q_value,
     anchor_penalty,
     anchor_weight,
@@ -45,6 +46,8 @@ CHECKED_SETTINGS = (
     "gate_sigma_max",
     "latent_ent_coef",
     "latent_target_entropy",
+    "latent_divergence",
+    "latent_target_kl",
 )
 
 
@@ -53,7 +56,8 @@ def check_settings(**settings: Any) -> None:
 
     Checks ``variant``, ``alpha_kind``, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
     ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number) and
-    ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number).
+    ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_divergence`` and ``latent_target_kl``
+    (``"posterior"`` or a positive number).
     """
 
     def number(value: Any) -> float | None:
@@ -86,6 +90,12 @@ def check_settings(**settings: Any) -> None:
     target = settings.get("latent_target_entropy", "prior")
     if target not in ("prior", "auto") and number(target) is None:
         raise ValueError(f"latent_target_entropy {target!r}: give 'prior', 'auto' or a number.")
+    divergence = settings.get("latent_divergence", "entropy")
+    if divergence not in LATENT_DIVERGENCES:
+        raise ValueError(f"Unknown latent_divergence '{divergence}'; choose one of {LATENT_DIVERGENCES}.")
+    target_kl = settings.get("latent_target_kl", "posterior")
+    if target_kl != "posterior" and not ((value := number(target_kl)) is not None and value > 0):
+        raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
 
 
 class SPAARS(OfflineDataLoadMixin, SAC):
@@ -137,7 +147,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_ent_coef: pi_z's entropy coefficient (``"auto"`` to learn it).
     :param latent_target_entropy: pi_z's target entropy: ``"prior"`` (the entropy pi_z starts with, i.e. the
         prior's, measured on the first batch), ``"auto"`` (SAC's ``-k``) or a number. With ``-k`` the temperature
-        drives z over the whole latent box, far outside where the decoder was trained.
+        drives z over the whole latent box, far outside where the decoder was trained. Unused with ``"prior_kl"``.
+    :param latent_divergence: not in the paper when ``"prior_kl"`` (``"entropy"`` = the paper's SAC in z-space):
+        pi_z's SAC charges ``log pi_z(z | s) - log p(z | s)`` instead of ``log pi_z(z | s)`` in its actor loss, its
+        temperature's step and the soft target (SPiRL/SUPE's KL to the skill prior, with its temperature learned
+        toward ``latent_target_kl``; :func:`~sb3_spaars.spaars.equations.prior_log_ratio`). pi_z then pays for
+        leaving the data's latent distribution, and the target no longer rewards states where the prior is wide.
+    :param latent_target_kl: the KL(pi_z || p) the temperature steers toward with ``"prior_kl"``: ``"posterior"``
+        (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
+        may be as specific as the posterior of one dataset action) or a number of nats.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
     :param critic_pretrain_steps: critic-only gradient steps on the buffer before the first rollout (useful
@@ -175,6 +193,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         warmup_steps: int = 10_000,
         latent_ent_coef: str | float = "auto",
         latent_target_entropy: str | float = "prior",
+        latent_divergence: str = "entropy",
+        latent_target_kl: str | float = "posterior",
         offline_data: Any = None,
         critic_pretrain_steps: int = 0,
         learning_starts: int = 1000,
@@ -191,6 +211,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             gate_sigma_max=gate_sigma_max,
             latent_ent_coef=latent_ent_coef,
             latent_target_entropy=latent_target_entropy,
+            latent_divergence=latent_divergence,
+            latent_target_kl=latent_target_kl,
         )
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
@@ -199,6 +221,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("variant", variant)
         policy_kwargs.setdefault("gate_margin", gate_margin)
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
+        policy_kwargs.setdefault("latent_divergence", latent_divergence)
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
@@ -220,6 +243,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.raw_anchor_coef = raw_anchor_coef
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
+        self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.plateau_detector = RNDPlateauDetector(tau=plateau_tau, window=plateau_window, ema_coef=plateau_ema)
         self.bc_loss_ema: float | None = None
@@ -273,8 +297,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         super()._setup_model()
         if self.ent_coef_optimizer is None:  # a fixed SAC temperature, held like the learned one (never stepped)
             self.log_ent_coef = th.log(self.ent_coef_tensor).reshape(1)
-        if self.latent_target_entropy == "auto":
-            self.target_latent_entropy: float | None = -float(self.policy.skill_model.latent_dim)
+        if getattr(self, "latent_divergence", "entropy") == "prior_kl":  # models saved before the option: "entropy"
+            # temperature_step's target enters as -target: the temperature rises while KL(pi_z || p) exceeds it.
+            self.target_latent_entropy: float | None = -self.target_kl()
+        elif self.latent_target_entropy == "auto":
+            self.target_latent_entropy = -float(self.policy.skill_model.latent_dim)
         elif self.latent_target_entropy == "prior":
             self.target_latent_entropy = getattr(self, "target_latent_entropy", None)  # measured at the first update
         else:
@@ -286,6 +313,18 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.latent_ent_coef_optimizer = th.optim.Adam([self.log_latent_ent_coef], lr=self.lr_schedule(1), fused=True)
         else:
             self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * float(self.latent_ent_coef))
+
+    def target_kl(self) -> float:
+        """The KL(pi_z || p) in nats that ``"prior_kl"``'s temperature steers toward (see ``latent_target_kl``)."""
+        if self.latent_target_kl != "posterior":
+            return float(self.latent_target_kl)
+        kl_per_dim = self.policy.skill_model.train_report.get("kl_per_dim")
+        if not kl_per_dim:
+            raise ValueError(
+                "latent_target_kl='posterior' reads the skill model's KL(q || p) per dimension from its training report, "
+                "and this skill model has none (made outside sb3_spaars.skills.pretrain?): give latent_target_kl in nats."
+            )
+        return float(sum(kl_per_dim))
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -536,7 +575,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
             if update_actors:
                 critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
-                # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic.
+                # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
+                # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
                 if role.trains_latent:
                     _, log_prob_z, a_z = policy.latent_action(obs)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
