@@ -176,9 +176,7 @@ class SPAARSPolicy(BasePolicy):
         self.actor = Actor(observation_space, action_space, pi_arch, self.make_features_extractor(), obs_dim)
         self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.latent_divergence = latent_divergence
-        self.latent_actor = LatentActor(
-            obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl"
-        )
+        self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_layer_norm = bool(critic_layer_norm)
         self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
