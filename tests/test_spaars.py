@@ -432,3 +432,93 @@ def test_critic_layer_norm_is_an_opt_in_policy_setting_that_survives_save_load(t
     loaded = SPAARS.load(tmp_path / "ln.zip")
     assert loaded.policy.critic.layer_norm
     th.testing.assert_close(loaded.policy.critic(obs, actions), model.policy.critic(obs, actions))
+
+
+def test_prior_kl_charges_log_pi_minus_the_prior_density_whatever_the_priors_width():
+    """latent_divergence="prior_kl": pi_z's charge is log pi_z(z|s) - log p(z|s), which (unlike log pi_z) does not
+    move when the prior widens: the entropy bonus for wide-prior states is gone."""
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=1.0)
+    actor = model.policy.latent_actor
+    assert actor.relative_to_prior
+    th.manual_seed(3)
+    with th.no_grad():
+        for param in actor.trunk.parameters():
+            param.normal_(0.0, 0.3)
+    obs = observations(256, seed=4)
+    prior_mean, prior_log_std = model.policy.skill_model.prior(obs)
+
+    def draw(log_std_shift):
+        actor._prior = lambda o: (prior_mean, prior_log_std + log_std_shift)
+        actor.relative_to_prior = False
+        th.manual_seed(5)
+        z, log_pi = actor.sample(obs)
+        actor.relative_to_prior = True
+        th.manual_seed(5)
+        _, ratio = actor.sample(obs)
+        return z, log_pi, ratio
+
+    z, log_pi, ratio = draw(0.0)
+    log_prior = th.distributions.Normal(prior_mean, prior_log_std.exp()).log_prob(z).sum(-1)
+    unsaturated = (((z - prior_mean) / (actor.spread * prior_log_std.exp())).abs() < 0.99).all(-1)  # 1e-6 in log|det|
+    inside = (z.abs() < actor.bound - 1e-3).all(-1) & unsaturated
+    assert inside.float().mean() > 0.5
+    th.testing.assert_close(ratio[inside], (log_pi - log_prior)[inside], rtol=1e-4, atol=1e-4)
+    z_wide, log_pi_wide, ratio_wide = draw(-0.5)  # a narrower prior (the box clamps no more samples)
+    inside &= (z_wide.abs() < actor.bound - 1e-3).all(-1)
+    th.testing.assert_close(log_pi_wide[inside], log_pi[inside] + 0.5 * 2, rtol=1e-4, atol=1e-4)  # k = 2 dims
+    th.testing.assert_close(ratio_wide[inside], ratio[inside], rtol=1e-4, atol=1e-4)
+
+
+def test_prior_kl_temperature_steers_toward_the_target_kl(tmp_path):
+    """The latent temperature rises while KL(pi_z || p) is above its target and falls while it is below."""
+    ends = {}
+    for target in (0.01, 50.0):
+        model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=target, latent_ent_coef="auto_0.5")
+        model.learn(300)
+        ends[target] = float(model.log_latent_ent_coef.exp())
+    assert ends[0.01] > 0.5 > ends[50.0]
+    model.save(tmp_path / "kl.zip")
+    loaded = SPAARS.load(tmp_path / "kl.zip")
+    assert loaded.policy.latent_actor.relative_to_prior and loaded.target_kl() == 50.0
+    assert loaded.target_latent_entropy == -50.0
+
+
+def test_prior_kl_target_posterior_reads_the_skill_models_report():
+    cvae = hopper_cvae()
+    cvae.train_report = {"kl_per_dim": [0.5, 0.25]}
+    assert hopper_spaars(skill_model=cvae, latent_divergence="prior_kl").target_kl() == pytest.approx(0.75)
+    with pytest.raises(ValueError, match="has none .* give latent_target_kl in nats"):
+        hopper_spaars(latent_divergence="prior_kl")  # a skill model with no training report
+    assert hopper_spaars().policy.latent_actor.relative_to_prior is False  # the paper's entropy by default
+
+
+@pytest.mark.parametrize("setting, message", [
+    ({"latent_divergence": "kl"}, "Unknown latent_divergence 'kl'"),
+    ({"latent_target_kl": 0}, "latent_target_kl 0: give 'posterior' or a positive number"),
+    ({"latent_target_kl": "prior"}, "latent_target_kl 'prior'"),
+])
+def test_bad_latent_divergence_settings_fail_at_construction(setting, message):
+    with pytest.raises(ValueError, match=message):
+        hopper_spaars(**setting)
+
+
+def test_bc_onto_the_latent_actor_goes_below_the_buffer_actions_noise_floor():
+    """bc_target="latent_actor" regresses pi_raw onto Dec(pi_z(s), s) at pi_z's mode: a function of s, so the loss can
+    approach 0, where regressing onto pi_z's sampled (noisy) buffer actions keeps their spread as a floor."""
+    gaps = {}
+    for target in ("buffer", "latent_actor"):
+        model = hopper_spaars(max_phase1_steps=10**6, learning_starts=100, bc_target=target)
+        model.learn(700)
+        data = model.replay_buffer.sample(512)
+        obs = data.observations.float()
+        th.testing.assert_close(
+            model.bc_targets(obs, data.actions),
+            data.actions if target == "buffer" else model.policy.latent_action(obs, deterministic=True)[2],
+        )
+        pi_raw = model.policy.actor(obs, deterministic=True)
+        gaps[target] = float(((pi_raw - model.bc_targets(obs, data.actions)) ** 2).sum(-1).mean())
+        gaps[target, "to_mode"] = float(((pi_raw - model.policy.latent_action(obs, deterministic=True)[2]) ** 2).sum(-1).mean())
+    assert gaps["latent_actor"] < 0.5 * gaps["buffer"]
+    assert gaps["latent_actor", "to_mode"] < gaps["buffer", "to_mode"]  # pi_raw is closer to what Proposition 3 assumes
+    with pytest.raises(ValueError, match="Unknown bc_target 'mode'"):
+        hopper_spaars(bc_target="mode")

@@ -15,6 +15,7 @@ from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")
 LATENT_DIVERGENCES = ("entropy", "prior_kl")
+BC_TARGETS = ("buffer", "latent_actor")
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------

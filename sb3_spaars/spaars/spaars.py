@@ -24,6 +24,7 @@ from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.curriculum import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
+    BC_TARGETS,
     LATENT_DIVERGENCES,
     actor_q_value,
     anchor_penalty,
@@ -48,6 +49,7 @@ CHECKED_SETTINGS = (
     "latent_target_entropy",
     "latent_divergence",
     "latent_target_kl",
+    "bc_target",
 )
 
 
@@ -57,7 +59,7 @@ def check_settings(**settings: Any) -> None:
     Checks ``variant``, ``alpha_kind``, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
     ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number) and
     ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_divergence`` and ``latent_target_kl``
-    (``"posterior"`` or a positive number).
+    (``"posterior"`` or a positive number) and ``bc_target``.
     """
 
     def number(value: Any) -> float | None:
@@ -96,6 +98,8 @@ def check_settings(**settings: Any) -> None:
     target_kl = settings.get("latent_target_kl", "posterior")
     if target_kl != "posterior" and not ((value := number(target_kl)) is not None and value > 0):
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
+    if settings.get("bc_target", "buffer") not in BC_TARGETS:
+        raise ValueError(f"Unknown bc_target '{settings['bc_target']}'; choose one of {BC_TARGETS}.")
 
 
 class SPAARS(OfflineDataLoadMixin, SAC):
@@ -134,6 +138,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param plateau_window: Definition 1's W, in episodes.
     :param plateau_ema: EMA coefficient of the episodic intrinsic reward.
     :param epsilon_bc: BC-loss threshold for leaving Phase 1 (squared error summed over action dims, [-1, 1] scale).
+    :param bc_target: what Phase 1's BC regresses pi_raw's mean onto: ``"buffer"`` (the paper's: the buffer's
+        actions, mostly the dataset's, whose noise around their mean puts a floor under the loss that can sit above
+        ``epsilon_bc``) or ``"latent_actor"`` (not in the paper: Dec(pi_z(s), s) at pi_z's mode at the buffer's states,
+        the action Proposition 3 assumes pi_raw is close to when Phase 2 starts; the loss can then reach 0).
     :param max_phase1_steps: Phase 1 never lasts longer than this many env steps.
     :param alpha_steps: Phase 2's ramp length in env steps.
     :param alpha_kind: ``"linear"`` or ``"cosine"``.
@@ -184,6 +192,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         plateau_window: int = 20,
         plateau_ema: float = 0.9,
         epsilon_bc: float = 0.05,
+        bc_target: str = "buffer",
         max_phase1_steps: int = 100_000,
         alpha_steps: int = 50_000,
         alpha_kind: str = "linear",
@@ -213,6 +222,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_target_entropy=latent_target_entropy,
             latent_divergence=latent_divergence,
             latent_target_kl=latent_target_kl,
+            bc_target=bc_target,
         )
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
@@ -238,7 +248,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 f"it takes {sorted(k for k in accepted if k not in ('observation_space', 'action_space', 'lr_schedule'))}."
             )
         self.variant, self.rnd_coef = variant, rnd_coef
-        self.epsilon_bc, self.max_phase1_steps = epsilon_bc, max_phase1_steps
+        self.epsilon_bc, self.max_phase1_steps, self.bc_target = epsilon_bc, max_phase1_steps, bc_target
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
         self.raw_anchor_coef = raw_anchor_coef
         self.latent_ent_coef = latent_ent_coef
@@ -597,7 +607,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
                 if role.raw_loss == "bc":
                     # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood.
-                    cloned = bc_loss(th.tanh(mean), actions)
+                    cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
                     raw_loss = cloned + bc_std_nll(mean, log_std, actions)
                     log("bc_loss", float(cloned.detach()))
                 else:
@@ -629,6 +639,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self._n_updates += 1
 
         self._record_update(logs, phase)
+
+    @th.no_grad()
+    def bc_targets(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """What Phase 1's BC regresses pi_raw's mean onto at the batch's states (``bc_target``)."""
+        if getattr(self, "bc_target", "buffer") == "buffer":  # models saved before the option: the buffer
+            return actions
+        return self.policy.latent_action(obs, deterministic=True)[2]
 
     def _record_update(self, logs: dict[str, list[float]], phase: int) -> None:
         """Log one ``train`` call's losses and the rollouts' statistics since the last one; the BC loss's EMA is what
