@@ -40,7 +40,11 @@ class Evaluator(BaseCallback):
     def evaluate(self) -> None:
         mean, std = evaluate_policy(self.model, self.env, n_eval_episodes=self.episodes, deterministic=True)
         score = float(sb3_spaars.get_normalized_score(self.task, mean))
-        self.rows.append({"step": self.num_timesteps, "return": float(mean), "return_std": float(std), "normalized": score, "phase": self.model.phase})
+        model = self.model
+        self.rows.append({"step": self.num_timesteps, "return": float(mean), "return_std": float(std), "normalized": score,
+                          "phase": model.phase, "alpha": model.alpha, "bc_loss_ema": model.bc_loss_ema,
+                          "rnd_relative_change": model.plateau_detector.relative_change,
+                          "latent_ent_coef": float(model.log_latent_ent_coef.exp())})
         print(f"[offline_seed] step {self.num_timesteps}: return {mean:.1f} +/- {std:.1f}, normalized {score:.1f}", flush=True)
         if self.on_eval is not None:
             self.on_eval()

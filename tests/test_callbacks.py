@@ -33,6 +33,16 @@ def test_detector_plateaus_only_after_a_flat_window():
     assert len(detector.history) == 6  # only W + 1 averages are kept
     detector.add_episode(50.0)  # a burst of novelty
     assert not detector.plateaued
+    assert detector.relative_change == pytest.approx(abs(detector.history[-1] - 2.0) / 2.0)  # the statistic it tested
+
+
+def test_detector_relative_change_waits_for_a_full_window():
+    detector = RNDPlateauDetector(tau=0.01, window=3, ema_coef=0.0)
+    for value in (4.0, 3.0, 2.0):
+        detector.add_episode(value)
+        assert detector.relative_change is None
+    detector.add_episode(1.0)
+    assert detector.relative_change == pytest.approx(0.75)
 
 
 @pytest.mark.parametrize(

@@ -47,6 +47,14 @@ class RNDPlateauDetector:
             return False
         return rnd_plateau(self.history[-1], self.history[-1 - self.window], self.tau)
 
+    @property
+    def relative_change(self) -> float | None:
+        """Definition 1's statistic ``|r(T) - r(T - W)| / |r(T - W)|`` now (``None`` before W + 1 episodes), for logs."""
+        if len(self.history) <= self.window or self.history[-1 - self.window] == 0.0:
+            return None
+        before = self.history[-1 - self.window]
+        return abs(self.history[-1] - before) / abs(before)
+
 
 class CurriculumHost(Protocol):
     """What the curriculum callbacks read and call on the model (``SPAARS`` provides it)."""
