@@ -522,3 +522,23 @@ def test_bc_onto_the_latent_actor_goes_below_the_buffer_actions_noise_floor():
     assert gaps["latent_actor", "to_mode"] < gaps["buffer", "to_mode"]  # pi_raw is closer to what Proposition 3 assumes
     with pytest.raises(ValueError, match="Unknown bc_target 'mode'"):
         hopper_spaars(bc_target="mode")
+
+
+def test_offline_ratio_splits_each_batch_between_the_datasets_rows_and_the_online_rows():
+    from sb3_spaars.data import OfflineDataset
+
+    n = 3000
+    rng = np.random.default_rng(0)
+    dataset = OfflineDataset(rng.normal(size=(n, 11)), rng.uniform(-1, 1, (n, 3)), np.full(n, 7.0), rng.normal(size=(n, 11)),
+                             np.arange(n) % 100 == 99, np.zeros(n, dtype=bool))
+    model = hopper_spaars(offline_data=dataset, offline_ratio=0.25, learning_starts=10)
+    assert model.offline_rows == (0, n)
+    assert (model.sample_batch(64).rewards == 7.0).all()  # no online row yet: the dataset alone
+    model.learn(60)  # 60 online rows beside 3000 offline ones
+    from_dataset = (model.sample_batch(64).rewards.squeeze(-1) == 7.0).tolist()  # hopper's rewards are never exactly 7
+    assert from_dataset == [False] * 48 + [True] * 16  # online part first, then the offline quarter
+    uniform = hopper_spaars(offline_data=dataset, learning_starts=10)
+    uniform.learn(60)
+    assert (uniform.sample_batch(256).rewards == 7.0).float().mean() > 0.9  # the paper's buffer: ~2% online
+    with pytest.raises(ValueError, match=r"offline_ratio must be None .* or in \[0, 1\), got 1.0"):
+        hopper_spaars(offline_ratio=1.0)

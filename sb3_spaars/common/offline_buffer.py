@@ -5,8 +5,11 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
 
 if TYPE_CHECKING:
     from sb3_spaars.data.dataset import OfflineDataset
@@ -49,14 +52,47 @@ def fill_replay_buffer(buffer: ReplayBuffer, dataset: OfflineDataset, action_spa
     return n
 
 
-def seed_replay_buffer(model: Any, dataset: OfflineDataset) -> None:
+def seed_replay_buffer(model: Any, dataset: OfflineDataset) -> tuple[int, int]:
     """Put ``dataset`` into ``model``'s own replay buffer (after checking its spaces) and record where it came from.
 
     SPAARS and IQL learn from one buffer that holds the dataset and, later, the online transitions.
+
+    :return: the rows ``[start, end)`` the dataset now fills.
     """
     dataset.check_spaces(model.observation_space, model.action_space, what=f"{type(model).__name__}'s env")
-    fill_replay_buffer(model.replay_buffer, dataset, model.action_space)
+    start = model.replay_buffer.pos
+    n = fill_replay_buffer(model.replay_buffer, dataset, model.action_space)
     model.dataset_metadata = dict(dataset.metadata)
+    return start, start + n
+
+
+def symmetric_batch(online: ReplayBufferSamples, offline: ReplayBufferSamples) -> ReplayBufferSamples:
+    """RLPD's symmetric sampling: one batch made of an online and an offline part."""
+    return ReplayBufferSamples(*(th.cat([a, b]) for a, b in zip(online[:5], offline[:5], strict=True)))
+
+
+def split_sample(
+    buffer: ReplayBuffer,
+    batch_size: int,
+    offline_rows: tuple[int, int],
+    offline_ratio: float,
+    env: VecNormalize | None = None,
+) -> ReplayBufferSamples:
+    """A batch of one buffer that holds the dataset in ``offline_rows`` and the online transitions after them:
+    ``offline_ratio`` of it from the dataset's rows, the rest from the online ones (RLPD's symmetric sampling).
+
+    Uniform over the buffer before the first online transition, and once the buffer has wrapped around (the online
+    transitions then overwrite the dataset's rows).
+    """
+    start, end = offline_rows
+    n_online_rows = buffer.pos - end
+    if buffer.full or n_online_rows <= 0:
+        return buffer.sample(batch_size, env=env)
+    n_offline = int(batch_size * offline_ratio)
+    online = buffer._get_samples(np.random.randint(end, buffer.pos, size=batch_size - n_offline), env=env)
+    if n_offline == 0:
+        return online
+    return symmetric_batch(online, buffer._get_samples(np.random.randint(start, end, size=n_offline), env=env))
 
 
 def offline_replay_buffer(

@@ -16,14 +16,15 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.common.ensemble import critic_regression_loss, sample_members, subset_min
 from sb3_spaars.common.entropy import temperature_step
-from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, offline_replay_buffer, resolve_offline_data
+from sb3_spaars.common.offline_buffer import (
+    OfflineDataLoadMixin,
+    env_task_id,
+    offline_replay_buffer,
+    resolve_offline_data,
+    symmetric_batch,
+)
 from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.rlpd.policies import RLPDPolicy
-
-
-def symmetric_batch(online: ReplayBufferSamples, offline: ReplayBufferSamples) -> ReplayBufferSamples:
-    """RLPD's symmetric sampling: one batch made of an online and an offline half."""
-    return ReplayBufferSamples(*(th.cat([a, b]) for a, b in zip(online[:5], offline[:5], strict=True)))
 
 
 class RLPD(OfflineDataLoadMixin, SAC):

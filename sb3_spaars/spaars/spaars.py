@@ -13,12 +13,18 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, sample_members
 from sb3_spaars.common.entropy import temperature_step
-from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
+from sb3_spaars.common.offline_buffer import (
+    OfflineDataLoadMixin,
+    env_task_id,
+    resolve_offline_data,
+    seed_replay_buffer,
+    split_sample,
+)
 from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
 from sb3_spaars.spaars.curriculum import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
@@ -50,6 +56,7 @@ CHECKED_SETTINGS = (
     "latent_divergence",
     "latent_target_kl",
     "bc_target",
+    "offline_ratio",
 )
 
 
@@ -59,7 +66,7 @@ def check_settings(**settings: Any) -> None:
     Checks ``variant``, ``alpha_kind``, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
     ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number) and
     ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_divergence`` and ``latent_target_kl``
-    (``"posterior"`` or a positive number) and ``bc_target``.
+    (``"posterior"`` or a positive number), ``bc_target`` and ``offline_ratio`` (``None`` or in [0, 1)).
     """
 
     def number(value: Any) -> float | None:
@@ -100,6 +107,9 @@ def check_settings(**settings: Any) -> None:
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
     if settings.get("bc_target", "buffer") not in BC_TARGETS:
         raise ValueError(f"Unknown bc_target '{settings['bc_target']}'; choose one of {BC_TARGETS}.")
+    ratio = settings.get("offline_ratio")
+    if ratio is not None and not 0.0 <= float(ratio) < 1.0:
+        raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
 
 
 class SPAARS(OfflineDataLoadMixin, SAC):
@@ -166,6 +176,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         may be as specific as the posterior of one dataset action) or a number of nats.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
+    :param offline_ratio: not in the paper when set (``None`` = the paper's one buffer sampled uniformly): once
+        online transitions exist, this share of every batch comes from the offline data's rows of the buffer and the
+        rest from the online rows (RLPD's symmetric sampling, 0.5). Sampled uniformly, 5k online steps among a
+        million offline transitions are 0.5% of each batch: the critic corrects its values of the actions the actors
+        now take at that rate.
     :param critic_pretrain_steps: critic-only gradient steps on the buffer before the first rollout (useful
         with ``offline_data``: the actors then follow a critic that has seen the behaviour policy's returns).
     :param learning_starts: env steps before updates start (SPAARS always acts with its policy, never uniformly).
@@ -205,6 +220,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_divergence: str = "entropy",
         latent_target_kl: str | float = "posterior",
         offline_data: Any = None,
+        offline_ratio: float | None = None,
         critic_pretrain_steps: int = 0,
         learning_starts: int = 1000,
         policy_kwargs: dict[str, Any] | None = None,
@@ -223,6 +239,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_divergence=latent_divergence,
             latent_target_kl=latent_target_kl,
             bc_target=bc_target,
+            offline_ratio=offline_ratio,
         )
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
@@ -255,6 +272,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
+        self.offline_ratio = offline_ratio
+        self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
         self.plateau_detector = RNDPlateauDetector(tau=plateau_tau, window=plateau_window, ema_coef=plateau_ema)
         self.bc_loss_ema: float | None = None
         self.dataset_metadata: dict[str, Any] | None = None  # of the offline data in the buffer, for the run's records
@@ -389,7 +408,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def add_offline_data(self, dataset: OfflineDataset) -> None:
         """Seed the replay buffer with an offline dataset's transitions (actions rescaled to [-1, 1])."""
-        seed_replay_buffer(self, dataset)
+        self.offline_rows = seed_replay_buffer(self, dataset)
 
     # -- curriculum state -------------------------------------------------------------------------------------
     @property
@@ -561,7 +580,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 logs.setdefault(key, []).append(value)
 
         for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            data = self.sample_batch(batch_size)
             obs, actions, next_obs = data.observations, data.actions, data.next_observations
             rewards, not_done = data.rewards.squeeze(-1), 1.0 - data.dones.squeeze(-1)
             discounts = data.discounts.squeeze(-1) if data.discounts is not None else self.gamma
@@ -639,6 +658,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self._n_updates += 1
 
         self._record_update(logs, phase)
+
+    def sample_batch(self, batch_size: int) -> ReplayBufferSamples:
+        """One training batch: uniform over the buffer, or split between offline and online rows (``offline_ratio``)."""
+        buffer, env = self.replay_buffer, self._vec_normalize_env
+        assert buffer is not None
+        ratio, rows = getattr(self, "offline_ratio", None), getattr(self, "offline_rows", None)  # older models: uniform
+        if ratio is None or rows is None:
+            return buffer.sample(batch_size, env=env)
+        return split_sample(buffer, batch_size, rows, ratio, env=env)
 
     @th.no_grad()
     def bc_targets(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
