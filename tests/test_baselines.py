@@ -350,3 +350,26 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert "takes no setting ['raw_anchr_coef']" in capsys.readouterr().err
     assert handover.main([*argv, "--set", "variant=gate", "--overwrite"]) == 2  # checked as SPAARS.load checks it
     assert "loading cannot make it 'gate'" in capsys.readouterr().err
+
+
+def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):
+    from benchmarks import ab_summary
+
+    def write(name, seed, curve):
+        rows = [{"step": 2500 * i, "normalized": v, "bc_loss_ema": 0.1, "rnd_relative_change": None, "latent_ent_coef": 0.5}
+                for i, v in enumerate(curve)]
+        (tmp_path / name).write_text(json.dumps({"seed": seed, "commit": "abc", "evaluations": rows, "phase_log": []}))
+
+    write("a.json", 0, [40.0, 30.0, 35.0])
+    write("a_seed1.json", 1, [42.0, 20.0, 45.0])
+    write("b.json", 0, [40.0, 38.0, 41.0])
+    out = tmp_path / "summary.json"
+    code = ab_summary.main(["--what", "t", "--arm", "base", str(tmp_path / "a{.json,_seed1.json}"),
+                            "--arm", "new", str(tmp_path / "b.json"), "--out", str(out)])
+    assert code == 0
+    record = json.loads(out.read_text())
+    assert record["base"]["dip_per_seed"] == [-10.0, -22.0] and record["base"]["seeds"] == [0, 1]
+    assert record["new"]["dip_mean"] == pytest.approx(-2.0) and record["new"]["final_mean"] == pytest.approx(41.0)
+    assert "ab_summary" in record["command"]
+    assert ab_summary.main(["--what", "t", "--arm", "x", str(tmp_path / "a.json"), "--out", str(out)]) == 2  # exists
+    assert ab_summary.main(["--what", "t", "--arm", "x", str(tmp_path / "none*.json"), "--out", str(tmp_path / "o.json")]) == 2
