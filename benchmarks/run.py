@@ -80,6 +80,7 @@ METHODS = {
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
+    "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
 }
 
 

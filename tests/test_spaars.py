@@ -542,3 +542,13 @@ def test_offline_ratio_splits_each_batch_between_the_datasets_rows_and_the_onlin
     assert (uniform.sample_batch(256).rewards == 7.0).float().mean() > 0.9  # the paper's buffer: ~2% online
     with pytest.raises(ValueError, match=r"offline_ratio must be None .* or in \[0, 1\), got 1.0"):
         hopper_spaars(offline_ratio=1.0)
+
+
+def test_bc_fit_std_false_is_the_papers_bc_on_the_mean_alone():
+    changed = {}
+    for fit in (True, False):
+        model = hopper_spaars(bc_fit_std=fit, max_phase1_steps=10**6)
+        before = model.policy.actor.log_std.weight.detach().clone()
+        model.learn(150)
+        changed[fit] = not th.equal(before, model.policy.actor.log_std.weight.detach())
+    assert changed == {True: True, False: False}

@@ -152,6 +152,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         actions, mostly the dataset's, whose noise around their mean puts a floor under the loss that can sit above
         ``epsilon_bc``) or ``"latent_actor"`` (not in the paper: Dec(pi_z(s), s) at pi_z's mode at the buffer's states,
         the action Proposition 3 assumes pi_raw is close to when Phase 2 starts; the loss can then reach 0).
+    :param bc_fit_std: Phase 1 also fits pi_raw's std to the buffer actions by likelihood
+        (:func:`~sb3_spaars.spaars.equations.bc_std_nll`; not in the paper, whose BC fits the mean alone: ``False``).
     :param max_phase1_steps: Phase 1 never lasts longer than this many env steps.
     :param alpha_steps: Phase 2's ramp length in env steps.
     :param alpha_kind: ``"linear"`` or ``"cosine"``.
@@ -208,6 +210,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         plateau_ema: float = 0.9,
         epsilon_bc: float = 0.05,
         bc_target: str = "buffer",
+        bc_fit_std: bool = True,
         max_phase1_steps: int = 100_000,
         alpha_steps: int = 50_000,
         alpha_kind: str = "linear",
@@ -266,6 +269,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             )
         self.variant, self.rnd_coef = variant, rnd_coef
         self.epsilon_bc, self.max_phase1_steps, self.bc_target = epsilon_bc, max_phase1_steps, bc_target
+        self.bc_fit_std = bool(bc_fit_std)
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
         self.raw_anchor_coef = raw_anchor_coef
         self.latent_ent_coef = latent_ent_coef
@@ -625,9 +629,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
                 mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
                 if role.raw_loss == "bc":
-                    # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood.
+                    # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood (bc_fit_std).
                     cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
-                    raw_loss = cloned + bc_std_nll(mean, log_std, actions)
+                    raw_loss = cloned
+                    if getattr(self, "bc_fit_std", True):  # models saved before the option fitted it
+                        raw_loss = raw_loss + bc_std_nll(mean, log_std, actions)
                     log("bc_loss", float(cloned.detach()))
                 else:
                     # pi_raw: SAC in action space against the shared critic (one forward gives the sample and the mean).
