@@ -552,3 +552,26 @@ def test_bc_fit_std_false_is_the_papers_bc_on_the_mean_alone():
         model.learn(150)
         changed[fit] = not th.equal(before, model.policy.actor.log_std.weight.detach())
     assert changed == {True: True, False: False}
+
+
+def test_raw_critic_input_blend_scores_pi_raw_at_the_executed_blend():
+    from sb3_spaars.spaars.equations import raw_actor_critic_input
+
+    a_raw = th.full((4, 3), 0.8, requires_grad=True)
+    a_z = th.full((4, 3), -0.4, requires_grad=True)
+    assert raw_actor_critic_input(a_raw, a_z, 0.25, "raw") is a_raw
+    blended = raw_actor_critic_input(a_raw, a_z, 0.25, "blend")
+    th.testing.assert_close(blended, th.full((4, 3), 0.75 * -0.4 + 0.25 * 0.8))
+    blended.sum().backward()
+    th.testing.assert_close(a_raw.grad, th.full((4, 3), 0.25))  # pi_raw's share of the action
+    assert a_z.grad is None  # Dec(pi_z(s), s) is held fixed
+    # In a real Phase-2 ramp it changes pi_raw's training and nothing else before it.
+    actors = {}
+    for where in ("raw", "blend"):
+        model = hopper_spaars(raw_critic_input=where, max_phase1_steps=100, alpha_steps=10**6)
+        model.learn(200)
+        assert model.phase == 2 and 0 < model.alpha < 1
+        actors[where] = th.cat([p.detach().flatten() for p in model.policy.actor.parameters()])
+    assert not th.equal(actors["raw"], actors["blend"])
+    with pytest.raises(ValueError, match="Unknown raw_critic_input 'mix'"):
+        hopper_spaars(raw_critic_input="mix")

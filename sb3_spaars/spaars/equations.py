@@ -16,6 +16,7 @@ from sb3_spaars.common.ensemble import subset_min
 ALPHA_KINDS = ("linear", "cosine")
 LATENT_DIVERGENCES = ("entropy", "prior_kl")
 BC_TARGETS = ("buffer", "latent_actor")
+RAW_CRITIC_INPUTS = ("raw", "blend")
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------
@@ -145,6 +146,18 @@ def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
     wide. The ratio does not (the Jacobians cancel), and it charges pi_z for leaving the data's latent distribution.
     """
     return log_prob_z - log_prior_z
+
+
+def raw_actor_critic_input(a_raw: th.Tensor, a_z: th.Tensor | None, alpha: float | th.Tensor, where: str) -> th.Tensor:
+    """The action at which pi_raw's Phase-2 SAC loss evaluates the critic.
+
+    ``"raw"``: pi_raw's own action (the paper's SAC on pi_raw). ``"blend"`` (not in the paper): the executed blend
+    ``(1 - alpha) a_z + alpha a_raw`` with ``a_z`` held fixed, so pi_raw is scored where the critic has data (it is
+    fitted on the executed blends) and its Q-gradient is scaled by its share alpha of the action.
+    """
+    if where == "raw" or a_z is None:
+        return a_raw
+    return blend_action(a_z.detach(), a_raw, alpha)
 
 
 def sac_actor_loss(coef: th.Tensor, log_prob: th.Tensor, q_value: th.Tensor) -> th.Tensor:

@@ -32,6 +32,7 @@ from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
     LATENT_DIVERGENCES,
+    RAW_CRITIC_INPUTS,
     actor_q_value,
     anchor_penalty,
     anchor_weight,
@@ -39,6 +40,7 @@ from sb3_spaars.spaars.equations import (
     bc_std_nll,
     ensemble_target,
     entropy_charge,
+    raw_actor_critic_input,
     sac_actor_loss,
     soft_td_target,
 )
@@ -57,33 +59,42 @@ CHECKED_SETTINGS = (
     "latent_target_kl",
     "bc_target",
     "offline_ratio",
+    "raw_critic_input",
 )
+
+
+# The settings that name one of a few choices: each setting's default and its choices.
+CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "variant": ("schedule", VARIANTS),
+    "alpha_kind": ("linear", ALPHA_KINDS),
+    "latent_divergence": ("entropy", LATENT_DIVERGENCES),
+    "bc_target": ("buffer", BC_TARGETS),
+    "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
+}
+
+
+def _number(value: Any) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
 
 
 def check_settings(**settings: Any) -> None:
     """Fail on a bad value among the SPAARS settings given (construction and ``load`` both check before any work).
 
-    Checks ``variant``, ``alpha_kind``, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
-    ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number) and
-    ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_divergence`` and ``latent_target_kl``
-    (``"posterior"`` or a positive number), ``bc_target`` and ``offline_ratio`` (``None`` or in [0, 1)).
+    Checks the choices of :data:`CHOICES`, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
+    ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number),
+    ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_target_kl`` (``"posterior"`` or a
+    positive number) and ``offline_ratio`` (``None`` or in [0, 1)).
     """
-
-    def number(value: Any) -> float | None:
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            return None
-
-    variant = settings.get("variant", "schedule")
-    if variant not in VARIANTS:
-        raise ValueError(f"Unknown variant '{variant}'; choose one of {VARIANTS}.")
-    if settings.get("alpha_kind", "linear") not in ALPHA_KINDS:
-        raise ValueError(f"Unknown alpha_kind '{settings['alpha_kind']}'; choose one of {ALPHA_KINDS}.")
+    for name, (default, choices) in CHOICES.items():
+        if settings.get(name, default) not in choices:
+            raise ValueError(f"Unknown {name} '{settings[name]}'; choose one of {choices}.")
     anchor = float(settings.get("raw_anchor_coef", 0.0))
     if anchor < 0:
         raise ValueError(f"raw_anchor_coef must be >= 0 (0 turns the anchor off), got {anchor}.")
-    if anchor > 0 and variant == "gate":
+    if anchor > 0 and settings.get("variant", "schedule") == "gate":
         raise ValueError(
             "raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0)."
         )
@@ -91,22 +102,17 @@ def check_settings(**settings: Any) -> None:
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
     coef = settings.get("latent_ent_coef", "auto")
-    init = number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else number(coef)
+    init = _number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else _number(coef)
     if coef != "auto" and not (init is not None and init > 0):
         raise ValueError(
             f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a positive number."
         )
     target = settings.get("latent_target_entropy", "prior")
-    if target not in ("prior", "auto") and number(target) is None:
+    if target not in ("prior", "auto") and _number(target) is None:
         raise ValueError(f"latent_target_entropy {target!r}: give 'prior', 'auto' or a number.")
-    divergence = settings.get("latent_divergence", "entropy")
-    if divergence not in LATENT_DIVERGENCES:
-        raise ValueError(f"Unknown latent_divergence '{divergence}'; choose one of {LATENT_DIVERGENCES}.")
     target_kl = settings.get("latent_target_kl", "posterior")
-    if target_kl != "posterior" and not ((value := number(target_kl)) is not None and value > 0):
+    if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
-    if settings.get("bc_target", "buffer") not in BC_TARGETS:
-        raise ValueError(f"Unknown bc_target '{settings['bc_target']}'; choose one of {BC_TARGETS}.")
     ratio = settings.get("offline_ratio")
     if ratio is not None and not 0.0 <= float(ratio) < 1.0:
         raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
@@ -161,6 +167,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``raw_anchor_coef * (1 - alpha) * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``
         (:func:`~sb3_spaars.spaars.equations.anchor_penalty`), which keeps the blend near the decoder's manifold
         while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4.
+    :param raw_critic_input: where pi_raw's Phase-2 SAC loss evaluates the critic: ``"raw"`` (the paper's: at
+        pi_raw's action) or ``"blend"`` (not in the paper: at the executed blend with Dec(pi_z(s), s) held fixed,
+        :func:`~sb3_spaars.spaars.equations.raw_actor_critic_input`).
     :param gate_margin: m >= 0.
     :param gate_sigma_max: sigma_max >= 0.
     :param warmup_steps: T_warm, the gate variant's lockout.
@@ -215,6 +224,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         alpha_steps: int = 50_000,
         alpha_kind: str = "linear",
         raw_anchor_coef: float = 0.0,
+        raw_critic_input: str = "raw",
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         warmup_steps: int = 10_000,
@@ -235,6 +245,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             variant=variant,
             alpha_kind=alpha_kind,
             raw_anchor_coef=raw_anchor_coef,
+            raw_critic_input=raw_critic_input,
             gate_margin=gate_margin,
             gate_sigma_max=gate_sigma_max,
             latent_ent_coef=latent_ent_coef,
@@ -271,7 +282,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.epsilon_bc, self.max_phase1_steps, self.bc_target = epsilon_bc, max_phase1_steps, bc_target
         self.bc_fit_std = bool(bc_fit_std)
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
-        self.raw_anchor_coef = raw_anchor_coef
+        self.raw_anchor_coef, self.raw_critic_input = raw_anchor_coef, raw_critic_input
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
@@ -641,7 +652,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef, coef_loss = temperature_step(
                         self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy)
                     )
-                    q_raw = critic(obs, a_raw, sample_members(k, device=self.device))
+                    a_z_fixed = None
+                    if role.acts == "blend" and getattr(self, "raw_critic_input", "raw") == "blend":
+                        with th.no_grad():
+                            a_z_fixed = policy.latent_action(obs)[2]
+                    q_input = raw_actor_critic_input(a_raw, a_z_fixed, self.alpha, getattr(self, "raw_critic_input", "raw"))
+                    q_raw = critic(obs, q_input, sample_members(k, device=self.device))
                     raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k))
                     # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
                     weight = anchor_weight(self.raw_anchor_coef, self.alpha, phase)
