@@ -3,7 +3,8 @@
     python -m benchmarks.offline_seed --task hopper-medium --skill-model logs/skills/hopper-medium_cvae.pt \
         --steps 15000 --eval-every 2500 --seed-buffer 1 --critic-pretrain-steps 5000 --latent-target-entropy prior
 
-Evaluates the deterministic policy (5 episodes) at step 0 and every ``--eval-every`` steps and writes
+Evaluates the deterministic policy (5 episodes) at step 0 and every ``--eval-every`` steps (with the critic's Q of the
+executed actions against the discounted return that followed, the BC loss and Definition 1's statistic) and writes
 ``<--out>/offline_seed_<task>_<tag>.json`` (after every evaluation; default ``--out`` is ``benchmarks/results``) with
 the dataset's provenance and the commit. The tag names the choices (and ``--set`` / ``--label`` and the seed when not 0).
 """
@@ -20,7 +21,6 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_spaars
 from sb3_spaars import SPAARS
@@ -28,7 +28,48 @@ from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.provenance import provenance, result_path
 
+from benchmarks.gate_stats import TAIL, discounted_returns
 from benchmarks.handover import parse_settings
+
+
+def evaluation_episodes(model: SPAARS, env: gym.Env, episodes: int) -> dict[str, np.ndarray]:
+    """``episodes`` deterministic episodes (as ``evaluate_policy``): per step the observation, the executed action
+    ([-1, 1] scale), the reward, the episode index; and which episodes fell."""
+    rows: dict[str, list] = {"obs": [], "action": [], "reward": [], "episode": []}
+    fell = []
+    for episode in range(episodes):
+        obs, _ = env.reset()
+        done = False
+        model.policy.end_windows(np.ones(1, dtype=bool), caller="predict")
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            rows["obs"].append(obs)
+            rows["action"].append(model.policy.scale_action(action))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rows["reward"].append(float(reward))
+            rows["episode"].append(episode)
+            done = terminated or truncated
+            fell += [episode] if terminated else []
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    out["fell"] = np.isin(out["episode"], fell)
+    return out
+
+
+def q_against_return(model: SPAARS, episodes: dict[str, np.ndarray]) -> dict[str, float | int | None]:
+    """The critic's ensemble-mean Q of the executed actions against the discounted return that followed, on the states
+    where that return is exact (a fall) or nearly (at least ``TAIL`` steps before the time limit)."""
+    returns = discounted_returns(episodes["reward"], episodes["episode"], model.gamma)
+    last = {e: t for t, e in enumerate(episodes["episode"])}
+    to_cut = np.asarray([last[e] - t for t, e in enumerate(episodes["episode"])])
+    where = episodes["fell"] | (to_cut >= TAIL)
+    if not where.any():
+        return {"q_states": 0, "mean_q": None, "mean_mc_return": None, "q_over_return": None}
+    with th.no_grad():
+        obs = th.as_tensor(episodes["obs"][where], dtype=th.float32)
+        q = model.critic(obs, th.as_tensor(episodes["action"][where], dtype=th.float32)).mean(0).numpy()
+    g = returns[where]
+    return {"q_states": int(where.sum()), "mean_q": float(q.mean()), "mean_mc_return": float(g.mean()),
+            "q_over_return": float(q.mean() / g.mean()) if g.mean() > 0 else None}
 
 
 class Evaluator(BaseCallback):
@@ -38,13 +79,17 @@ class Evaluator(BaseCallback):
         self.env = gym.make(task)
 
     def evaluate(self) -> None:
-        mean, std = evaluate_policy(self.model, self.env, n_eval_episodes=self.episodes, deterministic=True)
-        score = float(sb3_spaars.get_normalized_score(self.task, mean))
         model = self.model
-        self.rows.append({"step": self.num_timesteps, "return": float(mean), "return_std": float(std), "normalized": score,
+        episodes = evaluation_episodes(model, self.env, self.episodes)
+        returns = np.bincount(episodes["episode"], weights=episodes["reward"])
+        mean, std = float(returns.mean()), float(returns.std())
+        score = float(sb3_spaars.get_normalized_score(self.task, mean))
+        self.rows.append({"step": self.num_timesteps, "return": mean, "return_std": std, "normalized": score,
                           "phase": model.phase, "alpha": model.alpha, "bc_loss_ema": model.bc_loss_ema,
                           "rnd_relative_change": model.plateau_detector.relative_change,
-                          "latent_ent_coef": float(model.log_latent_ent_coef.exp())})
+                          "latent_ent_coef": float(model.log_latent_ent_coef.detach().exp()),
+                          "falls_in_evaluation": int(len(set(episodes["episode"][episodes["fell"]]))),
+                          **q_against_return(model, episodes)})
         print(f"[offline_seed] step {self.num_timesteps}: return {mean:.1f} +/- {std:.1f}, normalized {score:.1f}", flush=True)
         if self.on_eval is not None:
             self.on_eval()
