@@ -77,10 +77,14 @@ class Evaluator(BaseCallback):
         super().__init__()
         self.task, self.every, self.episodes, self.rows, self.on_eval = task, every, episodes, [], on_eval
         self.env = gym.make(task)
+        self.episodes_since, self.saturation = 0, None
 
     def evaluate(self) -> None:
         model = self.model
         episodes = evaluation_episodes(model, self.env, self.episodes)
+        with th.no_grad():
+            u_mean = model.policy.latent_actor.trunk(th.as_tensor(episodes["obs"], dtype=th.float32)).chunk(2, dim=-1)[0]
+        self.saturation = float((th.tanh(u_mean).abs() > 0.95).float().mean())
         returns = np.bincount(episodes["episode"], weights=episodes["reward"])
         mean, std = float(returns.mean()), float(returns.std())
         score = float(sb3_spaars.get_normalized_score(self.task, mean))
@@ -89,18 +93,29 @@ class Evaluator(BaseCallback):
                           "rnd_relative_change": model.plateau_detector.relative_change,
                           "latent_ent_coef": float(model.log_latent_ent_coef.detach().exp()),
                           "falls_in_evaluation": int(len(set(episodes["episode"][episodes["fell"]]))),
-                          **q_against_return(model, episodes)})
+                          **q_against_return(model, episodes), **self.training_side()})
         print(f"[offline_seed] step {self.num_timesteps}: return {mean:.1f} +/- {std:.1f}, normalized {score:.1f}", flush=True)
         if self.on_eval is not None:
             self.on_eval()
 
-    def _on_training_start(self) -> None:
-        self.evaluate()
+    def training_side(self) -> dict[str, float | int | None]:
+        """What the stochastic training policy did since the last evaluation (its episodes' mean return), and how
+        saturated pi_z's mean is at the evaluation's states (share of |tanh(u_mean)| > 0.95: the deterministic z then
+        sits at the edge of pi_z's reach while the samples need not)."""
+        episodes = [info["r"] for info in list(self.model.ep_info_buffer)[-self.episodes_since:]] if self.episodes_since else []
+        self.episodes_since = 0
+        return {"train_episodes": len(episodes), "train_return_mean": float(np.mean(episodes)) if episodes else None,
+                "latent_mean_saturation": self.saturation}
 
     def _on_step(self) -> bool:
+        self.episodes_since += int(np.sum(self.locals.get("dones", 0)))
         if self.num_timesteps % self.every == 0:
             self.evaluate()
         return True
+
+    def _on_training_start(self) -> None:
+        self.evaluate()
+
 
 
 def main() -> None:
