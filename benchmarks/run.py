@@ -63,14 +63,16 @@ COLUMNS = ("step", "normalized", "return", "return_std", "falls", "worst_train_r
 
 @dataclass(frozen=True)
 class Method:
-    """A benchmarked method: an rl-zoo3 algorithm name and its hyperparameter file."""
+    """A benchmarked method: an rl-zoo3 algorithm name, its hyperparameter file, and settings that replace the file's
+    (``overrides``: one ablation row, the file's entry with one setting changed)."""
 
     algo: str
     conf: str
     uses_skill_model: bool = False
+    overrides: tuple[tuple[str, Any], ...] = ()
 
     def hyperparams(self, task: str) -> dict[str, Any]:
-        return load_hyperparams(self.algo, task, HYPERPARAMS_DIR / self.conf)
+        return {**load_hyperparams(self.algo, task, HYPERPARAMS_DIR / self.conf), **dict(self.overrides)}
 
 
 METHODS = {
@@ -81,6 +83,11 @@ METHODS = {
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
+    # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
+    "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
+    "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
+    "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
+    "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
 }
 
 
@@ -324,7 +331,8 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     record = dict(
         segments[0],
         segments=segments if len(segments) > 1 else None,
-        status="finished", task=task, method=method_name, algo=method.algo, conf=f"hyperparams/{method.conf}", seed=seed,
+        status="finished", task=task, method=method_name, algo=method.algo, conf=f"hyperparams/{method.conf}",
+        overrides=dict(method.overrides), seed=seed,
         steps=callback.env_steps, eval_every=eval_every, eval_episodes=eval_episodes, wall_s=round(callback.wall_s(), 1),
         command=f"python -m benchmarks.run --tasks {task} --methods {method_name} --seeds {seed} --steps {steps} "
                 f"--eval-every {eval_every} --eval-episodes {eval_episodes}",

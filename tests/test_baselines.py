@@ -373,3 +373,15 @@ def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path
     assert "ab_summary" in record["command"]
     assert ab_summary.main(["--what", "t", "--arm", "x", str(tmp_path / "a.json"), "--out", str(out)]) == 2  # exists
     assert ab_summary.main(["--what", "t", "--arm", "x", str(tmp_path / "none*.json"), "--out", str(tmp_path / "o.json")]) == 2
+
+
+def test_ablation_methods_are_the_tables_spaars_entry_with_one_setting_changed():
+    base = bench.METHODS["spaars"].hyperparams("hopper-medium")
+    for name, method in bench.METHODS.items():
+        if not name.startswith("spaars+"):
+            continue
+        changed = method.hyperparams("hopper-medium")
+        assert len(method.overrides) == 1 and method.conf == "spaars_sac.yml"
+        (key, value), = method.overrides
+        assert changed[key] == value and base.get(key) != value
+        assert {k: v for k, v in changed.items() if k != key} == {k: v for k, v in base.items() if k != key}
