@@ -171,6 +171,22 @@ class BenchmarkCallback(BaseCallback):
         with th.no_grad():
             return float(self.skill_model.reconstruction_error(obs, actions).sqrt().mean())
 
+    def write_curriculum(self, model: Any) -> None:
+        """SPAARS's exit-test inputs at this evaluation, beside the run's CSV (``seed<k>_curriculum.csv``)."""
+        path = self.csv_path.with_name(self.csv_path.stem + "_curriculum.csv")
+        row = {"step": self.env_steps, "phase": model.phase, "bc_loss_ema": model.bc_loss_ema,
+               "epsilon_bc": model.epsilon_bc, "rnd_ema": model.plateau_detector.ema,
+               "rnd_relative_change": model.plateau_detector.relative_change, "plateau_tau": model.plateau_detector.tau,
+               "latent_ent_coef": float(model.log_latent_ent_coef.detach().exp()),
+               "ent_coef": float(model.log_ent_coef.detach().exp())}
+        # A resumed run redoes the steps after its checkpoint: their rows are replaced, as in the run's CSV.
+        kept = [r for r in csv.DictReader(path.open())] if path.exists() else []
+        kept = [r for r in kept if int(r["step"]) < self.env_steps]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            writer.writeheader()
+            writer.writerows([*kept, row])
+
     def evaluate(self) -> None:
         elapsed = time.perf_counter() - self.clock
         speed = (self.env_steps - self.steps_at_clock) / elapsed if self.env_steps > self.steps_at_clock else float("nan")
@@ -191,6 +207,8 @@ class BenchmarkCallback(BaseCallback):
         }
         with self.csv_path.open("a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in COLUMNS])
+        if isinstance(model, sb3_spaars.SPAARS):
+            self.write_curriculum(model)
         print(f"[benchmarks] {self.csv_path}: step {row['step']} normalized {row['normalized']:.1f} falls {row['falls']} "
               f"{speed:.1f} steps/s", flush=True)
         self.executed.clear()

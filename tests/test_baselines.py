@@ -385,3 +385,21 @@ def test_ablation_methods_are_the_tables_spaars_entry_with_one_setting_changed()
         (key, value), = method.overrides
         assert changed[key] == value and base.get(key) != value
         assert {k: v for k, v in changed.items() if k != key} == {k: v for k, v in base.items() if k != key}
+
+
+def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
+    from sb3_spaars import SPAARS
+
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    model = SPAARS("MlpPolicy", "hopper-medium", skill_model=CVAE(11, 3, 2, space.low, space.high, hidden=(16,)),
+                   learning_starts=50, seed=0, policy_kwargs={"net_arch": [16]})
+    model.learn(200)
+    callback = bench.BenchmarkCallback.__new__(bench.BenchmarkCallback)  # only the fields write_curriculum reads
+    callback.csv_path = tmp_path / "seed0.csv"
+    for step in (100, 200, 300, 200):  # the last: a resumed run redoing step 200
+        callback.env_steps = step
+        callback.write_curriculum(model)
+    rows = list(csv.DictReader((tmp_path / "seed0_curriculum.csv").open()))
+    assert [int(r["step"]) for r in rows] == [100, 200]
+    assert float(rows[-1]["bc_loss_ema"]) == pytest.approx(model.bc_loss_ema) and rows[-1]["epsilon_bc"] == "0.05"
