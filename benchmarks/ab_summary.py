@@ -57,6 +57,10 @@ def run_summary(path: str) -> dict[str, Any]:
         "final_bc_loss_ema": last.get("bc_loss_ema"),
         "final_rnd_relative_change": last.get("rnd_relative_change"),
         "final_latent_ent_coef": last.get("latent_ent_coef"),
+        # Recorded by offline_seed from 12efe2d / 1cb9c28 on (None in earlier files).
+        "q_over_return": [None if row.get("q_over_return") is None else round(row["q_over_return"], 2) for row in rows],
+        "train_return_mean": [None if row.get("train_return_mean") is None else round(row["train_return_mean"], 1)
+                              for row in rows],
     }
 
 
