@@ -108,6 +108,7 @@ def entropy_charge(
     ``"raw"``: pi_raw's with its own (Phases 2-3: the blend is charged pi_raw's density, as the paper's SAC on
     pi_raw); ``"chosen"``: per state, the actor the gate picked (``uses_raw``), so the two densities and their two
     temperatures meet in one critic. The paper does not say which density a blended or gated action is charged.
+    With ``latent_divergence="prior_kl"``, ``log_prob_z`` is :func:`prior_log_ratio`'s ``log pi_z - log p``.
     """
     if charges == "latent":
         assert log_prob_z is not None
