@@ -6,7 +6,9 @@
         --out benchmarks/results/offline_seed/prior_kl/summary.json
 
 Each ``--arm NAME FILES`` is one setting; FILES is a glob (with ``{a,b}`` alternatives) of result files, one per seed.
-Dip: the lowest evaluation after step 0 minus step 0 (RESULTS.md's, on the A/B's shorter horizon). The file records
+Dip: the lowest evaluation after step 0 minus step 0 (RESULTS.md's, on the A/B's shorter horizon). Where the files have
+them, each run also lists the critic's Q over the Monte Carlo return and the training episodes' normalized score at
+each evaluation (``train_normalized``: the stochastic policy's, about 10 episodes per 2.5k steps). The file records
 the command, this commit, and each run's file, seed and commit.
 """
 
@@ -23,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+import sb3_spaars
 from sb3_spaars.provenance import provenance, result_path
 
 
@@ -59,9 +62,19 @@ def run_summary(path: str) -> dict[str, Any]:
         "final_latent_ent_coef": last.get("latent_ent_coef"),
         # Recorded by offline_seed from 12efe2d / 1cb9c28 on (None in earlier files).
         "q_over_return": [None if row.get("q_over_return") is None else round(row["q_over_return"], 2) for row in rows],
-        "train_return_mean": [None if row.get("train_return_mean") is None else round(row["train_return_mean"], 1)
-                              for row in rows],
+        "train_normalized": [None if row.get("train_return_mean") is None or "task" not in record
+                             else round(float(sb3_spaars.get_normalized_score(record["task"], row["train_return_mean"])), 1)
+                             for row in rows],
     }
+
+
+def train_curve(runs: list[dict[str, Any]]) -> list[float | None] | None:
+    """The training episodes' normalized score at each evaluation, averaged over the runs that recorded it."""
+    curves = [run["train_normalized"] for run in runs if any(v is not None for v in run["train_normalized"])]
+    if not curves or len({len(c) for c in curves}) > 1:
+        return None
+    columns = [[v for v in column if v is not None] for column in zip(*curves, strict=True)]
+    return [round(float(np.mean(c)), 1) if c else None for c in columns]
 
 
 def arm_summary(paths: list[str]) -> dict[str, Any]:
@@ -77,6 +90,7 @@ def arm_summary(paths: list[str]) -> dict[str, Any]:
         "dip_per_seed": [round(run["dip"], 1) for run in runs],
         "mean_online": mean("mean_online"),
         "final_mean": mean("final"),
+        "train_normalized_mean": train_curve(runs),
         "runs": runs,
     }
 
@@ -107,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps(record, indent=2))
     for name, arm in arms.items():
         print(f"{name:>24}: dip {arm['dip_mean']:6.1f} {arm['dip_per_seed']}  mean online {arm['mean_online']:5.1f}  "
-              f"final {arm['final_mean']:5.1f}  seeds {arm['seeds']}")
+              f"final {arm['final_mean']:5.1f}  seeds {arm['seeds']}  training episodes {arm['train_normalized_mean']}")
     print(f"-> {out}")
     return 0
 
