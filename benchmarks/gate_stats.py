@@ -72,9 +72,14 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
     stats["falls"] = np.asarray(len(fell))
     stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)
     stats["fell"] = np.isin(stats["episode"], fell)
-    last = {e: t for t, e in enumerate(stats["episode"])}  # each episode's last step in the rollout
-    stats["steps_to_cut"] = np.asarray([last[e] - t for t, e in enumerate(stats["episode"])])
+    stats["steps_to_cut"] = steps_to_cut(stats["episode"])
     return stats
+
+
+def steps_to_cut(episodes: np.ndarray) -> np.ndarray:
+    """Per step, how many steps its episode goes on for after it inside the recorded rollout."""
+    last = {e: t for t, e in enumerate(episodes)}  # each episode's last step in the rollout
+    return np.asarray([last[e] - t for t, e in enumerate(episodes)])
 
 
 def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) -> np.ndarray:

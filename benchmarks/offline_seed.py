@@ -28,7 +28,7 @@ from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.provenance import provenance, result_path
 
-from benchmarks.gate_stats import TAIL, discounted_returns
+from benchmarks.gate_stats import TAIL, discounted_returns, steps_to_cut
 from benchmarks.handover import parse_settings
 
 
@@ -59,9 +59,7 @@ def q_against_return(model: SPAARS, episodes: dict[str, np.ndarray]) -> dict[str
     """The critic's ensemble-mean Q of the executed actions against the discounted return that followed, on the states
     where that return is exact (a fall) or nearly (at least ``TAIL`` steps before the time limit)."""
     returns = discounted_returns(episodes["reward"], episodes["episode"], model.gamma)
-    last = {e: t for t, e in enumerate(episodes["episode"])}
-    to_cut = np.asarray([last[e] - t for t, e in enumerate(episodes["episode"])])
-    where = episodes["fell"] | (to_cut >= TAIL)
+    where = episodes["fell"] | (steps_to_cut(episodes["episode"]) >= TAIL)
     if not where.any():
         return {"q_states": 0, "mean_q": None, "mean_mc_return": None, "q_over_return": None}
     with th.no_grad():
@@ -72,19 +70,24 @@ def q_against_return(model: SPAARS, episodes: dict[str, np.ndarray]) -> dict[str
             "q_over_return": float(q.mean() / g.mean()) if g.mean() > 0 else None}
 
 
+def latent_mean_saturation(model: SPAARS, obs: np.ndarray) -> float:
+    """The share of pi_z's pre-tanh means with |tanh(u_mean)| > 0.95 at ``obs``: there the deterministic z sits at the
+    edge of pi_z's reach while its samples need not."""
+    with th.no_grad():
+        u_mean = model.policy.latent_actor.trunk(th.as_tensor(obs, dtype=th.float32)).chunk(2, dim=-1)[0]
+    return float((th.tanh(u_mean).abs() > 0.95).float().mean())
+
+
 class Evaluator(BaseCallback):
     def __init__(self, task: str, every: int, episodes: int, on_eval=None) -> None:
         super().__init__()
         self.task, self.every, self.episodes, self.rows, self.on_eval = task, every, episodes, [], on_eval
         self.env = gym.make(task)
-        self.episodes_since, self.saturation = 0, None
+        self.episodes_since = 0
 
     def evaluate(self) -> None:
         model = self.model
         episodes = evaluation_episodes(model, self.env, self.episodes)
-        with th.no_grad():
-            u_mean = model.policy.latent_actor.trunk(th.as_tensor(episodes["obs"], dtype=th.float32)).chunk(2, dim=-1)[0]
-        self.saturation = float((th.tanh(u_mean).abs() > 0.95).float().mean())
         returns = np.bincount(episodes["episode"], weights=episodes["reward"])
         mean, std = float(returns.mean()), float(returns.std())
         score = float(sb3_spaars.get_normalized_score(self.task, mean))
@@ -93,19 +96,17 @@ class Evaluator(BaseCallback):
                           "rnd_relative_change": model.plateau_detector.relative_change,
                           "latent_ent_coef": float(model.log_latent_ent_coef.detach().exp()),
                           "falls_in_evaluation": int(len(set(episodes["episode"][episodes["fell"]]))),
+                          "latent_mean_saturation": latent_mean_saturation(model, episodes["obs"]),
                           **q_against_return(model, episodes), **self.training_side()})
         print(f"[offline_seed] step {self.num_timesteps}: return {mean:.1f} +/- {std:.1f}, normalized {score:.1f}", flush=True)
         if self.on_eval is not None:
             self.on_eval()
 
     def training_side(self) -> dict[str, float | int | None]:
-        """What the stochastic training policy did since the last evaluation (its episodes' mean return), and how
-        saturated pi_z's mean is at the evaluation's states (share of |tanh(u_mean)| > 0.95: the deterministic z then
-        sits at the edge of pi_z's reach while the samples need not)."""
+        """What the stochastic training policy did since the last evaluation: its episodes' mean return."""
         episodes = [info["r"] for info in list(self.model.ep_info_buffer)[-self.episodes_since:]] if self.episodes_since else []
         self.episodes_since = 0
-        return {"train_episodes": len(episodes), "train_return_mean": float(np.mean(episodes)) if episodes else None,
-                "latent_mean_saturation": self.saturation}
+        return {"train_episodes": len(episodes), "train_return_mean": float(np.mean(episodes)) if episodes else None}
 
     def _on_step(self) -> bool:
         self.episodes_since += int(np.sum(self.locals.get("dones", 0)))

@@ -156,8 +156,9 @@ def raw_actor_critic_input(a_raw: th.Tensor, a_z: th.Tensor | None, alpha: float
     ``(1 - alpha) a_z + alpha a_raw`` with ``a_z`` held fixed, so pi_raw is scored where the critic has data (it is
     fitted on the executed blends) and its Q-gradient is scaled by its share alpha of the action.
     """
-    if where == "raw" or a_z is None:
+    if where == "raw":
         return a_raw
+    assert a_z is not None, "the blend needs Dec(pi_z(s), s)"
     return blend_action(a_z.detach(), a_raw, alpha)
 
 

@@ -341,7 +341,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         super()._setup_model()
         if self.ent_coef_optimizer is None:  # a fixed SAC temperature, held like the learned one (never stepped)
             self.log_ent_coef = th.log(self.ent_coef_tensor).reshape(1)
-        if getattr(self, "latent_divergence", "entropy") == "prior_kl":  # models saved before the option: "entropy"
+        if self.latent_divergence == "prior_kl":
             # temperature_step's target enters as -target: the temperature rises while KL(pi_z || p) exceeds it.
             self.target_latent_entropy: float | None = -self.target_kl()
         elif self.latent_target_entropy == "auto":
@@ -588,6 +588,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         optimizers += [o for o in (self.ent_coef_optimizer, self.latent_ent_coef_optimizer) if o is not None]
         self._update_learning_rate(optimizers)
         phase, role, k = self.phase, policy.role, critic.n_critics
+        # alpha only moves between train() calls (the curriculum's callbacks): read it, and what follows from it, once.
+        alpha = self.alpha
+        anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
+        critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         logs: dict[str, list[float]] = {}
 
         def log(key: str, value: float | None) -> None:
@@ -643,7 +647,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood (bc_fit_std).
                     cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
                     raw_loss = cloned
-                    if getattr(self, "bc_fit_std", True):  # models saved before the option fitted it
+                    if self.bc_fit_std:
                         raw_loss = raw_loss + bc_std_nll(mean, log_std, actions)
                     log("bc_loss", float(cloned.detach()))
                 else:
@@ -653,18 +657,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                         self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy)
                     )
                     a_z_fixed = None
-                    if role.acts == "blend" and getattr(self, "raw_critic_input", "raw") == "blend":
+                    if critic_input == "blend":
                         with th.no_grad():
                             a_z_fixed = policy.latent_action(obs)[2]
-                    q_input = raw_actor_critic_input(a_raw, a_z_fixed, self.alpha, getattr(self, "raw_critic_input", "raw"))
+                    q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
                     q_raw = critic(obs, q_input, sample_members(k, device=self.device))
                     raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k))
                     # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
-                    weight = anchor_weight(self.raw_anchor_coef, self.alpha, phase)
-                    if weight > 0:
+                    if anchor_w > 0:
                         with th.no_grad():
                             _, _, a_z_mean = policy.latent_action(obs, deterministic=True)
-                        anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, weight)
+                        anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, anchor_w)
                         raw_loss = raw_loss + anchor
                         log("anchor_penalty", float(anchor.detach()))
                     log("ent_coef", float(coef))
@@ -685,15 +688,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """One training batch: uniform over the buffer, or split between offline and online rows (``offline_ratio``)."""
         buffer, env = self.replay_buffer, self._vec_normalize_env
         assert buffer is not None
-        ratio, rows = getattr(self, "offline_ratio", None), getattr(self, "offline_rows", None)  # older models: uniform
-        if ratio is None or rows is None:
+        if self.offline_ratio is None or self.offline_rows is None:
             return buffer.sample(batch_size, env=env)
-        return split_sample(buffer, batch_size, rows, ratio, env=env)
+        return split_sample(buffer, batch_size, self.offline_rows, self.offline_ratio, env=env)
 
     @th.no_grad()
     def bc_targets(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """What Phase 1's BC regresses pi_raw's mean onto at the batch's states (``bc_target``)."""
-        if getattr(self, "bc_target", "buffer") == "buffer":  # models saved before the option: the buffer
+        if self.bc_target == "buffer":
             return actions
         return self.policy.latent_action(obs, deterministic=True)[2]
 
