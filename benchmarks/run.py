@@ -86,6 +86,7 @@ METHODS = {
     # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
     "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
+    "spaars+kl_ramp": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", True))),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
 }
@@ -178,6 +179,7 @@ class BenchmarkCallback(BaseCallback):
                "epsilon_bc": model.epsilon_bc, "rnd_ema": model.plateau_detector.ema,
                "rnd_relative_change": model.plateau_detector.relative_change, "plateau_tau": model.plateau_detector.tau,
                "latent_ent_coef": float(model.log_latent_ent_coef.detach().exp()),
+               "latent_target_entropy": model.target_latent_entropy,
                "ent_coef": float(model.log_ent_coef.detach().exp())}
         # A resumed run redoes the steps after its checkpoint: their rows are replaced, as in the run's CSV.
         kept = [r for r in csv.DictReader(path.open())] if path.exists() else []

@@ -12,7 +12,7 @@ from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, SkillShapeError
 from sb3_spaars.spaars import EnsembleCritic
 from sb3_spaars.common.ensemble import sample_members
-from sb3_spaars.spaars.equations import blend_action, ensemble_target, exploitation_advantage, gate_fires
+from sb3_spaars.spaars.equations import blend_action, ensemble_target, exploitation_advantage, gate_fires, latent_kl_budget
 
 
 
@@ -490,6 +490,18 @@ def test_prior_kl_target_posterior_reads_the_skill_models_report():
     with pytest.raises(ValueError, match="has none .* give latent_target_kl in nats"):
         hopper_spaars(latent_divergence="prior_kl")  # a skill model with no training report
     assert hopper_spaars().policy.latent_actor.relative_to_prior is False  # the paper's entropy by default
+
+
+def test_latent_kl_ramp_widens_the_target_over_phase1_and_saves():
+    """latent_kl_ramp: the target KL is 0 at the first rollout, grows linearly with the env steps and reaches
+    latent_target_kl at max_phase1_steps; without the ramp it is the full target from the start."""
+    assert [latent_kl_budget(2.0, step, 100) for step in (0, 25, 100, 400)] == [0.0, 0.5, 2.0, 2.0]
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=2.0, latent_kl_ramp=True, max_phase1_steps=400)
+    model.learn(200)
+    assert model.target_latent_entropy == pytest.approx(-2.0 * model.num_timesteps / 400, abs=2.0 / 400)
+    assert hopper_spaars(latent_divergence="prior_kl", latent_target_kl=2.0).target_latent_entropy == -2.0
+    with pytest.raises(ValueError, match="latent_kl_ramp ramps the KL target of latent_divergence='prior_kl'"):
+        hopper_spaars(latent_kl_ramp=True)
 
 
 @pytest.mark.parametrize("setting, message", [

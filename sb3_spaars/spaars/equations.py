@@ -149,6 +149,19 @@ def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
     return log_prob_z - log_prior_z
 
 
+def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:
+    """Not in the paper (``latent_kl_ramp``): the KL(pi_z || p) pi_z may spend at env step ``step``, growing linearly
+    from 0 at the first rollout to ``final_kl`` after ``ramp_steps`` (Phase 1's cap, ``max_phase1_steps``).
+
+    A trust region that widens as the buffer gathers online evidence: early on the critic's action-gradient is
+    fitted on the behaviour policy's actions alone, so pi_z stays on the prior; by Phase 1's end it may be as
+    specific as the posterior of one dataset action.
+    """
+    if ramp_steps <= 0:
+        return final_kl
+    return final_kl * min(1.0, max(0.0, step / ramp_steps))
+
+
 def raw_actor_critic_input(a_raw: th.Tensor, a_z: th.Tensor | None, alpha: float | th.Tensor, where: str) -> th.Tensor:
     """The action at which pi_raw's Phase-2 SAC loss evaluates the critic.
 

@@ -40,6 +40,7 @@ from sb3_spaars.spaars.equations import (
     bc_std_nll,
     ensemble_target,
     entropy_charge,
+    latent_kl_budget,
     raw_actor_critic_input,
     sac_actor_loss,
     soft_td_target,
@@ -57,6 +58,7 @@ CHECKED_SETTINGS = (
     "latent_target_entropy",
     "latent_divergence",
     "latent_target_kl",
+    "latent_kl_ramp",
     "bc_target",
     "offline_ratio",
     "raw_critic_input",
@@ -113,6 +115,8 @@ def check_settings(**settings: Any) -> None:
     target_kl = settings.get("latent_target_kl", "posterior")
     if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
+    if settings.get("latent_kl_ramp") and settings.get("latent_divergence", "entropy") != "prior_kl":
+        raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
     ratio = settings.get("offline_ratio")
     if ratio is not None and not 0.0 <= float(ratio) < 1.0:
         raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
@@ -185,6 +189,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_target_kl: the KL(pi_z || p) the temperature steers toward with ``"prior_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
+    :param latent_kl_ramp: not in the paper when ``True``: with ``"prior_kl"``, the target grows linearly from 0 at
+        the first rollout to ``latent_target_kl`` at ``max_phase1_steps``
+        (:func:`~sb3_spaars.spaars.equations.latent_kl_budget`), a trust region around the data that widens as
+        online evidence accumulates. ``False``: the target is ``latent_target_kl`` from the first update.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
     :param offline_ratio: not in the paper when set (``None`` = the paper's one buffer sampled uniformly): once
@@ -232,6 +240,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_target_entropy: str | float = "prior",
         latent_divergence: str = "entropy",
         latent_target_kl: str | float = "posterior",
+        latent_kl_ramp: bool = False,
         offline_data: Any = None,
         offline_ratio: float | None = None,
         critic_pretrain_steps: int = 0,
@@ -252,6 +261,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_target_entropy=latent_target_entropy,
             latent_divergence=latent_divergence,
             latent_target_kl=latent_target_kl,
+            latent_kl_ramp=latent_kl_ramp,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
         )
@@ -286,6 +296,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
+        self.latent_kl_ramp = bool(latent_kl_ramp)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
@@ -593,6 +604,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         logs: dict[str, list[float]] = {}
+        if self.latent_kl_ramp and role.trains_latent:
+            budget = latent_kl_budget(self.target_kl(), self.num_timesteps, self.max_phase1_steps)
+            self.target_latent_entropy = -budget
+            logs["latent_target_kl"] = [budget]
 
         def log(key: str, value: float | None) -> None:
             if value is not None:  # a fixed temperature has no loss
