@@ -403,3 +403,19 @@ def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
     rows = list(csv.DictReader((tmp_path / "seed0_curriculum.csv").open()))
     assert [int(r["step"]) for r in rows] == [100, 200]
     assert float(rows[-1]["bc_loss_ema"]) == pytest.approx(model.bc_loss_ema) and rows[-1]["epsilon_bc"] == "0.05"
+
+
+def test_exit_test_plateau_statistics_tell_a_plateau_from_a_trend():
+    """benchmarks.exit_test's RND half: a constant signal always passes Definition 1, a signal falling 1% per episode
+    never does, and a stationary noisy one (CV 0.1, the hopper model's) passes only part of the time: the test is
+    then deciding by chance."""
+    from benchmarks.exit_test import plateau_statistics
+
+    constant = plateau_statistics([1.0] * 60, tau=0.01, window=20, ema_coef=0.9)
+    assert constant["share_passed"] == 1.0 and constant["checks"] == 40
+    falling = plateau_statistics([0.99**i for i in range(60)], tau=0.01, window=20, ema_coef=0.9)
+    assert falling["share_passed"] == 0.0
+    noisy = plateau_statistics(list(1.0 + 0.1 * np.random.default_rng(0).normal(size=400)), 0.01, 20, 0.9)
+    assert 0.05 < noisy["share_passed"] < 0.6 and noisy["relative_change_quantiles"]["50"] > 0.01
+    with pytest.raises(ValueError, match="roll out more"):
+        plateau_statistics([1.0] * 20, tau=0.01, window=20, ema_coef=0.9)
