@@ -14,7 +14,6 @@ Writes ``benchmarks/results/blend_stats/<task>_<label>.json`` with the provenanc
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -25,10 +24,10 @@ import numpy as np
 import torch as th
 
 import sb3_spaars
-from benchmarks.checkpoints import load_saved_spaars
+from benchmarks.checkpoints import open_saved_model, saved_model_parser
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
-from sb3_spaars.provenance import provenance, result_path
+from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.equations import blend_action
 
 OUT_DIR = Path("benchmarks/results/blend_stats")
@@ -69,23 +68,15 @@ def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.blend_stats", description=__doc__.split("\n")[0])
-    parser.add_argument("task", help="task id the model was trained on, e.g. hopper-medium")
-    parser.add_argument("model", type=Path, help="a saved schedule-variant SPAARS model (.zip), e.g. a benchmark checkpoint's")
+    parser = saved_model_parser("python -m benchmarks.blend_stats", __doc__, OUT_DIR)
     parser.add_argument("--episodes", type=positive_int, default=5, help="deterministic episodes per alpha")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(ALPHAS))
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
-    parser.add_argument("--out", type=Path, default=OUT_DIR)
-    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args(argv)
     if any(not 0.0 <= a <= 1.0 for a in args.alphas):
         print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
         return 2
-    label = args.label or "_".join(args.model.parts[-4:-1])
     try:
-        path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
-        model = load_saved_spaars(args.task, args.model)
+        path, model = open_saved_model(args)
     except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

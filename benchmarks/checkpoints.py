@@ -8,6 +8,7 @@ mid-write) is ignored; older folders are deleted once a newer one is complete. T
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 from pathlib import Path
@@ -18,6 +19,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_spaars import SPAARS
+from sb3_spaars.provenance import result_path
 from sb3_spaars.tasks import UnknownTaskError, get_task
 
 CHECKPOINTS_DIR = Path("logs/benchmarks/checkpoints")
@@ -84,3 +86,27 @@ def load_saved_spaars(task: str, path: Path) -> SPAARS:
         raise ValueError(f"no model at {path}")
     th.set_num_threads(1)
     return SPAARS.load(path, env=gym.make(task), device="cpu", offline_data=False, buffer_size=1)
+
+
+def saved_model_parser(prog: str, doc: str, out_dir: Path, example_task: str = "hopper-medium") -> argparse.ArgumentParser:
+    """The arguments every script that reads a saved SPAARS model takes: the task, the model, ``--seed``, and where
+    the result goes (``--label``, ``--out``, ``--overwrite``); the caller adds its own."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc.split("\n")[0])
+    parser.add_argument("task", help=f"task id the model was trained on, e.g. {example_task}")
+    parser.add_argument("model", type=Path, help="a saved SPAARS model (.zip), e.g. a benchmark checkpoint's model.zip")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
+    parser.add_argument("--out", type=Path, default=out_dir)
+    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
+    return parser
+
+
+def open_saved_model(args: argparse.Namespace) -> tuple[Path, SPAARS]:
+    """The result's path (checked before anything runs) and the model, for :func:`saved_model_parser`'s arguments.
+
+    :raises FileExistsError: the result exists and ``--overwrite`` is off.
+    :raises ValueError: unknown task or no model file.
+    """
+    label = args.label or "_".join(args.model.parts[-4:-1])
+    path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
+    return path, load_saved_spaars(args.task, args.model)

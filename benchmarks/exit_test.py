@@ -18,7 +18,6 @@ Writes ``benchmarks/results/exit_test/<task>_<label>.json`` with the provenance.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -29,12 +28,12 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
-from benchmarks.checkpoints import load_saved_spaars
+from benchmarks.checkpoints import open_saved_model, saved_model_parser
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
 from sb3_spaars.data.behavior import packaged_policy
-from sb3_spaars.provenance import provenance, result_path
+from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.curriculum import RNDPlateauDetector
 from sb3_spaars.spaars.equations import bc_loss
 
@@ -102,21 +101,13 @@ def plateau_statistics(values: list[float], tau: float, window: int, ema_coef: f
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.exit_test", description=__doc__.split("\n")[0])
-    parser.add_argument("task", help="task id the model was trained on, e.g. hopper-medium")
-    parser.add_argument("model", type=Path, help="a saved SPAARS model (.zip), e.g. a benchmark checkpoint's model.zip")
+    parser = saved_model_parser("python -m benchmarks.exit_test", __doc__, OUT_DIR)
     parser.add_argument("--episodes", type=positive_int, default=150, help="episodes to roll out for the RND half")
     parser.add_argument("--states", type=positive_int, default=2000, help="dataset states for the BC half")
     parser.add_argument("--samples", type=positive_int, default=64, help="behaviour-policy draws per state")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
-    parser.add_argument("--out", type=Path, default=OUT_DIR)
-    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args(argv)
-    label = args.label or "_".join(args.model.parts[-4:-1])
     try:
-        out = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
-        model = load_saved_spaars(args.task, args.model)
+        out, model = open_saved_model(args)
         bc = bc_floor(model, args.task, args.states, args.samples, args.seed)
         detector = model.plateau_detector
         values = episodic_rnd(model, gym.make(args.task), args.episodes, args.seed)

@@ -16,7 +16,6 @@ Writes ``benchmarks/results/gate_stats/<task>_<label>.json`` with the provenance
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -26,10 +25,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from benchmarks.checkpoints import load_saved_spaars
+from benchmarks.checkpoints import open_saved_model, saved_model_parser
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
-from sb3_spaars.provenance import provenance, result_path
+from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
 
 OUT_DIR = Path("benchmarks/results/gate_stats")
@@ -127,19 +126,11 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, var
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.gate_stats", description=__doc__.split("\n")[0])
-    parser.add_argument("task", help="task id the model was trained on, e.g. walker2d-medium")
-    parser.add_argument("model", type=Path, help="a saved SPAARS model (.zip), e.g. a benchmark checkpoint's model.zip")
+    parser = saved_model_parser("python -m benchmarks.gate_stats", __doc__, OUT_DIR, "walker2d-medium")
     parser.add_argument("--steps", type=positive_int, default=3000, help="env steps to roll out")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--label", help="name of the output file (default: <method>_<seed dir>_<step dir> from the path)")
-    parser.add_argument("--out", type=Path, default=OUT_DIR)
-    parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args(argv)
-    label = args.label or "_".join(args.model.parts[-4:-1])
     try:
-        path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
-        model = load_saved_spaars(args.task, args.model)
+        path, model = open_saved_model(args)
     except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
