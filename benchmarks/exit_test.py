@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--states", type=positive_int, default=2000, help="dataset states for the BC half")
     parser.add_argument("--samples", type=positive_int, default=64, help="behaviour-policy draws per state")
     args = parser.parse_args(argv)
+    th.manual_seed(args.seed)  # pi_z's latent draws
     try:
         out, model = open_saved_model(args)
         bc = bc_floor(model, args.task, args.states, args.samples, args.seed)

@@ -502,6 +502,15 @@ def test_latent_kl_ramp_widens_the_target_over_phase1_and_saves():
     assert hopper_spaars(latent_divergence="prior_kl", latent_target_kl=2.0).target_latent_entropy == -2.0
     with pytest.raises(ValueError, match="latent_kl_ramp ramps the KL target of latent_divergence='prior_kl'"):
         hopper_spaars(latent_kl_ramp=True)
+    # At the hand-over pi_raw's SAC keeps its own initial temperature: pi_z's coefficient weighs a KL, not an entropy.
+    model.log_latent_ent_coef.data.fill_(1.5)
+    before = float(model.log_ent_coef)
+    model.start_phase(2, "test")
+    assert float(model.log_ent_coef) == before != 1.5
+    paper = hopper_spaars()  # the paper's entropy: pi_raw starts from pi_z's temperature
+    paper.log_latent_ent_coef.data.fill_(-0.7)
+    paper.start_phase(2, "test")
+    assert float(paper.log_ent_coef) == pytest.approx(-0.7)
 
 
 @pytest.mark.parametrize("setting, message", [

@@ -465,8 +465,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.phase_start = self.num_timesteps
         if phase == 3:
             self.set_alpha(1.0)
-        if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None:
-            # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover.
+        if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None and self.latent_divergence == "entropy":
+            # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover. Under
+            # "prior_kl" pi_z's coefficient weighs a KL, not an entropy, so pi_raw keeps its own initial value.
             with th.no_grad():
                 self.log_ent_coef.copy_(self.log_latent_ent_coef)
         self.phase_log.append((self.num_timesteps, phase, reason))
