@@ -77,12 +77,14 @@ class Method:
 
 METHODS = {
     "sac": Method("sac", "sac.yml"),
+    "tqc": Method("tqc", "tqc.yml"),
     "rlpd": Method("rlpd", "rlpd.yml"),
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
+    "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
     "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
@@ -300,7 +302,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     skill_path = skill_model_path(task)
     hyperparams = method.hyperparams(task)
     kwargs, wrapper = constructor_kwargs(hyperparams)
-    if method.uses_skill_model and method.algo == "spaars_sac":
+    if method.uses_skill_model and method.algo.startswith("spaars_"):
         kwargs["skill_model"] = str(skill_path)
     settings = {"hyperparams": {k: repr(v) for k, v in hyperparams.items()}, "eval_every": eval_every, "eval_episodes": eval_episodes}
 

@@ -30,14 +30,16 @@ from sb3_spaars.cli import positive_int
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
 from sb3_spaars.iql import IQL
 from sb3_spaars.rlpd import RLPD
-from sb3_spaars.spaars import SPAARS
+from sb3_spaars.spaars import SPAARS, SPAARSTQC
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 ALGOS["spaars_sac"] = SPAARS
+ALGOS["spaars_tqc"] = SPAARSTQC
 ALGOS["rlpd"] = RLPD
 ALGOS["iql"] = IQL
-HYPERPARAMS_SAMPLER["spaars_sac"] = sample_spaars_params
-HYPERPARAMS_CONVERTER["spaars_sac"] = convert_spaars_params  # type: ignore[assignment]  # its argument name differs
+for _algo in ("spaars_sac", "spaars_tqc"):  # the same search space: the paper's knobs, whichever critic
+    HYPERPARAMS_SAMPLER[_algo] = sample_spaars_params
+    HYPERPARAMS_CONVERTER[_algo] = convert_spaars_params  # type: ignore[assignment]  # its argument name differs
 
 # Keys rl-zoo3 consumes itself before the rest goes to the algorithm's constructor.
 ZOO_KEYS = frozenset(

@@ -1,4 +1,4 @@
-"""An ensemble of K Q-networks evaluated in one batched pass."""
+"""An ensemble of K Q-networks evaluated in one batched pass, scalar or quantile (TQC's distributional critic)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import itertools
 import math
 
 import torch as th
+from sb3_contrib.common.utils import quantile_huber_loss
 from torch import nn
 
 
@@ -18,6 +19,8 @@ class EnsembleCritic(nn.Module):
     :param net_arch: hidden sizes of each member.
     :param layer_norm: LayerNorm after every hidden layer (RLPD's critic), each member with its own affine.
     :param activation_fn: the hidden layers' activation (SB3's ``policy_kwargs["activation_fn"]``).
+    :param n_quantiles: N outputs per member, the quantiles of its return distribution (sb3-contrib TQC's critic);
+        ``forward`` then gives each member's mean over them and :meth:`quantiles` the N values. 1: a scalar Q.
     """
 
     optimizer: th.optim.Optimizer
@@ -30,10 +33,14 @@ class EnsembleCritic(nn.Module):
         net_arch: list[int],
         layer_norm: bool = False,
         activation_fn: type[nn.Module] = nn.ReLU,
+        n_quantiles: int = 1,
     ) -> None:
         super().__init__()
-        sizes = [obs_dim + action_dim, *net_arch, 1]
+        if n_quantiles < 1:
+            raise ValueError(f"n_quantiles must be at least 1, got {n_quantiles}.")
+        sizes = [obs_dim + action_dim, *net_arch, n_quantiles]
         self.n_critics, self.layer_norm, self.activation = n_critics, layer_norm, activation_fn()
+        self.n_quantiles = n_quantiles
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in itertools.pairwise(sizes):
@@ -44,7 +51,13 @@ class EnsembleCritic(nn.Module):
         self.norm_shifts = nn.ParameterList([nn.Parameter(th.zeros(n_critics, 1, h)) for h in net_arch] if layer_norm else [])
 
     def forward(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
-        """``(K, B)`` Q-values, or ``(len(members), B)`` for a subset of the members (only those are computed)."""
+        """``(K, B)`` Q-values, or ``(len(members), B)`` for a subset of the members (only those are computed); with
+        quantiles, each member's mean over its N quantiles."""
+        out = self.quantiles(obs, actions, members)
+        return out.squeeze(-1) if self.n_quantiles == 1 else out.mean(-1)
+
+    def quantiles(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
+        """``(M, B, N)``: every member's N outputs (N = 1 for a scalar critic)."""
         n = self.n_critics if members is None else len(members)
         x = th.cat([obs.float(), actions.float()], dim=-1).unsqueeze(0).expand(n, -1, -1)
         last = len(self.weights) - 1
@@ -59,7 +72,7 @@ class EnsembleCritic(nn.Module):
                         scale, shift = scale[members], shift[members]
                     x = nn.functional.layer_norm(x, x.shape[-1:]) * scale + shift
                 x = self.activation(x)
-        return x.squeeze(-1)
+        return x
 
     def set_training_mode(self, mode: bool) -> None:
         self.train(mode)
@@ -78,3 +91,17 @@ def subset_min(q: th.Tensor) -> th.Tensor:
 def critic_regression_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
     """Every member's squared TD error, summed over members: ``0.5 * sum_k E_B (Q_k(s, a) - y)^2`` (SB3's SAC loss)."""
     return 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
+
+
+def truncated_quantile_target(next_quantiles: th.Tensor, drop_per_member: int) -> th.Tensor:
+    """TQC's bootstrap: every member's quantiles at (s', a') pooled and sorted, the top ``drop_per_member * K``
+    dropped against overestimation; ``(K, B, N) -> (B, K N - drop_per_member K)``."""
+    n_members, batch, n_quantiles = next_quantiles.shape
+    pooled = th.sort(next_quantiles.permute(1, 0, 2).reshape(batch, n_members * n_quantiles), dim=-1).values
+    return pooled[:, : n_members * (n_quantiles - drop_per_member)]
+
+
+def quantile_regression_loss(current_quantiles: th.Tensor, target_quantiles: th.Tensor) -> th.Tensor:
+    """TQC's critic loss (sb3-contrib's ``quantile_huber_loss``, not summed over quantiles): every member's N
+    quantiles ``(K, B, N)`` regressed on the truncated target's atoms ``(B, M)``."""
+    return quantile_huber_loss(current_quantiles.permute(1, 0, 2), target_quantiles.unsqueeze(1), sum_over_quantiles=False)

@@ -1,6 +1,7 @@
 from sb3_spaars.spaars.policies import EnsembleCritic, LatentActor, SPAARSPolicy
 from sb3_spaars.spaars.spaars import SPAARS
+from sb3_spaars.spaars.tqc import SPAARSTQC
 
 MlpPolicy = SPAARSPolicy
 
-__all__ = ["SPAARS", "EnsembleCritic", "LatentActor", "MlpPolicy", "SPAARSPolicy"]
+__all__ = ["SPAARS", "SPAARSTQC", "EnsembleCritic", "LatentActor", "MlpPolicy", "SPAARSPolicy"]

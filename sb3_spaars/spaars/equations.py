@@ -128,13 +128,14 @@ def soft_td_target(
 
 
 # -- the actors -----------------------------------------------------------------------------------------------
-def actor_q_value(q: th.Tensor, n_critics: int) -> th.Tensor:
+def actor_q_value(q: th.Tensor, n_critics: int, quantile_critic: bool = False) -> th.Tensor:
     """The value an actor ascends, from the Q-values of a random pair of members (``(2, B)``; all when K <= 2).
 
     K <= 2: their min, SAC's clipped double-Q (the paper's). K > 2: their mean, an unbiased estimate of REDQ's
     ensemble mean at 2/K of the cost (this package's choice), which is less pessimistic than the target's min.
+    A quantile critic (``SPAARSTQC``): the mean, as TQC's actor; its pessimism is the target's truncation.
     """
-    return subset_min(q) if n_critics <= 2 else q.mean(0)
+    return q.mean(0) if quantile_critic or n_critics > 2 else subset_min(q)
 
 
 def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:

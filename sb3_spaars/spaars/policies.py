@@ -113,6 +113,8 @@ class SPAARSPolicy(BasePolicy):
     :param n_critics: K, the ensemble size.
     :param critic_layer_norm: LayerNorm after each hidden layer of every critic member (not in the paper: RLPD's
         critic, whose normalised features bound how far Q can extrapolate off the data).
+    :param n_quantiles: N quantiles per critic member (``SPAARSTQC``'s distributional critic; 1: a scalar Q, the
+        paper's). The actors and the gate read each member's mean over its quantiles.
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
     :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``) or
@@ -138,6 +140,7 @@ class SPAARSPolicy(BasePolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         n_critics: int = 2,
         critic_layer_norm: bool = False,
+        n_quantiles: int = 1,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         latent_divergence: str = "entropy",
@@ -178,10 +181,11 @@ class SPAARSPolicy(BasePolicy):
         self.latent_divergence = latent_divergence
         self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.critic_layer_norm = bool(critic_layer_norm)
-        self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
+        self.critic_layer_norm, self.n_quantiles = bool(critic_layer_norm), int(n_quantiles)
+        shape = (obs_dim, action_dim, n_critics, qf_arch)
+        self.critic = EnsembleCritic(*shape, layer_norm=self.critic_layer_norm, n_quantiles=self.n_quantiles)
         self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
+        self.critic_target = EnsembleCritic(*shape, layer_norm=self.critic_layer_norm, n_quantiles=self.n_quantiles)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
@@ -198,6 +202,7 @@ class SPAARSPolicy(BasePolicy):
             net_arch=self.net_arch,
             n_critics=self.n_critics,
             critic_layer_norm=self.critic_layer_norm,
+            n_quantiles=self.n_quantiles,
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
             latent_divergence=self.latent_divergence,

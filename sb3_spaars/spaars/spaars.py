@@ -16,7 +16,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, sample_members
+from sb3_spaars.common.ensemble import (
+    EnsembleCritic,
+    critic_regression_loss,
+    quantile_regression_loss,
+    sample_members,
+    truncated_quantile_target,
+)
 from sb3_spaars.common.entropy import temperature_step
 from sb3_spaars.common.offline_buffer import (
     OfflineDataLoadMixin,
@@ -193,6 +199,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         the first rollout to ``latent_target_kl`` at ``max_phase1_steps``
         (:func:`~sb3_spaars.spaars.equations.latent_kl_budget`), a trust region around the data that widens as
         online evidence accumulates. ``False``: the target is ``latent_target_kl`` from the first update.
+    :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
+        :class:`~sb3_spaars.spaars.backends.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
+        target drops; unused with the scalar critic.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
     :param offline_ratio: not in the paper when set (``None`` = the paper's one buffer sampled uniformly): once
@@ -241,6 +250,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_divergence: str = "entropy",
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool = False,
+        top_quantiles_to_drop_per_net: int = 2,
         offline_data: Any = None,
         offline_ratio: float | None = None,
         critic_pretrain_steps: int = 0,
@@ -268,6 +278,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
             raise ValueError(f"policy_kwargs['n_critics'] must be at least 1, got {n_critics}.")
+        n_quantiles = int((policy_kwargs or {}).get("n_quantiles", 1))
+        if n_quantiles > 1 and not 0 <= top_quantiles_to_drop_per_net < n_quantiles:
+            drop = top_quantiles_to_drop_per_net
+            raise ValueError(f"top_quantiles_to_drop_per_net ({drop}) must lie in [0, n_quantiles = {n_quantiles}).")
         policy_kwargs = dict(policy_kwargs or {})
         policy_kwargs.setdefault("variant", variant)
         policy_kwargs.setdefault("gate_margin", gate_margin)
@@ -297,6 +311,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = bool(latent_kl_ramp)
+        self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
@@ -575,19 +590,32 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         phase's row when the caller holds it.
 
         a' is the phase's behaviour action at s' under the target critic; the charge is the entropy the phase table
-        names (:func:`~sb3_spaars.spaars.equations.entropy_charge`); the value is :func:`ensemble_target`.
+        names (:func:`~sb3_spaars.spaars.equations.entropy_charge`); the value is :func:`ensemble_target`, ``(B,)``, or
+        with a quantile critic TQC's truncated atoms, ``(B, K (N - top_quantiles_to_drop_per_net))``.
         """
         policy, critic_target = self.policy, self.critic_target
         role = role if role is not None else policy.role
         ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
         nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic_target, with_latent=False, role=role)
         charge = entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+        if critic_target.n_quantiles > 1:  # TQC: (B, atoms), every member's quantiles pooled, the top ones dropped
+            next_quantiles = critic_target.quantiles(next_obs, nxt.action)
+            atoms = truncated_quantile_target(next_quantiles, self.top_quantiles_to_drop_per_net)
+            column = discounts.unsqueeze(-1) if isinstance(discounts, th.Tensor) else discounts
+            return soft_td_target(rewards.unsqueeze(-1), not_done.unsqueeze(-1), column, atoms, charge.unsqueeze(-1))
         members = sample_members(critic_target.n_critics, device=self.device)
         if nxt.q_values is not None:  # the gate already evaluated every target member at (s', a')
             q_next = nxt.q_values if members is None else nxt.q_values[members]
         else:
             q_next = critic_target(next_obs, nxt.action, members)
         return soft_td_target(rewards, not_done, discounts, ensemble_target(q_next), charge)
+
+    def critic_loss(self, obs: th.Tensor, actions: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+        """The shared critic's regression on the soft target: SAC's squared error per member, or TQC's quantile Huber
+        loss with a quantile critic."""
+        if self.critic.n_quantiles > 1:
+            return quantile_regression_loss(self.critic.quantiles(obs, actions), target_q)
+        return critic_regression_loss(self.critic(obs, actions), target_q)
 
     def train(self, gradient_steps: int, batch_size: int = 64, update_actors: bool = True) -> None:
         """``gradient_steps`` SPAARS updates; what each step does in this phase is its row of the phase table.
@@ -599,7 +627,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         optimizers = [self.actor.optimizer, critic.optimizer, policy.latent_actor.optimizer]
         optimizers += [o for o in (self.ent_coef_optimizer, self.latent_ent_coef_optimizer) if o is not None]
         self._update_learning_rate(optimizers)
-        phase, role, k = self.phase, policy.role, critic.n_critics
+        phase, role, k, quantile_critic = self.phase, policy.role, critic.n_critics, critic.n_quantiles > 1
         # alpha only moves between train() calls (the curriculum's callbacks): read it, and what follows from it, once.
         alpha = self.alpha
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
@@ -631,7 +659,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
             # Shared critic: soft TD target from the phase's behaviour action at s', charged the density the table names.
             target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role)
-            critic_loss = critic_regression_loss(critic(obs, actions), target_q)
+            critic_loss = self.critic_loss(obs, actions, target_q)
             critic.optimizer.zero_grad()
             critic_loss.backward()
             critic.optimizer.step()
@@ -648,9 +676,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
-                    latent_loss = sac_actor_loss(
-                        coef_z, log_prob_z, actor_q_value(critic(obs, a_z, sample_members(k, device=self.device)), k)
-                    )
+                    q_z = critic(obs, a_z, sample_members(k, device=self.device))
+                    latent_loss = sac_actor_loss(coef_z, log_prob_z, actor_q_value(q_z, k, quantile_critic))
                     policy.latent_actor.optimizer.zero_grad()
                     latent_loss.backward()
                     policy.latent_actor.optimizer.step()
@@ -678,7 +705,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                             a_z_fixed = policy.latent_action(obs)[2]
                     q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
                     q_raw = critic(obs, q_input, sample_members(k, device=self.device))
-                    raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k))
+                    raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
                     # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
                     if anchor_w > 0:
                         with th.no_grad():

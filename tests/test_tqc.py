@@ -1,0 +1,138 @@
+"""SPAARS on sb3-contrib's TQC critic (SPAARSTQC): the truncated-quantile target, its loss, phases, gate, save/load, zoo."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib.common.utils import quantile_huber_loss
+
+from sb3_spaars import SPAARS, SPAARSTQC
+from sb3_spaars.common.ensemble import EnsembleCritic, quantile_regression_loss, truncated_quantile_target
+from sb3_spaars.skills import CVAE
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def hopper_tqc(**kwargs):
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    policy_kwargs = {"net_arch": [16], **kwargs.pop("policy_kwargs", {})}
+    return SPAARSTQC("MlpPolicy", "hopper-medium", skill_model=cvae, learning_starts=50, seed=0, n_quantiles=5,
+                     policy_kwargs=policy_kwargs, **kwargs)
+
+
+def observations(n=16, seed=0):
+    return th.as_tensor(np.random.default_rng(seed).normal(size=(n, 11)), dtype=th.float32)
+
+
+def test_truncated_target_pools_the_members_quantiles_and_drops_the_top_ones():
+    quantiles = th.tensor([[[3.0, 1.0, 2.0]], [[6.0, 4.0, 5.0]]])  # (K=2, B=1, N=3)
+    th.testing.assert_close(truncated_quantile_target(quantiles, 1), th.tensor([[1.0, 2.0, 3.0, 4.0]]))
+    th.testing.assert_close(truncated_quantile_target(quantiles, 0), th.tensor([[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]]))
+
+
+def test_quantile_loss_is_sb3_contribs_in_tqcs_layout():
+    current, target = th.randn(2, 8, 5), th.randn(8, 6)  # (K, B, N) and (B, atoms)
+    expected = quantile_huber_loss(current.permute(1, 0, 2), target.unsqueeze(1), sum_over_quantiles=False)
+    th.testing.assert_close(quantile_regression_loss(current, target), expected)
+
+
+def test_a_quantile_critic_reads_as_each_members_mean_and_a_scalar_one_is_unchanged():
+    obs, actions = observations(), th.zeros(16, 3)
+    th.manual_seed(0)
+    distributional = EnsembleCritic(11, 3, 2, [8], n_quantiles=5)
+    th.testing.assert_close(distributional(obs, actions), distributional.quantiles(obs, actions).mean(-1))
+    scalar = EnsembleCritic(11, 3, 2, [8])
+    assert scalar(obs, actions).shape == (2, 16)
+    th.testing.assert_close(scalar(obs, actions), scalar.quantiles(obs, actions).squeeze(-1))
+    with pytest.raises(ValueError, match="n_quantiles must be at least 1"):
+        EnsembleCritic(11, 3, 2, [8], n_quantiles=0)
+
+
+def test_soft_target_is_the_truncated_atoms_minus_the_charge_and_truncation_lowers_it():
+    model = hopper_tqc(top_quantiles_to_drop_per_net=2)
+    obs, rewards, not_done = observations(), th.ones(16), th.ones(16)
+    policy = model.policy
+    th.manual_seed(1)
+    y = model.critic_target_values(rewards, not_done, 0.9, obs)
+    assert y.shape == (16, 2 * (5 - 2))
+    th.manual_seed(1)
+    with th.no_grad():
+        z, log_prob_z, a_z = policy.latent_action(obs)
+        atoms = truncated_quantile_target(model.critic_target.quantiles(obs, a_z), 2)
+    charge = model.log_latent_ent_coef.exp() * log_prob_z
+    th.testing.assert_close(y, 1.0 + 0.9 * (atoms - charge.unsqueeze(-1)))
+    model.top_quantiles_to_drop_per_net = 0
+    th.manual_seed(1)
+    untruncated = model.critic_target_values(rewards, not_done, 0.9, obs)
+    assert untruncated.shape == (16, 10) and y.mean() < untruncated.mean()
+
+
+def test_spaars_tqc_runs_the_three_phases_and_fits_its_quantiles(tmp_path):
+    model = hopper_tqc(max_phase1_steps=200, alpha_steps=100)
+    obs = observations()
+    before = model.critic.quantiles(obs, th.zeros(16, 3)).detach().clone()
+    model.learn(400)
+    assert [phase for _, phase, _ in model.phase_log] == [2, 3] and model.phase == 3
+    after = model.critic.quantiles(obs, th.zeros(16, 3)).detach()
+    assert not th.equal(before, after)
+    # The TD-fitted quantiles order themselves: a member's lower quantiles sit below its upper ones.
+    spread = after[..., -1] - after[..., 0]
+    assert float(spread.mean()) > 0
+    model.save(tmp_path / "tqc.zip")
+    loaded = SPAARSTQC.load(tmp_path / "tqc.zip", env=gym.make("hopper-medium"), device="cpu")
+    assert loaded.policy.critic.n_quantiles == 5 and loaded.top_quantiles_to_drop_per_net == 2
+    for name, tensor in model.policy.state_dict().items():
+        assert th.equal(tensor, loaded.policy.state_dict()[name]), name
+    x = obs.numpy()
+    np.testing.assert_array_equal(model.predict(x, deterministic=True)[0], loaded.predict(x, deterministic=True)[0])
+
+
+def test_spaars_tqc_gate_decides_on_the_members_means():
+    model = hopper_tqc(variant="gate", warmup_steps=150, policy_kwargs={"n_critics": 3})
+    model.learn(300)
+    assert model.phase == 2 and model.gate_tally[1] > 0
+    obs = observations()
+    with th.no_grad():
+        out = model.policy.behaviour_action(obs, deterministic=True)
+        q_raw = model.critic.quantiles(obs, out.a_raw).mean(-1)
+    assert out.q_values is not None and out.q_values.shape == (3, 16)
+    chosen = th.where(out.gate.unsqueeze(0), q_raw, model.critic(obs, out.a_z))
+    th.testing.assert_close(out.q_values, chosen)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"n_quantiles": 1}, "n_quantiles must be at least 2"),
+    ({"n_quantiles": 5, "top_quantiles_to_drop_per_net": 5}, r"top_quantiles_to_drop_per_net \(5\) must lie in \[0, n_quantiles = 5\)"),
+])
+def test_bad_quantile_settings_fail_at_construction(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SPAARSTQC("MlpPolicy", "hopper-medium", skill_model=CVAE(11, 3, 2, -np.ones(3), np.ones(3), hidden=(8,)), **kwargs)
+
+
+def test_train_spaars_tqc_through_rl_zoo3(tmp_path):
+    space = gym.make("hopper-medium").action_space
+    CVAE(11, 3, 2, space.low, space.high, hidden=(16,)).save(tmp_path / "cvae.pt")
+    conf = tmp_path / "spaars_tqc.yml"
+    conf.write_text(
+        "hopper-medium:\n"
+        "  n_timesteps: 300\n"
+        "  policy: 'MlpPolicy'\n"
+        "  learning_starts: 50\n"
+        f"  skill_model: '{tmp_path / 'cvae.pt'}'\n"
+        "  max_phase1_steps: 200\n"
+        "  n_quantiles: 4\n"
+        "  top_quantiles_to_drop_per_net: 1\n"
+        "  policy_kwargs: 'dict(net_arch=[16])'\n"
+    )
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "spaars_tqc", "--env", "hopper-medium", "-conf", str(conf),
+           "-f", str(tmp_path / "logs"), "--eval-freq", "-1", "--no-progress"]
+    out = subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, text=True, timeout=300).stdout
+    assert "Phase 1 -> Phase 2" in out
+    model = SPAARSTQC.load(tmp_path / "logs" / "spaars_tqc" / "hopper-medium_1" / "hopper-medium.zip", device="cpu")
+    assert isinstance(model, SPAARS) and model.policy.critic.n_quantiles == 4 and model.top_quantiles_to_drop_per_net == 1
