@@ -78,6 +78,7 @@ class Method:
 METHODS = {
     "sac": Method("sac", "sac.yml"),
     "tqc": Method("tqc", "tqc.yml"),
+    "crossq": Method("crossq", "crossq.yml"),
     "rlpd": Method("rlpd", "rlpd.yml"),
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
@@ -85,6 +86,7 @@ METHODS = {
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
+    "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
     # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
     "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),

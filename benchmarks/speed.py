@@ -1,11 +1,12 @@
-"""Env-steps/s of SPAARS against SB3 SAC with the same ensemble size, side by side in one run.
+"""Env-steps/s of SPAARS against its backend (SB3 SAC, sb3-contrib TQC, CrossQ) with the same ensemble size, in one run.
 
-    python -m benchmarks.speed --steps 3000 --skill-model logs/skills/hopper-medium_cvae.pt
+    python -m benchmarks.speed --steps 3000 --skill-model logs/skills/hopper-medium_cvae.pt --backends sac tqc crossq
 
-Every configuration trains on ``Hopper-v5`` with SB3's default sizes (256x256, batch 256, one gradient step
-per env step) and one torch thread; the clock runs from ``learning_starts`` to the end, so only steps that
-train are timed. SPAARS runs are pinned to one phase (``--phases``), because each phase does different work.
-Writes ``benchmarks/results/speed.json`` with the ratios and the provenance.
+Every configuration trains on ``Hopper-v5`` with its class's default sizes (SAC and TQC 256x256; CrossQ's critic
+1024x1024; batch 256, one gradient step per env step) and one torch thread; the clock runs from ``learning_starts``
+to the end, so only steps that train are timed. SPAARS runs are pinned to one phase (``--phases``), because each
+phase does different work; each is divided by its own backend's class (``SPAARSTQC`` by ``TQC``, ...), and the gate
+(K = 10) by SB3 SAC with K = 10. Writes ``benchmarks/results/speed.json`` with the ratios and the provenance.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_spaars  # noqa: F401
-from sb3_spaars import SPAARS
+from sb3_spaars import SPAARS, SPAARSTQC, SPAARSCrossQ
 from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.skills import SkillModel
@@ -46,20 +48,28 @@ class StepClock(BaseCallback):
         return self.steps / (self.t1 - self.t0)
 
 
-def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillModel | None, phase: int | None, variant: str = "schedule") -> dict[str, Any]:
+# backend -> (its own class, SPAARS over it)
+BACKENDS: dict[str, tuple[type, type[SPAARS]]] = {"sac": (SAC, SPAARS), "tqc": (TQC, SPAARSTQC), "crossq": (CrossQ, SPAARSCrossQ)}
+
+
+def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillModel | None, phase: int | None, variant: str = "schedule",
+            backend: str = "sac") -> dict[str, Any]:
     env = gym.make("Hopper-v5")
     common = dict(learning_starts=args.learning_starts, seed=args.seed, device="cpu", policy_kwargs={"n_critics": n_critics})
+    base_class, spaars_class = BACKENDS[backend]
     if skill is None:
-        model = SAC("MlpPolicy", env, **common)
+        model = base_class("MlpPolicy", env, **common)
     else:
-        model = SPAARS("MlpPolicy", env, skill_model=skill, variant=variant, max_phase1_steps=10**9, alpha_steps=10**9, warmup_steps=10**9, **common)
+        model = spaars_class("MlpPolicy", env, skill_model=skill, variant=variant, max_phase1_steps=10**9, alpha_steps=10**9,
+                             warmup_steps=10**9, **common)
         if phase is not None and phase > 1:
             model.start_phase(phase, "benchmark")
             if phase == 2 and variant == "schedule":
                 model.set_alpha(0.5)
     clock = StepClock(args.learning_starts)
     model.learn(args.learning_starts + args.steps, callback=clock)
-    return {"name": name, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None, "steps_per_s": round(clock.steps_per_second, 2)}
+    return {"name": name, "backend": backend, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None,
+            "steps_per_s": round(clock.steps_per_second, 2)}
 
 
 def main() -> None:
@@ -68,6 +78,7 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=positive_int, default=1000)
     parser.add_argument("--skill-model", required=True, help="a CVAE saved by sb3_spaars.skills.pretrain for Hopper")
     parser.add_argument("--phases", type=int, nargs="+", default=[1, 3])
+    parser.add_argument("--backends", nargs="+", default=["sac"], choices=list(BACKENDS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-o", "--output", default="benchmarks/results/speed.json")
     parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
@@ -78,15 +89,18 @@ def main() -> None:
         parser.error(str(exc))
     th.set_num_threads(1)
     skill = SkillModel.load(args.skill_model)
-    rows = [run_one("SB3 SAC", 2, args, None, None)]
-    for phase in args.phases:
-        rows.append(run_one(f"SPAARS schedule, Phase {phase}", 2, args, skill, phase))
-    rows.append(run_one("SB3 SAC", 10, args, None, None))
+    rows = []
+    for backend in args.backends:
+        base_class, spaars_class = BACKENDS[backend]
+        rows.append(run_one(base_class.__name__, 2, args, None, None, backend=backend))
+        for phase in args.phases:
+            rows.append(run_one(f"{spaars_class.__name__} schedule, Phase {phase}", 2, args, skill, phase, backend=backend))
+    rows.append(run_one("SAC", 10, args, None, None))
     rows.append(run_one("SPAARS gate, gating", 10, args, skill, 2, variant="gate"))
     for row in rows:
-        base = next(r for r in rows if r["variant"] is None and r["n_critics"] == row["n_critics"])
-        row["ratio_vs_sac_same_k"] = round(row["steps_per_s"] / base["steps_per_s"], 3)
-        print(f"{row['name']:<30} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_sac_same_k']:.2f}")
+        base = next(r for r in rows if r["variant"] is None and (r["backend"], r["n_critics"]) == (row["backend"], row["n_critics"]))
+        row["ratio_vs_backend_same_k"] = round(row["steps_per_s"] / base["steps_per_s"], 3)
+        print(f"{row['name']:<36} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_backend_same_k']:.2f}")
     record = provenance(command="python -m benchmarks.speed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("output", "overwrite")),
                         env="Hopper-v5", torch_threads=1, timed_steps=args.steps, seed=args.seed, skill_model=args.skill_model, results=rows)
     output.parent.mkdir(parents=True, exist_ok=True)

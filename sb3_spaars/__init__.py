@@ -7,7 +7,7 @@ register_tasks()
 from sb3_spaars.data import load_dataset  # noqa: E402
 from sb3_spaars.iql import IQL  # noqa: E402
 from sb3_spaars.rlpd import RLPD  # noqa: E402
-from sb3_spaars.spaars import SPAARS, SPAARSTQC  # noqa: E402  (after the tasks are registered)
+from sb3_spaars.spaars import SPAARS, SPAARSTQC, SPAARSCrossQ  # noqa: E402  (after the tasks are registered)
 from sb3_spaars.tasks.task_env import set_dataset_loader  # noqa: E402
 from sb3_spaars.wrappers import LatentActionWrapper  # noqa: E402
 
@@ -21,6 +21,7 @@ __all__ = [
     "SPAARSTQC",
     "TASKS",
     "LatentActionWrapper",
+    "SPAARSCrossQ",
     "get_normalized_score",
     "get_task",
     "register_tasks",

@@ -30,14 +30,15 @@ from sb3_spaars.cli import positive_int
 from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_params
 from sb3_spaars.iql import IQL
 from sb3_spaars.rlpd import RLPD
-from sb3_spaars.spaars import SPAARS, SPAARSTQC
+from sb3_spaars.spaars import SPAARS, SPAARSTQC, SPAARSCrossQ
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 ALGOS["spaars_sac"] = SPAARS
 ALGOS["spaars_tqc"] = SPAARSTQC
+ALGOS["spaars_crossq"] = SPAARSCrossQ
 ALGOS["rlpd"] = RLPD
 ALGOS["iql"] = IQL
-for _algo in ("spaars_sac", "spaars_tqc"):  # the same search space: the paper's knobs, whichever critic
+for _algo in ("spaars_sac", "spaars_tqc", "spaars_crossq"):  # the same search space: the paper's knobs, whichever critic
     HYPERPARAMS_SAMPLER[_algo] = sample_spaars_params
     HYPERPARAMS_CONVERTER[_algo] = convert_spaars_params  # type: ignore[assignment]  # its argument name differs
 

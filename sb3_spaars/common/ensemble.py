@@ -6,6 +6,7 @@ import itertools
 import math
 
 import torch as th
+from sb3_contrib.common.torch_layers import BatchRenorm1d
 from sb3_contrib.common.utils import quantile_huber_loss
 from torch import nn
 
@@ -21,6 +22,11 @@ class EnsembleCritic(nn.Module):
     :param activation_fn: the hidden layers' activation (SB3's ``policy_kwargs["activation_fn"]``).
     :param n_quantiles: N outputs per member, the quantiles of its return distribution (sb3-contrib TQC's critic);
         ``forward`` then gives each member's mean over them and :meth:`quantiles` the N values. 1: a scalar Q.
+    :param batch_renorm: sb3-contrib's ``BatchRenorm1d`` before every linear layer, the input's included, with
+        statistics per member and feature (CrossQ's critic). Its statistics move only while
+        :meth:`set_bn_training_mode` is on (CrossQ's joint forward); every other call reads the running ones.
+    :param batch_norm_momentum: the renormalization statistics' rate (CrossQ's 0.01).
+    :param renorm_warmup_steps: updates that normalize with the batch's own statistics first (CrossQ's 100k).
     """
 
     optimizer: th.optim.Optimizer
@@ -34,6 +40,9 @@ class EnsembleCritic(nn.Module):
         layer_norm: bool = False,
         activation_fn: type[nn.Module] = nn.ReLU,
         n_quantiles: int = 1,
+        batch_renorm: bool = False,
+        batch_norm_momentum: float = 0.01,
+        renorm_warmup_steps: int = 100_000,
     ) -> None:
         super().__init__()
         if n_quantiles < 1:
@@ -49,6 +58,13 @@ class EnsembleCritic(nn.Module):
             self.biases.append(nn.Parameter(th.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
         self.norm_scales = nn.ParameterList([nn.Parameter(th.ones(n_critics, 1, h)) for h in net_arch] if layer_norm else [])
         self.norm_shifts = nn.ParameterList([nn.Parameter(th.zeros(n_critics, 1, h)) for h in net_arch] if layer_norm else [])
+        self.batch_renorm = batch_renorm
+        momentum, warmup = batch_norm_momentum, renorm_warmup_steps
+        renorms = (
+            [BatchRenorm1d(n_critics * f, momentum=momentum, warmup_steps=warmup) for f in sizes[:-1]] if batch_renorm else []
+        )
+        self.renorms = nn.ModuleList(renorms)
+        self.set_bn_training_mode(False)
 
     def forward(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
         """``(K, B)`` Q-values, or ``(len(members), B)`` for a subset of the members (only those are computed); with
@@ -58,12 +74,17 @@ class EnsembleCritic(nn.Module):
 
     def quantiles(self, obs: th.Tensor, actions: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
         """``(M, B, N)``: every member's N outputs (N = 1 for a scalar critic)."""
+        if self.batch_renorm and members is not None:  # the statistics are per member of the whole ensemble
+            return self.quantiles(obs, actions)[members]
         n = self.n_critics if members is None else len(members)
         x = th.cat([obs.float(), actions.float()], dim=-1).unsqueeze(0).expand(n, -1, -1)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if members is not None:
                 w, b = w[members], b[members]
+            if self.batch_renorm:
+                batch = x.shape[1]
+                x = self.renorms[i](x.transpose(0, 1).reshape(batch, -1)).reshape(batch, n, -1).transpose(0, 1)
             x = th.baddbmm(b, x, w)
             if i < last:
                 if self.layer_norm:
@@ -76,6 +97,18 @@ class EnsembleCritic(nn.Module):
 
     def set_training_mode(self, mode: bool) -> None:
         self.train(mode)
+
+    def train(self, mode: bool = True) -> EnsembleCritic:
+        super().train(mode)
+        for norm in self.renorms:  # their mode is set_bn_training_mode's alone
+            norm.train(self.bn_training)
+        return self
+
+    def set_bn_training_mode(self, mode: bool) -> None:
+        """Let the batch-renorm statistics move (``True``: CrossQ's joint forward) or read the running ones."""
+        self.bn_training = mode
+        for norm in self.renorms:
+            norm.train(mode)
 
 
 def sample_members(n_critics: int, n: int = 2, device: th.device | str = "cpu") -> th.Tensor | None:

@@ -115,6 +115,10 @@ class SPAARSPolicy(BasePolicy):
         critic, whose normalised features bound how far Q can extrapolate off the data).
     :param n_quantiles: N quantiles per critic member (``SPAARSTQC``'s distributional critic; 1: a scalar Q, the
         paper's). The actors and the gate read each member's mean over its quantiles.
+    :param critic_batch_renorm: CrossQ's critic (``SPAARSCrossQ``): batch renormalization before every linear layer
+        of each member and no target network (``critic_target`` is ``critic``). The actors have none (CrossQ's do).
+    :param batch_norm_momentum: the renormalization statistics' rate (CrossQ's).
+    :param renorm_warmup_steps: critic updates that normalize with the batch's own statistics first (CrossQ's).
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
     :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``) or
@@ -141,6 +145,9 @@ class SPAARSPolicy(BasePolicy):
         n_critics: int = 2,
         critic_layer_norm: bool = False,
         n_quantiles: int = 1,
+        critic_batch_renorm: bool = False,
+        batch_norm_momentum: float = 0.01,
+        renorm_warmup_steps: int = 100_000,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         latent_divergence: str = "entropy",
@@ -182,12 +189,24 @@ class SPAARSPolicy(BasePolicy):
         self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_layer_norm, self.n_quantiles = bool(critic_layer_norm), int(n_quantiles)
-        shape = (obs_dim, action_dim, n_critics, qf_arch)
-        self.critic = EnsembleCritic(*shape, layer_norm=self.critic_layer_norm, n_quantiles=self.n_quantiles)
+        self.critic_batch_renorm = bool(critic_batch_renorm)
+        self.batch_norm_momentum, self.renorm_warmup_steps = batch_norm_momentum, renorm_warmup_steps
+
+        def make_critic() -> EnsembleCritic:
+            return EnsembleCritic(
+                obs_dim, action_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm, n_quantiles=self.n_quantiles,
+                batch_renorm=self.critic_batch_renorm, batch_norm_momentum=batch_norm_momentum,
+                renorm_warmup_steps=renorm_warmup_steps,
+            )  # fmt: skip
+
+        self.critic = make_critic()
         self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
-        self.critic_target = EnsembleCritic(*shape, layer_norm=self.critic_layer_norm, n_quantiles=self.n_quantiles)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        if self.critic_batch_renorm:
+            self.critic_target = self.critic  # CrossQ: no target network
+        else:
+            self.critic_target = make_critic()
+            self.critic_target.load_state_dict(self.critic.state_dict())
+            self.critic_target.requires_grad_(False)
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
         self.register_buffer("alpha", th.zeros(()))
         self.register_buffer("phase", th.ones((), dtype=th.long))
@@ -203,6 +222,9 @@ class SPAARSPolicy(BasePolicy):
             n_critics=self.n_critics,
             critic_layer_norm=self.critic_layer_norm,
             n_quantiles=self.n_quantiles,
+            critic_batch_renorm=self.critic_batch_renorm,
+            batch_norm_momentum=self.batch_norm_momentum,
+            renorm_warmup_steps=self.renorm_warmup_steps,
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
             latent_divergence=self.latent_divergence,

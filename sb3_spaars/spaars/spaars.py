@@ -202,6 +202,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.backends.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
+    :param policy_delay: the actors and temperatures step once every ``policy_delay`` critic updates (TD3's and
+        CrossQ's delayed policy updates; 1, every update, is the paper's SAC).
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
     :param offline_ratio: not in the paper when set (``None`` = the paper's one buffer sampled uniformly): once
@@ -251,6 +253,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool = False,
         top_quantiles_to_drop_per_net: int = 2,
+        policy_delay: int = 1,
         offline_data: Any = None,
         offline_ratio: float | None = None,
         critic_pretrain_steps: int = 0,
@@ -312,6 +315,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = bool(latent_kl_ramp)
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
+        if int(policy_delay) < 1:
+            raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
+        self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
@@ -578,6 +584,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     # -- updates ----------------------------------------------------------------------------------------------
     @th.no_grad()
+    def next_behaviour(self, next_obs: th.Tensor, role: PhaseRole) -> tuple[BehaviourAction, th.Tensor]:
+        """a' ~ the phase's behaviour at s' (the gate decides under the target critic) and the charge the soft target
+        subtracts for it, the density the phase table names (:func:`~sb3_spaars.spaars.equations.entropy_charge`)."""
+        ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
+        policy, critic = self.policy, self.critic_target
+        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic, with_latent=False, role=role)
+        return nxt, entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+
+    @th.no_grad()
     def critic_target_values(
         self,
         rewards: th.Tensor,
@@ -589,15 +604,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """The soft TD target y of a batch in this phase (one draw of a' and of the target members); ``role`` is the
         phase's row when the caller holds it.
 
-        a' is the phase's behaviour action at s' under the target critic; the charge is the entropy the phase table
-        names (:func:`~sb3_spaars.spaars.equations.entropy_charge`); the value is :func:`ensemble_target`, ``(B,)``, or
-        with a quantile critic TQC's truncated atoms, ``(B, K (N - top_quantiles_to_drop_per_net))``.
+        a' and its charge are :meth:`next_behaviour`'s; the value is :func:`ensemble_target`, ``(B,)``, or with a
+        quantile critic TQC's truncated atoms, ``(B, K (N - top_quantiles_to_drop_per_net))``. CrossQ's critic (no
+        target network) is read here with its running statistics; its training target is :meth:`critic_loss`'s.
         """
-        policy, critic_target = self.policy, self.critic_target
-        role = role if role is not None else policy.role
-        ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
-        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic_target, with_latent=False, role=role)
-        charge = entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+        critic_target = self.critic_target
+        nxt, charge = self.next_behaviour(next_obs, role if role is not None else self.policy.role)
         if critic_target.n_quantiles > 1:  # TQC: (B, atoms), every member's quantiles pooled, the top ones dropped
             next_quantiles = critic_target.quantiles(next_obs, nxt.action)
             atoms = truncated_quantile_target(next_quantiles, self.top_quantiles_to_drop_per_net)
@@ -610,12 +622,34 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             q_next = critic_target(next_obs, nxt.action, members)
         return soft_td_target(rewards, not_done, discounts, ensemble_target(q_next), charge)
 
-    def critic_loss(self, obs: th.Tensor, actions: th.Tensor, target_q: th.Tensor) -> th.Tensor:
-        """The shared critic's regression on the soft target: SAC's squared error per member, or TQC's quantile Huber
-        loss with a quantile critic."""
-        if self.critic.n_quantiles > 1:
-            return quantile_regression_loss(self.critic.quantiles(obs, actions), target_q)
-        return critic_regression_loss(self.critic(obs, actions), target_q)
+    def critic_loss(
+        self,
+        obs: th.Tensor,
+        actions: th.Tensor,
+        rewards: th.Tensor,
+        not_done: th.Tensor,
+        discounts: th.Tensor | float,
+        next_obs: th.Tensor,
+        role: PhaseRole,
+    ) -> th.Tensor:
+        """The shared critic's loss on a batch: SAC's squared error per member against :meth:`critic_target_values`,
+        TQC's quantile Huber loss with a quantile critic, or CrossQ's: no target network, one forward over (s, a) and
+        (s', a') together with the batch-renorm statistics moving, so they are the mixture's (CrossQ's argument)."""
+        critic = self.critic
+        if critic.batch_renorm:
+            nxt, charge = self.next_behaviour(next_obs, role)
+            critic.set_bn_training_mode(True)
+            q_both = critic(th.cat([obs, next_obs]), th.cat([actions, nxt.action]))
+            critic.set_bn_training_mode(False)
+            current, q_next = q_both.split(obs.shape[0], dim=1)
+            members = sample_members(critic.n_critics, device=self.device)
+            q_next = q_next.detach() if members is None else q_next.detach()[members]
+            target_q = soft_td_target(rewards, not_done, discounts, ensemble_target(q_next), charge)
+            return critic_regression_loss(current, target_q)
+        target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role)
+        if critic.n_quantiles > 1:
+            return quantile_regression_loss(critic.quantiles(obs, actions), target_q)
+        return critic_regression_loss(critic(obs, actions), target_q)
 
     def train(self, gradient_steps: int, batch_size: int = 64, update_actors: bool = True) -> None:
         """``gradient_steps`` SPAARS updates; what each step does in this phase is its row of the phase table.
@@ -658,14 +692,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 log("intrinsic_reward", float(r_int.mean()))
 
             # Shared critic: soft TD target from the phase's behaviour action at s', charged the density the table names.
-            target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role)
-            critic_loss = self.critic_loss(obs, actions, target_q)
+            critic_loss = self.critic_loss(obs, actions, rewards, not_done, discounts, next_obs, role)
             critic.optimizer.zero_grad()
             critic_loss.backward()
             critic.optimizer.step()
             log("critic_loss", float(critic_loss.detach()))
 
-            if update_actors:
+            if update_actors and self._n_updates % self.policy_delay == 0:
                 critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
                 # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
                 # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
@@ -721,7 +754,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 log("actor_loss", float(raw_loss.detach()))
                 critic.requires_grad_(True)
 
-            if self._n_updates % self.target_update_interval == 0:
+            if critic_target is not critic and self._n_updates % self.target_update_interval == 0:
                 polyak_update(critic.parameters(), critic_target.parameters(), self.tau)
             self._n_updates += 1
 

@@ -1,4 +1,5 @@
-"""SPAARS on sb3-contrib's TQC critic (SPAARSTQC): the truncated-quantile target, its loss, phases, gate, save/load, zoo."""
+"""SPAARS on sb3-contrib's critics: TQC's (SPAARSTQC: the truncated-quantile target, its loss) and CrossQ's
+(SPAARSCrossQ: batch renormalization, no target network, the joint forward, delayed actors); phases, gate, save/load, zoo."""
 
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import pytest
 import torch as th
 from sb3_contrib.common.utils import quantile_huber_loss
 
-from sb3_spaars import SPAARS, SPAARSTQC
+from sb3_spaars import SPAARS, SPAARSTQC, SPAARSCrossQ
 from sb3_spaars.common.ensemble import EnsembleCritic, quantile_regression_loss, truncated_quantile_target
 from sb3_spaars.skills import CVAE
 
@@ -24,6 +25,15 @@ def hopper_tqc(**kwargs):
     policy_kwargs = {"net_arch": [16], **kwargs.pop("policy_kwargs", {})}
     return SPAARSTQC("MlpPolicy", "hopper-medium", skill_model=cvae, learning_starts=50, seed=0, n_quantiles=5,
                      policy_kwargs=policy_kwargs, **kwargs)
+
+
+def hopper_crossq(**kwargs):
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    policy_kwargs = {"net_arch": [16], "renorm_warmup_steps": 50, **kwargs.pop("policy_kwargs", {})}
+    return SPAARSCrossQ("MlpPolicy", "hopper-medium", skill_model=cvae, learning_starts=50, seed=0,
+                        policy_kwargs=policy_kwargs, **kwargs)
 
 
 def observations(n=16, seed=0):
@@ -115,10 +125,14 @@ def test_bad_quantile_settings_fail_at_construction(kwargs, message):
         SPAARSTQC("MlpPolicy", "hopper-medium", skill_model=CVAE(11, 3, 2, -np.ones(3), np.ones(3), hidden=(8,)), **kwargs)
 
 
-def test_train_spaars_tqc_through_rl_zoo3(tmp_path):
+@pytest.mark.parametrize("algo, algo_class, extra", [
+    ("spaars_tqc", SPAARSTQC, "  n_quantiles: 4\n  top_quantiles_to_drop_per_net: 1\n"),
+    ("spaars_crossq", SPAARSCrossQ, "  policy_delay: 2\n"),
+])
+def test_train_each_backend_through_rl_zoo3(tmp_path, algo, algo_class, extra):
     space = gym.make("hopper-medium").action_space
     CVAE(11, 3, 2, space.low, space.high, hidden=(16,)).save(tmp_path / "cvae.pt")
-    conf = tmp_path / "spaars_tqc.yml"
+    conf = tmp_path / f"{algo}.yml"
     conf.write_text(
         "hopper-medium:\n"
         "  n_timesteps: 300\n"
@@ -126,13 +140,79 @@ def test_train_spaars_tqc_through_rl_zoo3(tmp_path):
         "  learning_starts: 50\n"
         f"  skill_model: '{tmp_path / 'cvae.pt'}'\n"
         "  max_phase1_steps: 200\n"
-        "  n_quantiles: 4\n"
-        "  top_quantiles_to_drop_per_net: 1\n"
+        f"{extra}"
         "  policy_kwargs: 'dict(net_arch=[16])'\n"
     )
-    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "spaars_tqc", "--env", "hopper-medium", "-conf", str(conf),
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--env", "hopper-medium", "-conf", str(conf),
            "-f", str(tmp_path / "logs"), "--eval-freq", "-1", "--no-progress"]
     out = subprocess.run(cmd, check=True, cwd=tmp_path, capture_output=True, text=True, timeout=300).stdout
     assert "Phase 1 -> Phase 2" in out
-    model = SPAARSTQC.load(tmp_path / "logs" / "spaars_tqc" / "hopper-medium_1" / "hopper-medium.zip", device="cpu")
-    assert isinstance(model, SPAARS) and model.policy.critic.n_quantiles == 4 and model.top_quantiles_to_drop_per_net == 1
+    model = algo_class.load(tmp_path / "logs" / algo / "hopper-medium_1" / "hopper-medium.zip", device="cpu")
+    assert isinstance(model, SPAARS) and model.phase == 2
+    if algo == "spaars_tqc":
+        assert model.policy.critic.n_quantiles == 4 and model.top_quantiles_to_drop_per_net == 1
+    else:
+        assert model.critic_target is model.critic and model.policy_delay == 2
+
+
+def test_crossq_has_no_target_network_and_its_statistics_move_only_in_the_joint_forward(tmp_path):
+    model = hopper_crossq(max_phase1_steps=200, alpha_steps=100, critic_pretrain_steps=0)
+    assert model.critic_target is model.critic and model.policy.critic.batch_renorm
+    obs = observations()
+    model.predict(obs.numpy())
+    model.policy.behaviour_action(obs)  # rollouts and evaluation read the running statistics
+    assert int(model.critic.renorms[0].steps) == 0
+    model.learn(400)
+    assert [phase for _, phase, _ in model.phase_log] == [2, 3] and model.phase == 3
+    # One statistics step per critic update (the joint forward), none from the actors' losses or the rollouts.
+    assert int(model.critic.renorms[0].steps) == model._n_updates == 350
+    # The actors step once per policy_delay = 3 critic updates.
+    steps = model.actor.optimizer.state_dict()["state"][0]["step"]
+    assert int(steps) == len(range(0, 350, 3))
+    # After the warm-up (50 updates) the renormalized features follow the running statistics, not the batch's.
+    norm = model.critic.renorms[0]
+    assert int(norm.steps) > norm.warmup_steps and float(norm.ra_var.min()) > 0
+    model.save(tmp_path / "crossq.zip")
+    loaded = SPAARSCrossQ.load(tmp_path / "crossq.zip", env=gym.make("hopper-medium"), device="cpu")
+    assert loaded.critic_target is loaded.critic and loaded.policy_delay == 3
+    for name, tensor in model.policy.state_dict().items():
+        assert th.equal(tensor, loaded.policy.state_dict()[name]), name
+    x = obs.numpy()
+    np.testing.assert_array_equal(model.predict(x, deterministic=True)[0], loaded.predict(x, deterministic=True)[0])
+
+
+def test_crossq_target_is_the_joint_forwards_next_half():
+    """CrossQ's critic loss regresses Q(s, a) on r + gamma (1 - d) (min_k Q_k(s', a') - charge), with both halves from
+    one forward whose batch statistics are the mixture's (before the warm-up ends they are the batch's own)."""
+    model = hopper_crossq()
+    obs, next_obs, actions = observations(seed=0), observations(seed=1), th.zeros(16, 3)
+    rewards, not_done, role = th.ones(16), th.ones(16), model.policy.role
+    critic = model.critic
+    th.manual_seed(3)
+    loss = model.critic_loss(obs, actions, rewards, not_done, 0.9, next_obs, role)
+    th.manual_seed(3)
+    nxt, charge = model.next_behaviour(next_obs, role)
+    critic.set_bn_training_mode(True)
+    q_both = critic(th.cat([obs, next_obs]), th.cat([actions, nxt.action]))
+    critic.set_bn_training_mode(False)
+    target = 1.0 + 0.9 * (q_both[:, 16:].min(0).values - charge)
+    th.testing.assert_close(loss, 0.5 * ((q_both[:, :16] - target.detach()) ** 2).mean(-1).sum())
+    # The same critic with its running statistics (eval mode) gives another target: the mode matters.
+    th.manual_seed(3)
+    assert not th.allclose(model.critic_target_values(rewards, not_done, 0.9, next_obs, role), target.detach())
+
+
+def test_spaars_crossq_gate_learns_past_its_lockout():
+    model = hopper_crossq(variant="gate", warmup_steps=150, policy_kwargs={"n_critics": 3})
+    model.learn(300)
+    assert model.phase == 2 and model.gate_tally[1] == 150
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"policy_kwargs": {"critic_batch_renorm": False}}, "SPAARSCrossQ's critic is batch-renormalized"),
+    ({"policy_kwargs": {"n_quantiles": 5}}, "SPAARSCrossQ has no quantile critic"),
+    ({"policy_delay": 0}, "policy_delay must be at least 1"),
+])
+def test_bad_crossq_settings_fail_at_construction(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SPAARSCrossQ("MlpPolicy", "hopper-medium", skill_model=CVAE(11, 3, 2, -np.ones(3), np.ones(3), hidden=(8,)), **kwargs)
