@@ -90,6 +90,8 @@ METHODS = {
     # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
     "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
+    # A diagnostic, not a candidate default: 0.2 nats was chosen on hopper-medium's first 15k steps (RESULTS.md).
+    "spaars+kl0.2": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_target_kl", 0.2))),
     "spaars+kl_ramp": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", True))),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
