@@ -166,9 +166,11 @@ def test_crossq_has_no_target_network_and_its_statistics_move_only_in_the_joint_
     assert [phase for _, phase, _ in model.phase_log] == [2, 3] and model.phase == 3
     # One statistics step per critic update (the joint forward), none from the actors' losses or the rollouts.
     assert int(model.critic.renorms[0].steps) == model._n_updates == 350
-    # The actors step once per policy_delay = 3 critic updates.
+    # pi_raw's BC (Phase 1: the updates after steps 51-199, numbers 0-148) runs at every update; its SAC steps
+    # (Phases 2-3) come once per policy_delay = 3, and so do pi_z's.
     steps = model.actor.optimizer.state_dict()["state"][0]["step"]
-    assert int(steps) == len(range(0, 350, 3))
+    assert int(steps) == 149 + len([n for n in range(149, 350) if n % 3 == 0])
+    assert int(model.policy.latent_actor.optimizer.state_dict()["state"][0]["step"]) == len(range(0, 149, 3))
     # After the warm-up (50 updates) the renormalized features follow the running statistics, not the batch's.
     norm = model.critic.renorms[0]
     assert int(norm.steps) > norm.warmup_steps and float(norm.ra_var.min()) > 0
@@ -216,3 +218,19 @@ def test_spaars_crossq_gate_learns_past_its_lockout():
 def test_bad_crossq_settings_fail_at_construction(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SPAARSCrossQ("MlpPolicy", "hopper-medium", skill_model=CVAE(11, 3, 2, -np.ones(3), np.ones(3), hidden=(8,)), **kwargs)
+
+
+def test_conflicting_critic_settings_are_refused(tmp_path):
+    cvae = CVAE(11, 3, 2, -np.ones(3), np.ones(3), hidden=(8,))
+    with pytest.raises(ValueError, match="n_quantiles=25 and policy_kwargs\\['n_quantiles'\\]=10 disagree"):
+        SPAARSTQC("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"n_quantiles": 10})
+    with pytest.raises(ValueError, match="TQC's .* or CrossQ's .* not both"):
+        SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"n_quantiles": 5, "critic_batch_renorm": True})
+    # A user's optimizer arguments join CrossQ's betas instead of replacing them.
+    model = SPAARSCrossQ("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [8], "optimizer_kwargs": {"eps": 1e-5}})
+    group = model.critic.optimizer.param_groups[0]
+    assert group["betas"] == (0.5, 0.999) and group["eps"] == 1e-5
+    # latent_kl_ramp on a saved model whose pi_z charges the paper's entropy is refused at load.
+    SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [8]}).save(tmp_path / "paper.zip")
+    with pytest.raises(ValueError, match="latent_kl_ramp ramps the KL target"):
+        SPAARS.load(tmp_path / "paper.zip", latent_kl_ramp=True)

@@ -40,14 +40,15 @@ class SPAARSCrossQ(SPAARS):
         policy_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
-        # A saved model's policy_kwargs win over these defaults when SB3's load rebuilds it.
+        given = dict(policy_kwargs or {})
         policy_kwargs = {
             "critic_batch_renorm": True,
             "batch_norm_momentum": batch_norm_momentum,
             "renorm_warmup_steps": renorm_warmup_steps,
             "net_arch": {"pi": [256, 256], "qf": [1024, 1024]},
-            "optimizer_kwargs": {"betas": (0.5, 0.999)},
-            **(policy_kwargs or {}),
+            **given,
+            # CrossQ's Adam betas unless the user sets their own; other optimizer arguments are added to them.
+            "optimizer_kwargs": {"betas": (0.5, 0.999), **given.get("optimizer_kwargs", {})},
         }
         if not policy_kwargs["critic_batch_renorm"]:
             raise ValueError("SPAARSCrossQ's critic is batch-renormalized; for SAC's critic use SPAARS.")

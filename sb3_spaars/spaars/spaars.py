@@ -65,6 +65,8 @@ CHECKED_SETTINGS = (
     "latent_divergence",
     "latent_target_kl",
     "latent_kl_ramp",
+    "policy_delay",
+    "top_quantiles_to_drop_per_net",
     "bc_target",
     "offline_ratio",
     "raw_critic_input",
@@ -121,8 +123,12 @@ def check_settings(**settings: Any) -> None:
     target_kl = settings.get("latent_target_kl", "posterior")
     if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
-    if settings.get("latent_kl_ramp") and settings.get("latent_divergence", "entropy") != "prior_kl":
+    if settings.get("latent_kl_ramp") and settings.get("latent_divergence", "prior_kl") != "prior_kl":
         raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
+    if "policy_delay" in settings and int(settings["policy_delay"]) < 1:
+        raise ValueError(f"policy_delay must be at least 1, got {settings['policy_delay']}.")
+    if "top_quantiles_to_drop_per_net" in settings and int(settings["top_quantiles_to_drop_per_net"]) < 0:
+        raise ValueError(f"top_quantiles_to_drop_per_net must be >= 0, got {settings['top_quantiles_to_drop_per_net']}.")
     ratio = settings.get("offline_ratio")
     if ratio is not None and not 0.0 <= float(ratio) < 1.0:
         raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
@@ -195,15 +201,18 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_target_kl: the KL(pi_z || p) the temperature steers toward with ``"prior_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
-    :param latent_kl_ramp: not in the paper when ``True``: with ``"prior_kl"``, the target grows linearly from 0 at
-        the first rollout to ``latent_target_kl`` at ``max_phase1_steps``
+    :param latent_kl_ramp: not in the paper when ``True``: with ``"prior_kl"``, the target grows linearly in the
+        model's env steps (``num_timesteps``) from 0 to ``latent_target_kl`` at ``max_phase1_steps`` and stays there
         (:func:`~sb3_spaars.spaars.equations.latent_kl_budget`), a trust region around the data that widens as
-        online evidence accumulates. ``False``: the target is ``latent_target_kl`` from the first update.
+        online evidence accumulates. A Phase 1 that ends early by its exit test leaves pi_z at part of the budget; a
+        ``learn(reset_num_timesteps=True)`` restarts the ramp. pi_z is a squashed Gaussian, so its KL never reaches
+        0: while the budget is below that floor the temperature rises. ``False``: ``latent_target_kl`` throughout.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.backends.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
-    :param policy_delay: the actors and temperatures step once every ``policy_delay`` critic updates (TD3's and
-        CrossQ's delayed policy updates; 1, every update, is the paper's SAC).
+    :param policy_delay: the SAC steps of both actors and their temperatures come once every ``policy_delay`` critic
+        updates (TD3's and CrossQ's delayed policy updates; 1, every update, is the paper's SAC). Phase 1's BC of
+        pi_raw reads no critic and runs at every update.
     :param offline_data: an :class:`~sb3_spaars.data.OfflineDataset` whose transitions seed the replay buffer,
         or ``True`` for the task's own dataset (:func:`sb3_spaars.data.load_dataset`).
     :param offline_ratio: not in the paper when set (``None`` = the paper's one buffer sampled uniformly): once
@@ -275,6 +284,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_divergence=latent_divergence,
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
+            policy_delay=policy_delay,
+            top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
         )
@@ -282,6 +293,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if int(n_critics) < 1:
             raise ValueError(f"policy_kwargs['n_critics'] must be at least 1, got {n_critics}.")
         n_quantiles = int((policy_kwargs or {}).get("n_quantiles", 1))
+        if n_quantiles > 1 and (policy_kwargs or {}).get("critic_batch_renorm"):
+            raise ValueError("A critic is TQC's (n_quantiles > 1) or CrossQ's (critic_batch_renorm), not both.")
         if n_quantiles > 1 and not 0 <= top_quantiles_to_drop_per_net < n_quantiles:
             drop = top_quantiles_to_drop_per_net
             raise ValueError(f"top_quantiles_to_drop_per_net ({drop}) must lie in [0, n_quantiles = {n_quantiles}).")
@@ -315,8 +328,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = bool(latent_kl_ramp)
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
-        if int(policy_delay) < 1:
-            raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
@@ -434,7 +445,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
                 f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one)."
             )
-        check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef)  # a loaded gate model given an anchor
+        # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
+        check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
+                       latent_divergence=model.latent_divergence)  # fmt: skip
+        n_quantiles = model.policy.critic.n_quantiles
+        if n_quantiles > 1 and model.top_quantiles_to_drop_per_net >= n_quantiles:
+            raise ValueError(f"top_quantiles_to_drop_per_net must be below n_quantiles = {n_quantiles}.")
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
         for key, value in detector.items():
             setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
@@ -698,11 +714,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             critic.optimizer.step()
             log("critic_loss", float(critic_loss.detach()))
 
-            if update_actors and self._n_updates % self.policy_delay == 0:
+            # policy_delay holds back the SAC steps (they follow the critic); BC reads no critic and runs every update.
+            sac_step = self._n_updates % self.policy_delay == 0
+            if update_actors and (sac_step or role.raw_loss == "bc"):
                 critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
                 # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
                 # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
-                if role.trains_latent:
+                if role.trains_latent and sac_step:
                     _, log_prob_z, a_z = policy.latent_action(obs)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())

@@ -41,8 +41,10 @@ class SPAARSTQC(SPAARS):
             raise ValueError(
                 f"n_quantiles must be at least 2 for a quantile critic, got {n_quantiles}; SPAARS is the scalar critic."
             )
-        # A saved model's policy_kwargs (its own n_quantiles) win over the default when SB3's load rebuilds it.
-        policy_kwargs = {"n_quantiles": int(n_quantiles), **(policy_kwargs or {})}
+        given = (policy_kwargs or {}).get("n_quantiles", n_quantiles)
+        if int(given) != int(n_quantiles):
+            raise ValueError(f"n_quantiles={n_quantiles} and policy_kwargs['n_quantiles']={given} disagree: give one.")
+        policy_kwargs = {**(policy_kwargs or {}), "n_quantiles": int(n_quantiles)}
         super().__init__(
             policy, env, top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net, policy_kwargs=policy_kwargs, **kwargs
         )
