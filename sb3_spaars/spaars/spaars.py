@@ -66,7 +66,6 @@ CHECKED_SETTINGS = (
     "latent_target_kl",
     "latent_kl_ramp",
     "policy_delay",
-    "top_quantiles_to_drop_per_net",
     "bc_target",
     "offline_ratio",
     "raw_critic_input",
@@ -127,8 +126,6 @@ def check_settings(**settings: Any) -> None:
         raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
     if "policy_delay" in settings and int(settings["policy_delay"]) < 1:
         raise ValueError(f"policy_delay must be at least 1, got {settings['policy_delay']}.")
-    if "top_quantiles_to_drop_per_net" in settings and int(settings["top_quantiles_to_drop_per_net"]) < 0:
-        raise ValueError(f"top_quantiles_to_drop_per_net must be >= 0, got {settings['top_quantiles_to_drop_per_net']}.")
     ratio = settings.get("offline_ratio")
     if ratio is not None and not 0.0 <= float(ratio) < 1.0:
         raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
@@ -208,7 +205,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``learn(reset_num_timesteps=True)`` restarts the ramp. pi_z is a squashed Gaussian, so its KL never reaches
         0: while the budget is below that floor the temperature rises. ``False``: ``latent_target_kl`` throughout.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
-        :class:`~sb3_spaars.spaars.backends.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
+        :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
     :param policy_delay: the SAC steps of both actors and their temperatures come once every ``policy_delay`` critic
         updates (TD3's and CrossQ's delayed policy updates; 1, every update, is the paper's SAC). Phase 1's BC of
@@ -285,7 +282,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
             policy_delay=policy_delay,
-            top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
         )
@@ -295,9 +291,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         n_quantiles = int((policy_kwargs or {}).get("n_quantiles", 1))
         if n_quantiles > 1 and (policy_kwargs or {}).get("critic_batch_renorm"):
             raise ValueError("A critic is TQC's (n_quantiles > 1) or CrossQ's (critic_batch_renorm), not both.")
-        if n_quantiles > 1 and not 0 <= top_quantiles_to_drop_per_net < n_quantiles:
-            drop = top_quantiles_to_drop_per_net
-            raise ValueError(f"top_quantiles_to_drop_per_net ({drop}) must lie in [0, n_quantiles = {n_quantiles}).")
         policy_kwargs = dict(policy_kwargs or {})
         policy_kwargs.setdefault("variant", variant)
         policy_kwargs.setdefault("gate_margin", gate_margin)
@@ -382,6 +375,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        # Here, not in __init__: SB3's load rebuilds the policy through this too, after applying the given settings.
+        n_quantiles, drop = self.policy.critic.n_quantiles, self.top_quantiles_to_drop_per_net
+        if n_quantiles > 1 and not 0 <= drop < n_quantiles:
+            raise ValueError(f"top_quantiles_to_drop_per_net ({drop}) must lie in [0, n_quantiles = {n_quantiles}).")
         if self.ent_coef_optimizer is None:  # a fixed SAC temperature, held like the learned one (never stepped)
             self.log_ent_coef = th.log(self.ent_coef_tensor).reshape(1)
         if self.latent_divergence == "prior_kl":
@@ -448,9 +445,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
                        latent_divergence=model.latent_divergence)  # fmt: skip
-        n_quantiles = model.policy.critic.n_quantiles
-        if n_quantiles > 1 and model.top_quantiles_to_drop_per_net >= n_quantiles:
-            raise ValueError(f"top_quantiles_to_drop_per_net must be below n_quantiles = {n_quantiles}.")
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
         for key, value in detector.items():
             setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
