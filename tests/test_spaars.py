@@ -12,7 +12,14 @@ from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, SkillShapeError
 from sb3_spaars.spaars import EnsembleCritic
 from sb3_spaars.common.ensemble import sample_members
-from sb3_spaars.spaars.equations import blend_action, ensemble_target, exploitation_advantage, gate_fires, latent_kl_budget
+from sb3_spaars.spaars.equations import (
+    blend_action,
+    ensemble_target,
+    exploitation_advantage,
+    gate_fires,
+    latent_kl_budget,
+    latent_kl_trust_region,
+)
 
 
 
@@ -513,7 +520,39 @@ def test_latent_kl_ramp_widens_the_target_over_phase1_and_saves():
     assert float(paper.log_ent_coef) == pytest.approx(-0.7)
 
 
+def test_kl_trust_region_grows_on_returns_at_least_the_reference_and_shrinks_below():
+    step = dict(floor=0.1, ceiling=1.0, factor=1.5)
+    assert latent_kl_trust_region(0.2, 10.0, 10.0, **step) == pytest.approx(0.3)
+    assert latent_kl_trust_region(0.3, 9.9, 10.0, **step) == pytest.approx(0.2)
+    assert latent_kl_trust_region(0.12, 0.0, 10.0, **step) == 0.1  # never below where pi_z started
+    assert latent_kl_trust_region(0.9, 50.0, 10.0, **step) == 1.0  # nor above latent_target_kl
+
+
+def test_latent_kl_ramp_returns_follows_the_monitors_episode_returns_and_saves(tmp_path):
+    """latent_kl_ramp="returns": the budget starts at pi_z's first measured KL, the first window of Monitor returns is
+    the reference, and each later window moves the budget by 1.5x; replaying the same returns gives the same budget."""
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns",
+                          latent_kl_window=3, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
+    assert model.target_latent_entropy is None  # measured at the first update
+    model.learn(900)
+    region = model.kl_trust_region
+    returns = [info["r"] for info in model.ep_info_buffer]
+    assert len(returns) >= 3 * region.window + 1 and region.reference == pytest.approx(np.mean(returns[:3]))
+    budget, decisions = region.floor, 0
+    for start in range(3, len(returns) - 2, 3):
+        budget = latent_kl_trust_region(budget, np.mean(returns[start : start + 3]), region.reference, region.floor, 5.0, 1.5)
+        decisions += 1
+    assert decisions >= 2 and region.budget == pytest.approx(budget)
+    assert model.target_latent_entropy == -region.budget and 0 < region.floor <= region.budget <= 5.0
+    model.save(tmp_path / "trust.zip")
+    loaded = SPAARS.load(tmp_path / "trust.zip", latent_kl_window=4)
+    assert loaded.kl_trust_region.budget == region.budget and loaded.kl_trust_region.window == 4
+    assert loaded.target_latent_entropy == -region.budget and loaded.kl_trust_region.returns == region.returns
+
+
 @pytest.mark.parametrize("setting, message", [
+    ({"latent_kl_ramp": "exp"}, "Unknown latent_kl_ramp 'exp'"),
+    ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),
     ({"latent_divergence": "kl"}, "Unknown latent_divergence 'kl'"),
     ({"latent_target_kl": 0}, "latent_target_kl 0: give 'posterior' or a positive number"),
     ({"latent_target_kl": "prior"}, "latent_target_kl 'prior'"),

@@ -1,4 +1,5 @@
-"""The SPAARS curriculum as SB3 callbacks: the RND plateau detector (Definition 1), the alpha schedule, the gate's lockout.
+"""The SPAARS curriculum as SB3 callbacks: the RND plateau detector (Definition 1), the alpha schedule, the gate's lockout,
+and (not in the paper) pi_z's KL budget.
 
 The state they drive (phase, alpha, the detector's moving average) lives on the model, so ``SPAARS.save`` keeps it
 and a loaded model resumes where it stopped; ``SPAARS.learn`` adds these callbacks itself. They see the model only
@@ -13,7 +14,13 @@ from typing import Protocol
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_spaars.spaars.equations import alpha_schedule, phase1_exit, rnd_plateau
+from sb3_spaars.spaars.equations import (
+    alpha_schedule,
+    latent_kl_budget,
+    latent_kl_trust_region,
+    phase1_exit,
+    rnd_plateau,
+)
 
 
 @dataclass
@@ -56,6 +63,42 @@ class RNDPlateauDetector:
         return abs(self.history[-1] - before) / abs(before)
 
 
+@dataclass
+class LatentKLTrustRegion:
+    """Not in the paper (``latent_kl_ramp="returns"``): pi_z's KL(pi_z || p) budget, widened and narrowed by Phase 1's
+    own training returns (:func:`~sb3_spaars.spaars.equations.latent_kl_trust_region`).
+
+    The budget starts at the KL pi_z starts with (measured on the first update's batch) and never goes below it;
+    the first ``window`` episodes at that budget set the reference return; each later window moves the budget by
+    ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``.
+
+    :param window: episodes per decision.
+    :param factor: the multiplicative step.
+    """
+
+    window: int = 10
+    factor: float = 1.5
+    budget: float | None = None
+    floor: float | None = None
+    reference: float | None = None
+    returns: list[float] = field(default_factory=list)
+
+    def start(self, kl: float) -> None:
+        self.budget = self.floor = float(kl)
+
+    def add_episode(self, episode_return: float, ceiling: float) -> None:
+        assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
+        self.returns.append(float(episode_return))
+        if len(self.returns) < self.window:
+            return
+        mean = float(np.mean(self.returns))
+        self.returns = []
+        if self.reference is None:
+            self.reference = mean
+            return
+        self.budget = latent_kl_trust_region(self.budget, mean, self.reference, self.floor, ceiling, self.factor)
+
+
 class CurriculumHost(Protocol):
     """What the curriculum callbacks read and call on the model (``SPAARS`` provides it)."""
 
@@ -69,6 +112,9 @@ class CurriculumHost(Protocol):
     warmup_steps: int
     rnd_episode_sum: np.ndarray
     rnd_episode_len: np.ndarray
+    latent_kl_ramp: str | bool
+    kl_trust_region: LatentKLTrustRegion
+    target_latent_entropy: float | None
 
     @property
     def phase(self) -> int: ...
@@ -84,6 +130,8 @@ class CurriculumHost(Protocol):
     def start_phase(self, phase: int, reason: str) -> None: ...
 
     def intrinsic_errors(self, unit_actions: np.ndarray) -> np.ndarray: ...
+
+    def target_kl(self) -> float: ...
 
 
 class RNDPlateauCallback(BaseCallback):
@@ -135,4 +183,32 @@ class GateLockoutCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.model.phase == 1 and self.model.num_timesteps >= self.model.warmup_steps:
             self.model.start_phase(2, f"warm-up lockout of {self.model.warmup_steps} steps over")
+        return True
+
+
+class LatentKLBudgetCallback(BaseCallback):
+    """Not in the paper: sets the KL(pi_z || p) that ``"prior_kl"``'s temperature steers toward at every env step,
+    linear in the env steps (``latent_kl_ramp="linear"``) or by the trust region on Phase 1's returns
+    (``"returns"``, fed each finished training episode's return while pi_z alone acts)."""
+
+    model: CurriculumHost  # type: ignore[assignment]
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if model.latent_kl_ramp == "linear":
+            budget = latent_kl_budget(model.target_kl(), model.num_timesteps, model.max_phase1_steps)
+        else:
+            region = model.kl_trust_region
+            if region.budget is None:
+                if model.target_latent_entropy is None:  # pi_z's first update has not measured its KL yet
+                    return True
+                region.start(-model.target_latent_entropy)
+            if model.phase == 1:
+                for info in self.locals["infos"]:
+                    if "episode" in info:  # SB3's Monitor: the finished episode's extrinsic return
+                        region.add_episode(info["episode"]["r"], model.target_kl())
+            assert region.budget is not None
+            budget = region.budget
+        model.target_latent_entropy = -budget
+        self.logger.record("spaars/latent_target_kl", budget)
         return True

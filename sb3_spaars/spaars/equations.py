@@ -163,6 +163,20 @@ def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:
     return final_kl * min(1.0, max(0.0, step / ramp_steps))
 
 
+def latent_kl_trust_region(
+    budget: float, window_return: float, reference_return: float, floor: float, ceiling: float, factor: float
+) -> float:
+    """Not in the paper (``latent_kl_ramp="returns"``): the next KL(pi_z || p) budget after a window of Phase-1
+    training episodes, a trust region whose evidence is the online return itself.
+
+    The budget grows by ``factor`` when the window's mean return is at least the reference (the return pi_z had at
+    its starting budget) and shrinks by it otherwise, clipped to ``[floor, ceiling]``: pi_z leaves the data's latent
+    distribution only as far as it has shown it can without doing worse than where it started.
+    """
+    grown = budget * factor if window_return >= reference_return else budget / factor
+    return min(ceiling, max(floor, grown))
+
+
 def raw_actor_critic_input(a_raw: th.Tensor, a_z: th.Tensor | None, alpha: float | th.Tensor, where: str) -> th.Tensor:
     """The action at which pi_raw's Phase-2 SAC loss evaluates the critic.
 

@@ -33,7 +33,14 @@ from sb3_spaars.common.offline_buffer import (
 )
 from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.skills.base import SkillModel, SkillShapeError
-from sb3_spaars.spaars.curriculum import AlphaScheduleCallback, GateLockoutCallback, RNDPlateauCallback, RNDPlateauDetector
+from sb3_spaars.spaars.curriculum import (
+    AlphaScheduleCallback,
+    GateLockoutCallback,
+    LatentKLBudgetCallback,
+    LatentKLTrustRegion,
+    RNDPlateauCallback,
+    RNDPlateauDetector,
+)
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
@@ -46,7 +53,6 @@ from sb3_spaars.spaars.equations import (
     bc_std_nll,
     ensemble_target,
     entropy_charge,
-    latent_kl_budget,
     raw_actor_critic_input,
     sac_actor_loss,
     soft_td_target,
@@ -65,6 +71,7 @@ CHECKED_SETTINGS = (
     "latent_divergence",
     "latent_target_kl",
     "latent_kl_ramp",
+    "latent_kl_window",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -80,6 +87,14 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
 }
+
+
+LATENT_KL_RAMPS = (False, True, "linear", "returns")
+
+
+def kl_ramp_kind(value: Any) -> str | bool:
+    """``latent_kl_ramp`` as the model holds it: ``False``, ``"linear"`` (which ``True`` also names) or ``"returns"``."""
+    return "linear" if value is True else value
 
 
 def _number(value: Any) -> float | None:
@@ -122,8 +137,13 @@ def check_settings(**settings: Any) -> None:
     target_kl = settings.get("latent_target_kl", "posterior")
     if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
         raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
-    if settings.get("latent_kl_ramp") and settings.get("latent_divergence", "prior_kl") != "prior_kl":
+    ramp = settings.get("latent_kl_ramp", False)
+    if not any(ramp is choice or (isinstance(choice, str) and ramp == choice) for choice in LATENT_KL_RAMPS):
+        raise ValueError(f"Unknown latent_kl_ramp {ramp!r}; choose one of {LATENT_KL_RAMPS}.")
+    if ramp and settings.get("latent_divergence", "prior_kl") != "prior_kl":
         raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
+    if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
+        raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
     if "policy_delay" in settings and int(settings["policy_delay"]) < 1:
         raise ValueError(f"policy_delay must be at least 1, got {settings['policy_delay']}.")
     ratio = settings.get("offline_ratio")
@@ -198,12 +218,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_target_kl: the KL(pi_z || p) the temperature steers toward with ``"prior_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
-    :param latent_kl_ramp: not in the paper when ``True``: with ``"prior_kl"``, the target grows linearly in the
-        model's env steps (``num_timesteps``) from 0 to ``latent_target_kl`` at ``max_phase1_steps`` and stays there
-        (:func:`~sb3_spaars.spaars.equations.latent_kl_budget`), a trust region around the data that widens as
-        online evidence accumulates. A Phase 1 that ends early by its exit test leaves pi_z at part of the budget; a
-        ``learn(reset_num_timesteps=True)`` restarts the ramp. pi_z is a squashed Gaussian, so its KL never reaches
-        0: while the budget is below that floor the temperature rises. ``False``: ``latent_target_kl`` throughout.
+    :param latent_kl_ramp: not in the paper unless ``False`` (``latent_target_kl`` throughout). With
+        ``"prior_kl"``, how the target grows toward ``latent_target_kl``. ``"linear"`` (or ``True``): linearly in the
+        model's env steps (``num_timesteps``) from 0 to ``latent_target_kl`` at ``max_phase1_steps``
+        (:func:`~sb3_spaars.spaars.equations.latent_kl_budget`); a Phase 1 that ends early by its exit test leaves
+        pi_z at part of the budget, a ``learn(reset_num_timesteps=True)`` restarts the ramp, and pi_z, a squashed
+        Gaussian whose KL never reaches 0, sees its temperature rise while the budget is below that floor.
+        ``"returns"``: a trust region on Phase 1's own training returns (:class:`~sb3_spaars.spaars.curriculum.
+        LatentKLTrustRegion`): the target starts at the KL pi_z starts with, and after each ``latent_kl_window``
+        episodes grows 1.5x if their mean return is at least the first window's, else shrinks 1.5x.
+    :param latent_kl_window: episodes per trust-region decision with ``latent_kl_ramp="returns"``.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -257,7 +281,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_target_entropy: str | float = "prior",
         latent_divergence: str = "entropy",
         latent_target_kl: str | float = "posterior",
-        latent_kl_ramp: bool = False,
+        latent_kl_ramp: bool | str = False,
+        latent_kl_window: int = 10,
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -281,6 +306,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_divergence=latent_divergence,
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
+            latent_kl_window=latent_kl_window,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -319,7 +345,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
-        self.latent_kl_ramp = bool(latent_kl_ramp)
+        self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
+        self.kl_trust_region = LatentKLTrustRegion(window=int(latent_kl_window))
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -384,6 +411,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if self.latent_divergence == "prior_kl":
             # temperature_step's target enters as -target: the temperature rises while KL(pi_z || p) exceeds it.
             self.target_latent_entropy: float | None = -self.target_kl()
+            if self.latent_kl_ramp == "returns":  # the trust region's budget; None: measured at the first update
+                # (a model saved before the trust region existed has none: it starts one)
+                self.kl_trust_region = getattr(self, "kl_trust_region", None) or LatentKLTrustRegion()
+                budget = self.kl_trust_region.budget
+                self.target_latent_entropy = None if budget is None else -budget
         elif self.latent_target_entropy == "auto":
             self.target_latent_entropy = -float(self.policy.skill_model.latent_dim)
         elif self.latent_target_entropy == "prior":
@@ -428,15 +460,22 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     ) -> SPAARS:
         """SB3's ``load``; settings held by the curriculum's parts are set on those parts.
 
-        SB3 sets every keyword as a model attribute, where ``plateau_*`` (the plateau detector's) and ``gate_*``
-        (the policy's) would do nothing. ``variant`` cannot change: the saved phase and actors follow their variant.
+        SB3 sets every keyword as a model attribute, where ``plateau_*`` (the plateau detector's),
+        ``latent_kl_window`` (the KL trust region's) and ``gate_*`` (the policy's) would do nothing. ``variant`` cannot
+        change: the saved phase and actors follow their variant.
         """
         check_settings(**{key: kwargs[key] for key in CHECKED_SETTINGS if key in kwargs})
         variant = kwargs.pop("variant", None)
         fields = {"plateau_tau": "tau", "plateau_window": "window", "plateau_ema": "ema_coef"}
         detector = {fields[key]: kwargs.pop(key) for key in list(kwargs) if key in fields}
         gate = {key: float(kwargs.pop(key)) for key in ("gate_margin", "gate_sigma_max") if key in kwargs}
+        kl_window = kwargs.pop("latent_kl_window", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
+        if not hasattr(model, "kl_trust_region"):  # saved before the trust region existed
+            model.kl_trust_region = LatentKLTrustRegion()
+        if kl_window is not None:
+            model.kl_trust_region.window = int(kl_window)
         if variant is not None and variant != model.variant:
             raise ValueError(
                 f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
@@ -560,6 +599,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             curriculum: list[BaseCallback] = [RNDPlateauCallback(), AlphaScheduleCallback()]
         else:
             curriculum = [GateLockoutCallback()]
+        if self.latent_kl_ramp:
+            curriculum.append(LatentKLBudgetCallback())
         if callback is None:
             user: list[BaseCallback] = []
         elif isinstance(callback, list):
@@ -677,10 +718,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         logs: dict[str, list[float]] = {}
-        if self.latent_kl_ramp and role.trains_latent:
-            budget = latent_kl_budget(self.target_kl(), self.num_timesteps, self.max_phase1_steps)
-            self.target_latent_entropy = -budget
-            logs["latent_target_kl"] = [budget]
 
         def log(key: str, value: float | None) -> None:
             if value is not None:  # a fixed temperature has no loss
