@@ -46,10 +46,18 @@ def test_truncated_target_pools_the_members_quantiles_and_drops_the_top_ones():
     th.testing.assert_close(truncated_quantile_target(quantiles, 0), th.tensor([[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]]))
 
 
-def test_quantile_loss_is_sb3_contribs_in_tqcs_layout():
-    current, target = th.randn(2, 8, 5), th.randn(8, 6)  # (K, B, N) and (B, atoms)
+def test_quantile_loss_is_sb3_contribs_in_tqcs_layout_in_value_and_gradient():
+    th.manual_seed(0)
+    current, target = (3 * th.randn(2, 8, 5)).requires_grad_(True), 3 * th.randn(8, 6)  # (K, B, N), (B, atoms)
+    mine = quantile_regression_loss(current, target)
+    (grad,) = th.autograd.grad(mine, current)
     expected = quantile_huber_loss(current.permute(1, 0, 2), target.unsqueeze(1), sum_over_quantiles=False)
-    th.testing.assert_close(quantile_regression_loss(current, target), expected)
+    (expected_grad,) = th.autograd.grad(expected, current)
+    th.testing.assert_close(mine, expected)
+    th.testing.assert_close(grad, expected_grad)
+    assert (current.detach().unsqueeze(-1) - target[None, :, None, :]).abs().gt(1).float().mean() > 0.3  # both pieces
+    with pytest.raises(ValueError, match="target as a constant"):
+        quantile_regression_loss(current, target.requires_grad_(True))
 
 
 def test_a_quantile_critic_reads_as_each_members_mean_and_a_scalar_one_is_unchanged():

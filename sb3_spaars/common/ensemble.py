@@ -7,7 +7,6 @@ import math
 
 import torch as th
 from sb3_contrib.common.torch_layers import BatchRenorm1d
-from sb3_contrib.common.utils import quantile_huber_loss
 from torch import nn
 
 
@@ -134,7 +133,35 @@ def truncated_quantile_target(next_quantiles: th.Tensor, drop_per_member: int) -
     return pooled[:, : n_members * (n_quantiles - drop_per_member)]
 
 
+class _QuantileHuberMean(th.autograd.Function):
+    """Forward and closed-form backward of :func:`quantile_regression_loss` (the target gets no gradient)."""
+
+    @staticmethod
+    def forward(ctx: th.autograd.function.FunctionCtx, current: th.Tensor, target: th.Tensor) -> th.Tensor:
+        n_quantiles = current.shape[-1]
+        tau = (th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles
+        delta = target[None, :, None, :] - current.unsqueeze(-1)  # (K, B, N, M): atom minus quantile
+        clipped = delta.clamp(-1.0, 1.0)  # the Huber loss's derivative; huber = clipped * (delta - clipped / 2)
+        weighted = th.where(delta < 0, 1.0 - tau[:, None], tau[:, None]) * clipped
+        loss = (weighted * (delta - 0.5 * clipped)).mean()
+        ctx.save_for_backward(weighted.sum(-1))
+        ctx.numel = delta.numel()  # type: ignore[attr-defined]
+        return loss
+
+    @staticmethod
+    def backward(ctx: th.autograd.function.FunctionCtx, grad_out: th.Tensor) -> tuple[th.Tensor, None]:
+        (weighted_sum,) = ctx.saved_tensors  # type: ignore[attr-defined]
+        return -weighted_sum * (grad_out / ctx.numel), None  # type: ignore[attr-defined]
+
+
 def quantile_regression_loss(current_quantiles: th.Tensor, target_quantiles: th.Tensor) -> th.Tensor:
-    """TQC's critic loss (sb3-contrib's ``quantile_huber_loss``, not summed over quantiles): every member's N
-    quantiles ``(K, B, N)`` regressed on the truncated target's atoms ``(B, M)``."""
-    return quantile_huber_loss(current_quantiles.permute(1, 0, 2), target_quantiles.unsqueeze(1), sum_over_quantiles=False)
+    """TQC's critic loss: every member's N quantiles ``(K, B, N)`` regressed on the truncated target's atoms ``(B, M)``
+    by the quantile Huber loss (kappa = 1), averaged over members, batch and (quantile, atom) pairs.
+
+    The value and gradient of sb3-contrib's ``quantile_huber_loss(..., sum_over_quantiles=False)``, in one pass whose
+    backward is closed form (``d huber / d delta = clip(delta, -1, 1)``): autograd through the (K, B, N, M) pairwise
+    tensor was a sixth of a TQC update on CPU. The target is a constant (it comes from ``th.no_grad``).
+    """
+    if target_quantiles.requires_grad:
+        raise ValueError("quantile_regression_loss treats the target as a constant: compute it under th.no_grad().")
+    return _QuantileHuberMean.apply(current_quantiles, target_quantiles)
