@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, SkillShapeError
@@ -548,6 +549,15 @@ def test_latent_kl_ramp_returns_follows_the_monitors_episode_returns_and_saves(t
     loaded = SPAARS.load(tmp_path / "trust.zip", latent_kl_window=4)
     assert loaded.kl_trust_region.budget == region.budget and loaded.kl_trust_region.window == 4
     assert loaded.target_latent_entropy == -region.budget and loaded.kl_trust_region.returns == region.returns
+
+
+def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
+    """A VecEnv that no Monitor wraps reports no episode return: the trust region would never move, so it says so."""
+    bare = DummyVecEnv([lambda: gym.make("hopper-medium")])
+    model = SPAARS("MlpPolicy", bare, skill_model=hopper_cvae(), latent_divergence="prior_kl", latent_target_kl=1.0,
+                   latent_kl_ramp="returns", learning_starts=0, seed=0, policy_kwargs={"net_arch": [16]})  # fmt: skip
+    with pytest.raises(RuntimeError, match="wrap it in stable_baselines3.common.monitor.Monitor"):
+        model.learn(2000)
 
 
 @pytest.mark.parametrize("setting, message", [

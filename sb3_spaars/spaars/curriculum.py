@@ -204,8 +204,14 @@ class LatentKLBudgetCallback(BaseCallback):
                     return True
                 region.start(-model.target_latent_entropy)
             if model.phase == 1:
-                for info in self.locals["infos"]:
-                    if "episode" in info:  # SB3's Monitor: the finished episode's extrinsic return
+                for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+                    if done and "episode" not in info:
+                        raise RuntimeError(
+                            "latent_kl_ramp='returns' reads each finished episode's return from SB3's Monitor "
+                            "(info['episode']), and this env gives none: wrap it in stable_baselines3.common.monitor."
+                            "Monitor (or a VecEnv in VecMonitor), or use latent_kl_ramp='linear'."
+                        )
+                    if done:  # the finished episode's extrinsic return
                         region.add_episode(info["episode"]["r"], model.target_kl())
             assert region.budget is not None
             budget = region.budget
