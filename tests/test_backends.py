@@ -56,6 +56,8 @@ def test_quantile_loss_is_sb3_contribs_in_tqcs_layout_in_value_and_gradient():
     th.testing.assert_close(mine, expected)
     th.testing.assert_close(grad, expected_grad)
     assert (current.detach().unsqueeze(-1) - target[None, :, None, :]).abs().gt(1).float().mean() > 0.3  # both pieces
+    with pytest.raises(ValueError, match=r"takes quantiles \(K, B, N\) and target atoms \(B, M\)"):
+        quantile_regression_loss(current, target.unsqueeze(1))
     with pytest.raises(ValueError, match="target as a constant"):
         quantile_regression_loss(current, target.requires_grad_(True))
 

@@ -549,6 +549,12 @@ def test_latent_kl_ramp_returns_follows_the_monitors_episode_returns_and_saves(t
     loaded = SPAARS.load(tmp_path / "trust.zip", latent_kl_window=4)
     assert loaded.kl_trust_region.budget == region.budget and loaded.kl_trust_region.window == 4
     assert loaded.target_latent_entropy == -region.budget and loaded.kl_trust_region.returns == region.returns
+    # The start is pi_z's KL on the first batch: a cap below it is where the budget starts and stays.
+    capped = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=0.01, latent_kl_ramp="returns",
+                           latent_kl_window=3, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
+    capped.learn(400)
+    assert capped.kl_trust_region.floor == capped.kl_trust_region.budget == 0.01 < region.floor
+    assert capped.target_latent_entropy == -0.01
 
 
 def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
@@ -562,6 +568,8 @@ def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
 
 @pytest.mark.parametrize("setting, message", [
     ({"latent_kl_ramp": "exp"}, "Unknown latent_kl_ramp 'exp'"),
+    ({"latent_kl_ramp": "returns", "latent_divergence": "prior_kl", "latent_target_kl": 1.0, "variant": "gate"},
+     "which the gate variant has only during its warm-up lockout"),
     ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),
     ({"latent_divergence": "kl"}, "Unknown latent_divergence 'kl'"),
     ({"latent_target_kl": 0}, "latent_target_kl 0: give 'posterior' or a positive number"),

@@ -8,6 +8,7 @@ import math
 import torch as th
 from sb3_contrib.common.torch_layers import BatchRenorm1d
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 
 class EnsembleCritic(nn.Module):
@@ -149,6 +150,7 @@ class _QuantileHuberMean(th.autograd.Function):
         return loss
 
     @staticmethod
+    @once_differentiable
     def backward(ctx: th.autograd.function.FunctionCtx, grad_out: th.Tensor) -> tuple[th.Tensor, None]:
         (weighted_sum,) = ctx.saved_tensors  # type: ignore[attr-defined]
         return -weighted_sum * (grad_out / ctx.numel), None  # type: ignore[attr-defined]
@@ -162,6 +164,11 @@ def quantile_regression_loss(current_quantiles: th.Tensor, target_quantiles: th.
     backward is closed form (``d huber / d delta = clip(delta, -1, 1)``): autograd through the (K, B, N, M) pairwise
     tensor was a sixth of a TQC update on CPU. The target is a constant (it comes from ``th.no_grad``).
     """
+    if current_quantiles.ndim != 3 or target_quantiles.ndim != 2 or target_quantiles.shape[0] != current_quantiles.shape[1]:
+        raise ValueError(
+            "quantile_regression_loss takes quantiles (K, B, N) and target atoms (B, M); "
+            f"got {tuple(current_quantiles.shape)} and {tuple(target_quantiles.shape)}."
+        )
     if target_quantiles.requires_grad:
         raise ValueError("quantile_regression_loss treats the target as a constant: compute it under th.no_grad().")
     return _QuantileHuberMean.apply(current_quantiles, target_quantiles)

@@ -68,7 +68,8 @@ class LatentKLTrustRegion:
     """Not in the paper (``latent_kl_ramp="returns"``): pi_z's KL(pi_z || p) budget, widened and narrowed by Phase 1's
     own training returns (:func:`~sb3_spaars.spaars.equations.latent_kl_trust_region`).
 
-    The budget starts at the KL pi_z starts with (measured on the first update's batch) and never goes below it;
+    The budget starts at the KL pi_z starts with (measured on the first update's batch), or at the cap if that is
+    lower, and never goes below its start;
     the first ``window`` episodes at that budget set the reference return; each later window moves the budget by
     ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``.
 
@@ -83,8 +84,8 @@ class LatentKLTrustRegion:
     reference: float | None = None
     returns: list[float] = field(default_factory=list)
 
-    def start(self, kl: float) -> None:
-        self.budget = self.floor = float(kl)
+    def start(self, kl: float, ceiling: float) -> None:
+        self.budget = self.floor = min(float(kl), ceiling)
 
     def add_episode(self, episode_return: float, ceiling: float) -> None:
         assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
@@ -195,14 +196,12 @@ class LatentKLBudgetCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         model = self.model
-        if model.latent_kl_ramp == "linear":
-            budget = latent_kl_budget(model.target_kl(), model.num_timesteps, model.max_phase1_steps)
-        else:
+        if model.latent_kl_ramp == "returns":
             region = model.kl_trust_region
             if region.budget is None:
                 if model.target_latent_entropy is None:  # pi_z's first update has not measured its KL yet
                     return True
-                region.start(-model.target_latent_entropy)
+                region.start(-model.target_latent_entropy, model.target_kl())
             if model.phase == 1:
                 for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
                     if done and "episode" not in info:
@@ -215,6 +214,8 @@ class LatentKLBudgetCallback(BaseCallback):
                         region.add_episode(info["episode"]["r"], model.target_kl())
             assert region.budget is not None
             budget = region.budget
+        else:  # "linear"
+            budget = latent_kl_budget(model.target_kl(), model.num_timesteps, model.max_phase1_steps)
         model.target_latent_entropy = -budget
         self.logger.record("spaars/latent_target_kl", budget)
         return True

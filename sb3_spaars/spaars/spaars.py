@@ -104,6 +104,25 @@ def _number(value: Any) -> float | None:
         return None
 
 
+def _check_latent_kl(settings: dict[str, Any]) -> None:
+    """``check_settings``'s part for pi_z's KL budget: ``latent_target_kl``, ``latent_kl_ramp``, ``latent_kl_window``."""
+    target_kl = settings.get("latent_target_kl", "posterior")
+    if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
+        raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
+    ramp = settings.get("latent_kl_ramp", False)
+    if not any(ramp is choice or (isinstance(choice, str) and ramp == choice) for choice in LATENT_KL_RAMPS):
+        raise ValueError(f"Unknown latent_kl_ramp {ramp!r}; choose one of {LATENT_KL_RAMPS}.")
+    if ramp and settings.get("latent_divergence", "prior_kl") != "prior_kl":
+        raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
+    if ramp == "returns" and settings.get("variant", "schedule") == "gate":
+        raise ValueError(
+            "latent_kl_ramp='returns' reads the returns of episodes pi_z drives alone, which the gate variant has only "
+            "during its warm-up lockout: use latent_kl_ramp='linear' (or False) with variant='gate'."
+        )
+    if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
+        raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
+
+
 def check_settings(**settings: Any) -> None:
     """Fail on a bad value among the SPAARS settings given (construction and ``load`` both check before any work).
 
@@ -134,16 +153,7 @@ def check_settings(**settings: Any) -> None:
     target = settings.get("latent_target_entropy", "prior")
     if target not in ("prior", "auto") and _number(target) is None:
         raise ValueError(f"latent_target_entropy {target!r}: give 'prior', 'auto' or a number.")
-    target_kl = settings.get("latent_target_kl", "posterior")
-    if target_kl != "posterior" and not ((value := _number(target_kl)) is not None and value > 0):
-        raise ValueError(f"latent_target_kl {target_kl!r}: give 'posterior' or a positive number of nats.")
-    ramp = settings.get("latent_kl_ramp", False)
-    if not any(ramp is choice or (isinstance(choice, str) and ramp == choice) for choice in LATENT_KL_RAMPS):
-        raise ValueError(f"Unknown latent_kl_ramp {ramp!r}; choose one of {LATENT_KL_RAMPS}.")
-    if ramp and settings.get("latent_divergence", "prior_kl") != "prior_kl":
-        raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
-    if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
-        raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
+    _check_latent_kl(settings)
     if "policy_delay" in settings and int(settings["policy_delay"]) < 1:
         raise ValueError(f"policy_delay must be at least 1, got {settings['policy_delay']}.")
     ratio = settings.get("offline_ratio")
@@ -226,7 +236,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Gaussian whose KL never reaches 0, sees its temperature rise while the budget is below that floor.
         ``"returns"``: a trust region on Phase 1's own training returns (:class:`~sb3_spaars.spaars.curriculum.
         LatentKLTrustRegion`): the target starts at the KL pi_z starts with, and after each ``latent_kl_window``
-        episodes grows 1.5x if their mean return is at least the first window's, else shrinks 1.5x.
+        episodes grows 1.5x if their mean return is at least the first window's, else shrinks 1.5x (schedule
+        variant only: the gate's pi_z drives alone only during the lockout). A later ``learn()`` keeps the region's
+        reference and budget, also with ``reset_num_timesteps=True``: they are evidence about pi_z, not a clock.
     :param latent_kl_window: episodes per trust-region decision with ``latent_kl_ramp="returns"``.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
@@ -412,8 +424,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             # temperature_step's target enters as -target: the temperature rises while KL(pi_z || p) exceeds it.
             self.target_latent_entropy: float | None = -self.target_kl()
             if self.latent_kl_ramp == "returns":  # the trust region's budget; None: measured at the first update
-                # (a model saved before the trust region existed has none: it starts one)
-                self.kl_trust_region = getattr(self, "kl_trust_region", None) or LatentKLTrustRegion()
                 budget = self.kl_trust_region.budget
                 self.target_latent_entropy = None if budget is None else -budget
         elif self.latent_target_entropy == "auto":
@@ -472,8 +482,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         kl_window = kwargs.pop("latent_kl_window", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
-        if not hasattr(model, "kl_trust_region"):  # saved before the trust region existed
-            model.kl_trust_region = LatentKLTrustRegion()
         if kl_window is not None:
             model.kl_trust_region.window = int(kl_window)
         if variant is not None and variant != model.variant:
