@@ -6,13 +6,17 @@ Every configuration trains on ``Hopper-v5`` with its class's default sizes (SAC 
 1024x1024; batch 256, one gradient step per env step) and one torch thread; the clock runs from ``learning_starts``
 to the end, so only steps that train are timed. SPAARS runs are pinned to one phase (``--phases``), because each
 phase does different work; each is divided by its own backend's class (``SPAARSTQC`` by ``TQC``, ...), and the gate
-(K = 10) by SB3 SAC with K = 10. Writes ``benchmarks/results/speed.json`` with the ratios and the provenance.
+(K = 10) by SB3 SAC with K = 10. This machine's speed drifts by up to 1.5x between identical back-to-back runs
+(measured 2026-12-16: SB3 SAC 31 then 49 steps/s), so ``--repeats`` runs the whole list that many times, in order,
+and each ratio is the median over repeats of the configuration against its baseline *of the same repeat*. Writes
+``benchmarks/results/speed.json`` with the ratios, each repeat's, and the provenance.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import time
 from typing import Any
 
@@ -72,6 +76,24 @@ def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillMod
             "steps_per_s": round(clock.steps_per_second, 2)}
 
 
+def one_pass(args: argparse.Namespace, skill: SkillModel) -> list[dict[str, Any]]:
+    """Every configuration once, each backend's own class first."""
+    rows = []
+    for backend in args.backends:
+        base_class, spaars_class = BACKENDS[backend]
+        rows.append(run_one(base_class.__name__, 2, args, None, None, backend=backend))
+        for phase in args.phases:
+            rows.append(run_one(f"{spaars_class.__name__} schedule, Phase {phase}", 2, args, skill, phase, backend=backend))
+    rows.append(run_one("SAC", 10, args, None, None))
+    rows.append(run_one("SPAARS gate, gating", 10, args, skill, 2, variant="gate"))
+    return rows
+
+
+def baseline(rows: list[dict[str, Any]], row: dict[str, Any]) -> dict[str, Any]:
+    """The backend's own class with the same K, in the same pass."""
+    return next(r for r in rows if r["variant"] is None and (r["backend"], r["n_critics"]) == (row["backend"], row["n_critics"]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=positive_int, default=3000, help="timed env steps per configuration")
@@ -80,6 +102,7 @@ def main() -> None:
     parser.add_argument("--phases", type=int, nargs="+", default=[1, 3])
     parser.add_argument("--backends", nargs="+", default=["sac"], choices=list(BACKENDS))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=positive_int, default=1, help="passes over every configuration (ratios: median)")
     parser.add_argument("-o", "--output", default="benchmarks/results/speed.json")
     parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args()
@@ -89,18 +112,17 @@ def main() -> None:
         parser.error(str(exc))
     th.set_num_threads(1)
     skill = SkillModel.load(args.skill_model)
+    passes = [one_pass(args, skill) for _ in range(args.repeats)]
     rows = []
-    for backend in args.backends:
-        base_class, spaars_class = BACKENDS[backend]
-        rows.append(run_one(base_class.__name__, 2, args, None, None, backend=backend))
-        for phase in args.phases:
-            rows.append(run_one(f"{spaars_class.__name__} schedule, Phase {phase}", 2, args, skill, phase, backend=backend))
-    rows.append(run_one("SAC", 10, args, None, None))
-    rows.append(run_one("SPAARS gate, gating", 10, args, skill, 2, variant="gate"))
-    for row in rows:
-        base = next(r for r in rows if r["variant"] is None and (r["backend"], r["n_critics"]) == (row["backend"], row["n_critics"]))
-        row["ratio_vs_backend_same_k"] = round(row["steps_per_s"] / base["steps_per_s"], 3)
-        print(f"{row['name']:<36} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_backend_same_k']:.2f}")
+    for i, row in enumerate(passes[0]):
+        speeds = [p[i]["steps_per_s"] for p in passes]
+        ratios = [p[i]["steps_per_s"] / baseline(p, p[i])["steps_per_s"] for p in passes]
+        row = {**row, "steps_per_s": round(statistics.median(speeds), 2), "steps_per_s_per_repeat": speeds,
+               "ratio_vs_backend_same_k": round(statistics.median(ratios), 3),
+               "ratio_per_repeat": [round(r, 3) for r in ratios]}  # fmt: skip
+        rows.append(row)
+        spread = f"  ({min(ratios):.2f}-{max(ratios):.2f})" if len(ratios) > 1 else ""
+        print(f"{row['name']:<36} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_backend_same_k']:.2f}{spread}")
     record = provenance(command="python -m benchmarks.speed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("output", "overwrite")),
                         env="Hopper-v5", torch_threads=1, timed_steps=args.steps, seed=args.seed, skill_model=args.skill_model, results=rows)
     output.parent.mkdir(parents=True, exist_ok=True)
