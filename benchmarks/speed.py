@@ -70,10 +70,24 @@ def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillMod
             model.start_phase(phase, "benchmark")
             if phase == 2 and variant == "schedule":
                 model.set_alpha(0.5)
-    clock = StepClock(args.learning_starts)
-    model.learn(args.learning_starts + args.steps, callback=clock)
-    return {"name": name, "backend": backend, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None,
-            "steps_per_s": round(clock.steps_per_second, 2)}
+    row = {"name": name, "backend": backend, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None}
+    if args.flops_only:  # fill the buffer, make one update, count
+        model.learn(args.learning_starts + 1)
+    else:
+        clock = StepClock(args.learning_starts)
+        model.learn(args.learning_starts + args.steps, callback=clock)
+        row["steps_per_s"] = round(clock.steps_per_second, 2)
+    if args.flops:
+        row["mflop_per_update"] = round(flops_per_update(model, args.flops) / 1e6, 1)
+    return row
+
+
+def flops_per_update(model: Any, updates: int) -> float:
+    """Floating-point operations of one gradient update (torch.profiler's count over matmuls and convolutions, which
+    is where an MLP update's arithmetic is), averaged over ``updates`` updates run after the clock stopped."""
+    with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU], with_flops=True) as prof:
+        model.train(gradient_steps=updates, batch_size=model.batch_size)
+    return sum(event.flops for event in prof.key_averages()) / updates
 
 
 def one_pass(args: argparse.Namespace, skill: SkillModel) -> list[dict[str, Any]]:
@@ -103,6 +117,8 @@ def main() -> None:
     parser.add_argument("--backends", nargs="+", default=["sac"], choices=list(BACKENDS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=positive_int, default=1, help="passes over every configuration (ratios: median)")
+    parser.add_argument("--flops", type=int, default=0, help="also count the FLOPs of this many updates (first pass)")
+    parser.add_argument("--flops-only", action="store_true", help="count FLOPs (--flops updates) without timing anything")
     parser.add_argument("-o", "--output", default="benchmarks/results/speed.json")
     parser.add_argument("--overwrite", action="store_true", help="replace the output file if it exists")
     args = parser.parse_args()
@@ -112,6 +128,14 @@ def main() -> None:
         parser.error(str(exc))
     th.set_num_threads(1)
     skill = SkillModel.load(args.skill_model)
+    if args.flops_only:
+        args.flops, args.repeats = max(args.flops, 1), 1
+        rows = one_pass(args, skill)
+        for row in rows:
+            row["flop_ratio_vs_backend_same_k"] = round(row["mflop_per_update"] / baseline(rows, row)["mflop_per_update"], 3)
+            print(f"{row['name']:<36} K={row['n_critics']:<3} {row['mflop_per_update']:>7.0f} MFLOP/update  x{row['flop_ratio_vs_backend_same_k']:.2f}")
+        write(args, output, rows)
+        return
     passes = [one_pass(args, skill) for _ in range(args.repeats)]
     rows = []
     for i, row in enumerate(passes[0]):
@@ -120,11 +144,18 @@ def main() -> None:
         row = {**row, "steps_per_s": round(statistics.median(speeds), 2), "steps_per_s_per_repeat": speeds,
                "ratio_vs_backend_same_k": round(statistics.median(ratios), 3),
                "ratio_per_repeat": [round(r, 3) for r in ratios]}  # fmt: skip
+        if args.flops:
+            row["flop_ratio_vs_backend_same_k"] = round(row["mflop_per_update"] / baseline(passes[0], row)["mflop_per_update"], 3)
         rows.append(row)
         spread = f"  ({min(ratios):.2f}-{max(ratios):.2f})" if len(ratios) > 1 else ""
-        print(f"{row['name']:<36} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_backend_same_k']:.2f}{spread}")
+        flops = f"  {row['mflop_per_update']:.0f} MFLOP/update (x{row['flop_ratio_vs_backend_same_k']:.2f})" if args.flops else ""
+        print(f"{row['name']:<36} K={row['n_critics']:<3} {row['steps_per_s']:>7.1f} steps/s  x{row['ratio_vs_backend_same_k']:.2f}{spread}{flops}")
+    write(args, output, rows)
+
+
+def write(args: argparse.Namespace, output: Any, rows: list[dict[str, Any]]) -> None:
     record = provenance(command="python -m benchmarks.speed " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("output", "overwrite")),
-                        env="Hopper-v5", torch_threads=1, timed_steps=args.steps, seed=args.seed, skill_model=args.skill_model, results=rows)
+                        env="Hopper-v5", torch_threads=1, timed_steps=0 if args.flops_only else args.steps, seed=args.seed, skill_model=args.skill_model, results=rows)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(json.dumps(record, indent=2))
 
