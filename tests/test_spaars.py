@@ -527,27 +527,36 @@ def test_kl_trust_region_grows_on_returns_at_least_the_reference_and_shrinks_bel
     assert latent_kl_trust_region(0.3, 9.9, 10.0, **step) == pytest.approx(0.2)
     assert latent_kl_trust_region(0.12, 0.0, 10.0, **step) == 0.1  # never below where pi_z started
     assert latent_kl_trust_region(0.9, 50.0, 10.0, **step) == 1.0  # nor above latent_target_kl
+    assert latent_kl_trust_region(0.3, 9.0, 10.0, **step, margin=1.5) == pytest.approx(0.45)  # within the margin
+    assert latent_kl_trust_region(0.3, 8.0, 10.0, **step, margin=1.5) == pytest.approx(0.2)
 
 
 def test_latent_kl_ramp_returns_follows_the_monitors_episode_returns_and_saves(tmp_path):
     """latent_kl_ramp="returns": the budget starts at pi_z's first measured KL, the first window of Monitor returns is
     the reference, and each later window moves the budget by 1.5x; replaying the same returns gives the same budget."""
     model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns",
-                          latent_kl_window=3, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
+                          latent_kl_window=3, latent_kl_tolerance=1.0, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
     assert model.target_latent_entropy is None  # measured at the first update
     model.learn(900)
     region = model.kl_trust_region
     returns = [info["r"] for info in model.ep_info_buffer]
     assert len(returns) >= 3 * region.window + 1 and region.reference == pytest.approx(np.mean(returns[:3]))
+
+    def se(window):
+        return np.std(window, ddof=1) / np.sqrt(len(window))
+
     budget, decisions = region.floor, 0
     for start in range(3, len(returns) - 2, 3):
-        budget = latent_kl_trust_region(budget, np.mean(returns[start : start + 3]), region.reference, region.floor, 5.0, 1.5)
+        window = returns[start : start + 3]
+        margin = np.hypot(se(window), se(returns[:3]))  # one standard error of the difference
+        budget = latent_kl_trust_region(budget, np.mean(window), region.reference, region.floor, 5.0, 1.5, margin)
         decisions += 1
     assert decisions >= 2 and region.budget == pytest.approx(budget)
     assert model.target_latent_entropy == -region.budget and 0 < region.floor <= region.budget <= 5.0
     model.save(tmp_path / "trust.zip")
-    loaded = SPAARS.load(tmp_path / "trust.zip", latent_kl_window=4)
+    loaded = SPAARS.load(tmp_path / "trust.zip", latent_kl_window=4, latent_kl_tolerance=2)
     assert loaded.kl_trust_region.budget == region.budget and loaded.kl_trust_region.window == 4
+    assert loaded.kl_trust_region.tolerance == 2.0 and loaded.kl_trust_region.reference_se == region.reference_se > 0
     assert loaded.target_latent_entropy == -region.budget and loaded.kl_trust_region.returns == region.returns
     # The start is pi_z's KL on the first batch: a cap below it is where the budget starts and stays.
     capped = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=0.01, latent_kl_ramp="returns",
@@ -568,6 +577,7 @@ def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
 
 @pytest.mark.parametrize("setting, message", [
     ({"latent_kl_ramp": "exp"}, "Unknown latent_kl_ramp 'exp'"),
+    ({"latent_kl_tolerance": -1}, "latent_kl_tolerance is a number of standard errors >= 0"),
     ({"latent_kl_ramp": "returns", "latent_divergence": "prior_kl", "latent_target_kl": 1.0, "variant": "gate"},
      "which the gate variant has only during its warm-up lockout"),
     ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),

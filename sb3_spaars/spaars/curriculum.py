@@ -71,14 +71,18 @@ class LatentKLTrustRegion:
     The budget starts at the KL pi_z starts with (measured on the first update's batch), or at the cap if that is
     lower, and never goes below its start;
     the first ``window`` episodes at that budget set the reference return; each later window moves the budget by
-    ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``.
+    ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``: up unless its mean return is below
+    the reference by more than ``tolerance`` standard errors of the difference of the two means.
 
     :param window: episodes per decision.
     :param factor: the multiplicative step.
+    :param tolerance: in standard errors; 0 grows only on a mean at least the reference's.
     """
 
     window: int = 10
     factor: float = 1.5
+    tolerance: float = 0.0
+    reference_se: float = 0.0
     budget: float | None = None
     floor: float | None = None
     reference: float | None = None
@@ -93,11 +97,13 @@ class LatentKLTrustRegion:
         if len(self.returns) < self.window:
             return
         mean = float(np.mean(self.returns))
+        se = float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns))) if len(self.returns) > 1 else 0.0
         self.returns = []
         if self.reference is None:
-            self.reference = mean
+            self.reference, self.reference_se = mean, se
             return
-        self.budget = latent_kl_trust_region(self.budget, mean, self.reference, self.floor, ceiling, self.factor)
+        margin = self.tolerance * float(np.hypot(se, self.reference_se))
+        self.budget = latent_kl_trust_region(self.budget, mean, self.reference, self.floor, ceiling, self.factor, margin)
 
 
 class CurriculumHost(Protocol):

@@ -164,16 +164,24 @@ def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:
 
 
 def latent_kl_trust_region(
-    budget: float, window_return: float, reference_return: float, floor: float, ceiling: float, factor: float
+    budget: float,
+    window_return: float,
+    reference_return: float,
+    floor: float,
+    ceiling: float,
+    factor: float,
+    margin: float = 0.0,
 ) -> float:
     """Not in the paper (``latent_kl_ramp="returns"``): the next KL(pi_z || p) budget after a window of Phase-1
     training episodes, a trust region whose evidence is the online return itself.
 
     The budget grows by ``factor`` when the window's mean return is at least the reference (the return pi_z had at
-    its starting budget) and shrinks by it otherwise, clipped to ``[floor, ceiling]``: pi_z leaves the data's latent
-    distribution only as far as it has shown it can without doing worse than where it started.
+    its starting budget) less ``margin`` and shrinks by it otherwise, clipped to ``[floor, ceiling]``: pi_z leaves
+    the data's latent distribution only as far as it has shown it can without doing worse than where it started.
+    ``margin`` = 0 asks for evidence of no loss; a few standard errors of the difference asks only for no evidence
+    of a loss.
     """
-    grown = budget * factor if window_return >= reference_return else budget / factor
+    grown = budget * factor if window_return >= reference_return - margin else budget / factor
     return min(ceiling, max(floor, grown))
 
 

@@ -72,6 +72,7 @@ CHECKED_SETTINGS = (
     "latent_target_kl",
     "latent_kl_ramp",
     "latent_kl_window",
+    "latent_kl_tolerance",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -121,6 +122,8 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         )
     if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
         raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
+    if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
+        raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
 
 def check_settings(**settings: Any) -> None:
@@ -240,6 +243,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         variant only: the gate's pi_z drives alone only during the lockout). A later ``learn()`` keeps the region's
         reference and budget, also with ``reset_num_timesteps=True``: they are evidence about pi_z, not a clock.
     :param latent_kl_window: episodes per trust-region decision with ``latent_kl_ramp="returns"``.
+    :param latent_kl_tolerance: with ``"returns"``, how many standard errors (of the difference between the window's
+        mean return and the reference's) below the reference a window may fall and still grow the budget; 0 grows
+        only on a mean at least the reference's.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -295,6 +301,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool | str = False,
         latent_kl_window: int = 10,
+        latent_kl_tolerance: float = 0.0,
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -319,6 +326,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
             latent_kl_window=latent_kl_window,
+            latent_kl_tolerance=latent_kl_tolerance,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -358,7 +366,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
-        self.kl_trust_region = LatentKLTrustRegion(window=int(latent_kl_window))
+        self.kl_trust_region = LatentKLTrustRegion(window=int(latent_kl_window), tolerance=float(latent_kl_tolerance))
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -471,19 +479,20 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """SB3's ``load``; settings held by the curriculum's parts are set on those parts.
 
         SB3 sets every keyword as a model attribute, where ``plateau_*`` (the plateau detector's),
-        ``latent_kl_window`` (the KL trust region's) and ``gate_*`` (the policy's) would do nothing. ``variant`` cannot
-        change: the saved phase and actors follow their variant.
+        ``latent_kl_window`` / ``latent_kl_tolerance`` (the KL trust region's) and ``gate_*`` (the policy's) would do
+        nothing. ``variant`` cannot change: the saved phase and actors follow their variant.
         """
         check_settings(**{key: kwargs[key] for key in CHECKED_SETTINGS if key in kwargs})
         variant = kwargs.pop("variant", None)
         fields = {"plateau_tau": "tau", "plateau_window": "window", "plateau_ema": "ema_coef"}
         detector = {fields[key]: kwargs.pop(key) for key in list(kwargs) if key in fields}
         gate = {key: float(kwargs.pop(key)) for key in ("gate_margin", "gate_sigma_max") if key in kwargs}
-        kl_window = kwargs.pop("latent_kl_window", None)
+        region_settings = {"latent_kl_window": ("window", int), "latent_kl_tolerance": ("tolerance", float)}
+        region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
-        if kl_window is not None:
-            model.kl_trust_region.window = int(kl_window)
+        for (name, kind), value in region.items():
+            setattr(model.kl_trust_region, name, kind(value))
         if variant is not None and variant != model.variant:
             raise ValueError(
                 f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
