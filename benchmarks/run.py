@@ -57,7 +57,7 @@ from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, constructor_kwargs, load_hype
 
 RESULTS_DIR = Path("benchmarks/results/runs")
 SKILLS_DIR = Path("logs/skills")
-EPISODE_COLUMNS = ("step", "return", "length", "fell", "phase", "alpha", "latent_target_kl", "kl_reference")
+EPISODE_COLUMNS = ("step", "return", "length", "fell", "phase", "alpha", "latent_target_kl", "kl_reference", "probe")
 COLUMNS = ("step", "normalized", "return", "return_std", "falls", "worst_train_return", "manifold_distance",
            "steps_per_s", "phase", "alpha", "gate_fire_rate")
 
@@ -97,6 +97,9 @@ METHODS = {
     "spaars+kl_trust": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"))),
     "spaars+kl_trust2se": Method("spaars_sac", "spaars_sac.yml", True,
                                  (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0))),
+    "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True,
+                                   (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
+                                    ("latent_kl_evidence", "mode"))),
     "spaars+mc_floor": Method("spaars_sac", "spaars_sac.yml", True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
@@ -165,7 +168,7 @@ class BenchmarkCallback(BaseCallback):
                 self.falls += int(fell)
                 if "episode" in info:
                     self.worst_return = min(self.worst_return, float(info["episode"]["r"]))
-                    self.episodes.append(self.episode_row(info["episode"], fell))
+                    self.episodes.append(self.episode_row(info["episode"], fell, i))
         if self.env_steps >= self.next_eval:
             self.evaluate()
         return True
@@ -187,15 +190,19 @@ class BenchmarkCallback(BaseCallback):
         with th.no_grad():
             return float(self.skill_model.reconstruction_error(obs, actions).sqrt().mean())
 
-    def episode_row(self, episode: dict[str, Any], fell: bool) -> dict[str, Any]:
-        """One finished training episode, with what SPAARS's curriculum and KL budget stood at when it ended."""
+    def episode_row(self, episode: dict[str, Any], fell: bool, env: int) -> dict[str, Any]:
+        """One finished training episode of env ``env``, with what SPAARS's curriculum and KL budget stood at when it
+        ended (``probe``: pi_z played it by its mode, ``latent_kl_evidence="mode"``)."""
         model = self.model
         row: dict[str, Any] = {"step": self.env_steps, "return": float(episode["r"]), "length": int(episode["l"]), "fell": int(fell),
                                "phase": getattr(model, "phase", ""), "alpha": getattr(model, "alpha", ""),
-                               "latent_target_kl": "", "kl_reference": ""}
+                               "latent_target_kl": "", "kl_reference": "", "probe": ""}
         if getattr(model, "latent_divergence", None) == "prior_kl" and model.target_latent_entropy is not None:
+            region = model.kl_trust_region
             row["latent_target_kl"] = -float(model.target_latent_entropy)
-            row["kl_reference"] = "" if model.kl_trust_region.reference is None else model.kl_trust_region.reference
+            row["kl_reference"] = "" if region.reference is None else region.reference
+            if region.evidence == "mode":  # the ended episode's kind: the model flips it after this callback
+                row["probe"] = int(region.counts(env))
         return row
 
     @property

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -566,6 +567,45 @@ def test_latent_kl_ramp_returns_follows_the_monitors_episode_returns_and_saves(t
     assert capped.target_latent_entropy == -0.01
 
 
+class ProbeLog(BaseCallback):
+    """Per step: whether env 0's episode is a probe, and whether the executed action is pi_z's decoded mode."""
+
+    def _init_callback(self) -> None:
+        self.steps: list[tuple[bool, bool]] = []
+        self.episodes: list[tuple[bool, float]] = []
+
+    def _on_step(self) -> bool:
+        region = self.model.kl_trust_region
+        obs = self.model.policy.obs_to_tensor(self.model._last_obs)[0]
+        with th.no_grad():
+            mode = self.model.policy.latent_action(obs, deterministic=True)[2].numpy()
+        probe = bool(region.probing.shape == (1,) and region.probing[0])
+        self.steps.append((probe, bool(np.allclose(mode, self.locals["buffer_actions"], atol=1e-6))))
+        if self.locals["dones"][0]:
+            self.episodes.append((probe, float(self.locals["infos"][0]["episode"]["r"])))
+        return True
+
+
+def test_latent_kl_evidence_mode_alternates_probe_episodes_played_by_the_mode_and_reads_only_them(tmp_path):
+    """latent_kl_evidence="mode": every other Phase-1 episode pi_z acts by its mode (the evaluated policy) and only
+    those returns move the trust region; the others are sampled as usual."""
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns",
+                          latent_kl_window=2, latent_kl_evidence="mode", learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
+    log = ProbeLog()
+    model.learn(900, callback=log)
+    kinds = [probe for probe, _ in log.episodes]
+    assert len(kinds) >= 6 and kinds == [i % 2 == 1 for i in range(len(kinds))]  # sampled, probe, sampled, ...
+    probe_steps = [matches for probe, matches in log.steps if probe]
+    sampled_steps = [matches for probe, matches in log.steps if not probe]
+    assert probe_steps and all(probe_steps) and not any(sampled_steps)
+    probe_returns = [ret for probe, ret in log.episodes if probe]
+    assert model.kl_trust_region.reference == pytest.approx(np.mean(probe_returns[:2]))
+    model.save(tmp_path / "mode.zip")
+    loaded = SPAARS.load(tmp_path / "mode.zip")
+    assert loaded.kl_trust_region.evidence == "mode"
+    np.testing.assert_array_equal(loaded.kl_trust_region.probing, model.kl_trust_region.probing)
+
+
 def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
     """A VecEnv that no Monitor wraps reports no episode return: the trust region would never move, so it says so."""
     bare = DummyVecEnv([lambda: gym.make("hopper-medium")])
@@ -578,6 +618,9 @@ def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
 @pytest.mark.parametrize("setting, message", [
     ({"latent_kl_ramp": "exp"}, "Unknown latent_kl_ramp 'exp'"),
     ({"latent_kl_tolerance": -1}, "latent_kl_tolerance is a number of standard errors >= 0"),
+    ({"latent_kl_evidence": "eval"}, "Unknown latent_kl_evidence 'eval'"),
+    ({"latent_kl_evidence": "mode", "latent_divergence": "prior_kl", "latent_kl_ramp": "linear"},
+     "latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns'"),
     ({"latent_kl_ramp": "returns", "latent_divergence": "prior_kl", "latent_target_kl": 1.0, "variant": "gate"},
      "which the gate variant has only during its warm-up lockout"),
     ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),

@@ -74,14 +74,22 @@ class LatentKLTrustRegion:
     ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``: up unless its mean return is below
     the reference by more than ``tolerance`` standard errors of the difference of the two means.
 
-    :param window: episodes per decision.
+    With ``evidence="mode"`` (not in the paper) every env alternates its Phase-1 episodes between pi_z's usual samples
+    and *probes*, episodes in which pi_z acts by its mode, the policy that is evaluated; only the probes' returns are
+    the region's evidence (both kinds are stored and trained on). A sampled pi_z's returns can hold while its mode
+    collapses, since the noise carries the policy off the states where the mode fails.
+
+    :param window: episodes per decision (probe episodes with ``evidence="mode"``).
     :param factor: the multiplicative step.
     :param tolerance: in standard errors; 0 grows only on a mean at least the reference's.
+    :param evidence: whose returns decide: ``"training"`` (every Phase-1 episode) or ``"mode"`` (the probes).
     """
 
     window: int = 10
     factor: float = 1.5
     tolerance: float = 0.0
+    evidence: str = "training"
+    probing: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # per env: this episode is a probe
     reference_se: float = 0.0
     budget: float | None = None
     floor: float | None = None
@@ -90,6 +98,23 @@ class LatentKLTrustRegion:
 
     def start(self, kl: float, ceiling: float) -> None:
         self.budget = self.floor = min(float(kl), ceiling)
+
+    def probe_mask(self, n_envs: int) -> np.ndarray | None:
+        """Which envs' current episodes pi_z plays by its mode (``None``: none, or ``evidence="training"``)."""
+        if self.evidence != "mode":
+            return None
+        if self.probing.shape != (n_envs,):  # a first rollout, or another number of envs: start with sampled episodes
+            self.probing = np.zeros(n_envs, dtype=bool)
+        return self.probing if self.probing.any() else None
+
+    def counts(self, env: int) -> bool:
+        """Whether the episode env ``env`` just ended is evidence (every episode, or a probe with ``"mode"``)."""
+        return self.evidence != "mode" or (env < len(self.probing) and bool(self.probing[env]))
+
+    def end_episodes(self, dones: np.ndarray) -> None:
+        """With ``"mode"``, each env that ended an episode plays its next one the other way."""
+        if self.evidence == "mode" and self.probing.shape == dones.shape:
+            self.probing = np.where(dones, ~self.probing, self.probing)
 
     def add_episode(self, episode_return: float, ceiling: float) -> None:
         assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
@@ -209,14 +234,14 @@ class LatentKLBudgetCallback(BaseCallback):
                     return True
                 region.start(-model.target_latent_entropy, model.target_kl())
             if model.phase == 1:
-                for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+                for i, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
                     if done and "episode" not in info:
                         raise RuntimeError(
                             "latent_kl_ramp='returns' reads each finished episode's return from SB3's Monitor "
                             "(info['episode']), and this env gives none: wrap it in stable_baselines3.common.monitor."
                             "Monitor (or a VecEnv in VecMonitor), or use latent_kl_ramp='linear'."
                         )
-                    if done:  # the finished episode's extrinsic return
+                    if done and region.counts(i):  # the finished episode's extrinsic return
                         region.add_episode(info["episode"]["r"], model.target_kl())
             assert region.budget is not None
             budget = region.budget

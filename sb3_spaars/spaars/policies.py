@@ -61,13 +61,16 @@ class LatentActor(nn.Module):
         nn.init.zeros_(last.bias)
         self._prior = skill_model.prior  # a bound method: the skill model stays registered once, on the policy
 
-    def sample(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+    def sample(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor]:
         """``z`` (reparameterised) and ``log pi_z(z | s)`` in z-space, ``(B,)`` (minus ``log p(z | s)`` when
-        ``relative_to_prior``)."""
+        ``relative_to_prior``). ``deterministic`` may be a ``(B,)`` bool tensor: those rows take pi_z's mode."""
         prior_mean, prior_log_std = self._prior(obs)
         mean, log_std = self.trunk(obs).chunk(2, dim=-1)
         log_std = (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
-        u = mean if deterministic else mean + log_std.exp() * th.randn_like(mean)
+        if isinstance(deterministic, th.Tensor):
+            u = th.where(deterministic.unsqueeze(-1), mean, mean + log_std.exp() * th.randn_like(mean))
+        else:
+            u = mean if deterministic else mean + log_std.exp() * th.randn_like(mean)
         squashed = th.tanh(u)
         scale = self.spread * prior_log_std.exp()
         z = (prior_mean + scale * squashed).clamp(-self.bound, self.bound)
@@ -255,14 +258,18 @@ class SPAARSPolicy(BasePolicy):
         low, high = self.skill_model.action_low, self.skill_model.action_high
         return low + 0.5 * (unit_action + 1.0) * (high - low)
 
-    def latent_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def latent_action(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``z ~ pi_z(s)``, its log-prob, and ``Dec(z, s)``; gradients flow through the frozen decoder into pi_z."""
         obs = obs.float()  # MuJoCo's float64 observations reach here unconverted from the buffer
         z, log_prob = self.latent_actor.sample(obs, deterministic)
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
 
-    def raw_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
-        """``a ~ pi_raw(s)`` and its log-prob."""
+    def raw_action(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi_raw(s)`` and its log-prob (a ``(B,)`` bool ``deterministic``: those rows' mode, log-prob 0)."""
+        if isinstance(deterministic, th.Tensor):
+            mode, _ = self.raw_action(obs, deterministic=True)
+            action, log_prob = self.raw_action(obs, deterministic=False)
+            return th.where(deterministic.unsqueeze(-1), mode, action), th.where(deterministic, 0.0, log_prob)
         if deterministic:
             action = self.actor(obs, deterministic=True)
             return action, th.zeros(action.shape[0], device=action.device)
@@ -282,7 +289,7 @@ class SPAARSPolicy(BasePolicy):
     def behaviour_action(
         self,
         obs: th.Tensor,
-        deterministic: bool = False,
+        deterministic: bool | th.Tensor = False,
         critic: EnsembleCritic | None = None,
         with_latent: bool = True,
         role: PhaseRole | None = None,
@@ -356,9 +363,11 @@ class SPAARSPolicy(BasePolicy):
         return self.act(observation, deterministic, with_latent=False, caller="predict").action
 
     def act(
-        self, obs: th.Tensor, deterministic: bool = False, with_latent: bool = True, caller: str = "rollout"
+        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, with_latent: bool = True, caller: str = "rollout"
     ) -> BehaviourAction:
         """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env.
+
+        ``deterministic``: for every env, or a ``(n_envs,)`` bool tensor naming the envs that act by the modes.
 
         :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
         """

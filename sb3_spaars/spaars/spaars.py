@@ -75,6 +75,7 @@ CHECKED_SETTINGS = (
     "latent_kl_ramp",
     "latent_kl_window",
     "latent_kl_tolerance",
+    "latent_kl_evidence",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -93,6 +94,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
 
 
 LATENT_KL_RAMPS = (False, True, "linear", "returns")
+LATENT_KL_EVIDENCE = ("training", "mode")
 
 
 def kl_ramp_kind(value: Any) -> str | bool:
@@ -124,6 +126,11 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         )
     if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
         raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
+    evidence = settings.get("latent_kl_evidence", "training")
+    if evidence not in LATENT_KL_EVIDENCE:
+        raise ValueError(f"Unknown latent_kl_evidence {evidence!r}; choose one of {LATENT_KL_EVIDENCE}.")
+    if evidence == "mode" and "latent_kl_ramp" in settings and ramp != "returns":
+        raise ValueError("latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns's trust region: set that too.")
     if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
@@ -248,6 +255,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_kl_tolerance: with ``"returns"``, how many standard errors (of the difference between the window's
         mean return and the reference's) below the reference a window may fall and still grow the budget; 0 grows
         only on a mean at least the reference's.
+    :param latent_kl_evidence: with ``"returns"``, whose returns the trust region reads: ``"training"`` (every
+        Phase-1 episode, pi_z sampled) or ``"mode"`` (not in the paper: each env alternates sampled episodes with
+        episodes pi_z plays by its mode, the policy evaluation scores, and only those are the evidence; every episode
+        is stored and trained on as usual).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -312,6 +323,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_ramp: bool | str = False,
         latent_kl_window: int = 10,
         latent_kl_tolerance: float = 0.0,
+        latent_kl_evidence: str = "training",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -338,6 +350,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_ramp=latent_kl_ramp,
             latent_kl_window=latent_kl_window,
             latent_kl_tolerance=latent_kl_tolerance,
+            latent_kl_evidence=latent_kl_evidence,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -377,7 +390,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
-        self.kl_trust_region = LatentKLTrustRegion(window=int(latent_kl_window), tolerance=float(latent_kl_tolerance))
+        self.kl_trust_region = LatentKLTrustRegion(
+            window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
+        )
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -500,7 +515,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         fields = {"plateau_tau": "tau", "plateau_window": "window", "plateau_ema": "ema_coef"}
         detector = {fields[key]: kwargs.pop(key) for key in list(kwargs) if key in fields}
         gate = {key: float(kwargs.pop(key)) for key in ("gate_margin", "gate_sigma_max") if key in kwargs}
-        region_settings = {"latent_kl_window": ("window", int), "latent_kl_tolerance": ("tolerance", float)}
+        region_settings = {"latent_kl_window": ("window", int), "latent_kl_tolerance": ("tolerance", float),
+                           "latent_kl_evidence": ("evidence", str)}  # fmt: skip
         region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
@@ -584,8 +600,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         assert isinstance(obs, th.Tensor)
         # In Phase 3 Dec(pi_z(s), s) only feeds the manifold-distance log: sample it every 10th step.
         with_latent = self.phase < 3 or self.num_timesteps % 10 == 0
+        probes = self.kl_trust_region.probe_mask(n_envs) if self.latent_kl_ramp == "returns" and self.phase == 1 else None
+        deterministic = False if probes is None else th.as_tensor(probes, device=obs.device)
         with th.no_grad():
-            out = self.policy.act(obs, deterministic=False, with_latent=with_latent)
+            out = self.policy.act(obs, deterministic=deterministic, with_latent=with_latent)
         scaled = out.action.cpu().numpy()
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
@@ -618,6 +636,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if self._mc_floor is not None:  # an online row (possibly over a dataset row, once the buffer wraps): no floor
             self._mc_floor[row] = -np.inf
         self.policy.end_windows(dones)
+        self.kl_trust_region.end_episodes(np.asarray(dones, dtype=bool).reshape(-1))
 
     def learn(
         self,
