@@ -41,6 +41,8 @@ def build_skill_model(kind: str, env: gym.Env, latent_dim: int | None, horizon: 
     if kind == "cvae":
         if horizon not in (None, 1):
             raise SkillShapeError(f"The CVAE works on single steps; --horizon {horizon} applies to OPAL only.")
+        if {"gru_hidden", "gru_layers"} & set(kwargs):
+            raise SkillShapeError("--gru-hidden / --gru-layers size OPAL's encoder; the CVAE has no GRU.")
         return CVAE(obs_dim, action_dim, latent_dim or default_latent_dim(action_dim), low, high, **kwargs)
     if kind == "opal":
         kwargs.pop("mu_batchnorm_gamma", None)
@@ -78,13 +80,19 @@ def pretrain(
     hidden: tuple[int, ...] = (256, 256),
     mu_batchnorm_gamma: float = 0.0,
     allow_large_latent: bool = False,
+    gru_hidden: int | None = None,
+    gru_layers: int | None = None,
     dataset: OfflineDataset | None = None,
     log_dir: str | None = None,
     progress_bar: bool = True,
 ) -> tuple[SkillModel, SkillTrainReport]:
-    """Build and train a skill model on ``task_id``'s dataset (see :func:`sb3_spaars.data.load_dataset`)."""
+    """Build and train a skill model on ``task_id``'s dataset (see :func:`sb3_spaars.data.load_dataset`).
+
+    ``gru_hidden`` / ``gru_layers``: OPAL's encoder size (``None``: OPAL's, 200 x 2 layers per direction).
+    """
     get_task(task_id)  # an unknown id fails with the closest known ones, not with gymnasium's NameNotFound
     env = gym.make(task_id)
+    gru = {k: v for k, v in (("gru_hidden", gru_hidden), ("gru_layers", gru_layers)) if v is not None}
     model = build_skill_model(
         kind,
         env,
@@ -93,6 +101,7 @@ def pretrain(
         hidden=hidden,
         mu_batchnorm_gamma=mu_batchnorm_gamma,
         allow_large_latent=allow_large_latent,
+        **gru,
     )
     dataset = dataset if dataset is not None else load_dataset(task_id)
     dataset.check_spaces(env.observation_space, env.action_space, what=f"env '{task_id}'")
@@ -124,6 +133,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--steps", type=positive_int, default=10_000, help="gradient steps")
     parser.add_argument("--batch-size", type=positive_int, default=1024)
     parser.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256])
+    parser.add_argument("--gru-hidden", type=positive_int, help="OPAL: hidden size of each GRU direction (OPAL's: 200)")
+    parser.add_argument("--gru-layers", type=positive_int, help="OPAL: stacked GRU layers (OPAL's: 2)")
     parser.add_argument("--beta", type=float, help="KL weight after annealing (CVAE 1.0, OPAL 0.1)")
     parser.add_argument("--free-bits", type=float, default=0.0, help="nats per latent dim free of KL penalty")
     parser.add_argument("--decoder-std", type=float, default=0.1, help="decoder noise scale (action units)")
@@ -167,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
             hidden=tuple(args.hidden),
             mu_batchnorm_gamma=args.mu_batchnorm,
             allow_large_latent=args.allow_large_latent,
+            gru_hidden=args.gru_hidden,
+            gru_layers=args.gru_layers,
             log_dir=args.log_dir,
         )
     except (SkillShapeError, DatasetError, UnknownTaskError) as exc:
