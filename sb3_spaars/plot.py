@@ -293,7 +293,7 @@ def plot_maze_coverage(task_id: str, xy: np.ndarray, path: str | Path, title: st
     counts, _, _ = np.histogram2d(xy[:, 0], xy[:, 1], bins=(cols * 10, rows * 10), range=[extent[:2], extent[2:]])
     shown = np.ma.masked_equal(counts.T[::-1], 0)
     image = ax.imshow(np.ma.log10(shown), extent=extent, cmap="viridis", interpolation="nearest", zorder=1)
-    ax.set_title(title or f"{task_id}: {len(xy):,} positions")
+    ax.set_title(title or f"{task_id}: {len(xy):,} positions", fontsize=9)  # wider would run under the colorbar
     ax.legend(loc="upper right", fontsize=7)
     fig.colorbar(image, ax=ax, label="log10 count per 0.1 x 0.1 cell")
     return _save(fig, path)
