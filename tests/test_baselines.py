@@ -326,6 +326,23 @@ def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path
     assert "schedule variant" in capsys.readouterr().err
 
 
+def test_mode_vs_sample_plays_the_same_starts_by_the_mode_and_by_samples(tmp_path):
+    """The mode arm is deterministic (a replay gives the same returns); the sampled arm is not the mode's."""
+    from benchmarks import mode_vs_sample
+    from sb3_spaars import SPAARS
+
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0).save(tmp_path / "m.zip")
+    argv = ["hopper-medium", str(tmp_path / "m.zip"), "--episodes", "3", "--out", str(tmp_path)]
+    assert mode_vs_sample.main([*argv, "--label", "a"]) == 0 and mode_vs_sample.main([*argv, "--label", "b"]) == 0
+    first, again = (json.loads((tmp_path / f"hopper-medium_{k}.json").read_text()) for k in "ab")
+    assert first["mode"]["returns"] == again["mode"]["returns"] and len(first["mode"]["returns"]) == 3
+    assert first["sampled"]["returns"] != first["mode"]["returns"]
+    assert first["mode"]["falls"] == 3 and "commit" in first  # an untrained hopper falls every episode
+
+
 def test_discounted_returns_restart_at_each_episode():
     from benchmarks.gate_stats import discounted_returns
 
