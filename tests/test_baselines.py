@@ -411,7 +411,7 @@ def test_ablation_methods_are_the_tables_spaars_entry_with_one_setting_changed()
         if not name.startswith("spaars+"):
             continue
         changed = method.hyperparams("hopper-medium")
-        assert method.conf == "spaars_sac.yml" and 1 <= len(method.overrides) <= 3  # one fix (and the prior_kl it needs)
+        assert method.conf == "spaars_sac.yml" and 1 <= len(method.overrides) <= 4  # one fix (and the prior_kl trust region it builds on)
         keys = {key for key, _ in method.overrides}
         assert all(changed[key] == value and base.get(key) != value for key, value in method.overrides)
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
