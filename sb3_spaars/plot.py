@@ -343,7 +343,8 @@ def plot_maze_skills(task_id: str, skill_model: Any, path: str | Path, **kwargs:
             ax.plot(xy[:, 0], xy[:, 1], color=colour, linewidth=1.0, alpha=0.8, zorder=3)
         ax.plot(*paths[0, 0], marker="o", color=colour, markersize=5, zorder=5)
     steps = rollouts.shape[2] - 1
-    ax.set_title(f"{task_id}: {rollouts.shape[1]} skills z ~ p(z | s) from each of {rollouts.shape[0]} starts, {steps} steps")
+    title = f"{task_id}: {rollouts.shape[1]} skills z ~ p(z | s)\nfrom each of {rollouts.shape[0]} starts, {steps} steps"
+    ax.set_title(title, fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     return _save(fig, path), rollouts
 
