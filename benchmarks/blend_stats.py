@@ -14,7 +14,6 @@ Writes ``benchmarks/results/blend_stats/<task>_<label>.json`` with the provenanc
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,10 +23,9 @@ import numpy as np
 import torch as th
 
 import sb3_spaars
-from benchmarks.checkpoints import open_saved_model, saved_model_parser
+from benchmarks.checkpoints import open_saved_model, saved_model_parser, saved_model_record, write_record
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
-from sb3_spaars.provenance import provenance
 from sb3_spaars.spaars.equations import blend_action
 
 OUT_DIR = Path("benchmarks/results/blend_stats")
@@ -84,11 +82,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
         return 2
     rows = [blend_episodes(model, args.task, a, args.episodes, args.seed) for a in args.alphas]
-    record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
-              "model_phase": int(model.policy.phase), "model_alpha": float(model.policy.alpha),
-              "command": "python -m benchmarks.blend_stats " + " ".join(sys.argv[1:] if argv is None else argv), "by_alpha": rows}
-    args.out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2))
+    record = {**saved_model_record(parser.prog, args, model, argv), "model_phase": int(model.policy.phase),
+              "model_alpha": float(model.policy.alpha), "by_alpha": rows}  # fmt: skip
+    write_record(path, record)
     for row in rows:
         print(row)
     print(f"-> {path}")

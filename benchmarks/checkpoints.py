@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_spaars import SPAARS
-from sb3_spaars.provenance import result_path
+from sb3_spaars.provenance import provenance, result_path
 from sb3_spaars.tasks import UnknownTaskError, get_task
 
 CHECKPOINTS_DIR = Path("logs/benchmarks/checkpoints")
@@ -110,3 +111,16 @@ def open_saved_model(args: argparse.Namespace) -> tuple[Path, SPAARS]:
     label = args.label or "_".join(args.model.parts[-4:-1])
     path = result_path(args.out / f"{args.task}_{label}.json", args.overwrite, "--label or --out")
     return path, load_saved_spaars(args.task, args.model)
+
+
+def saved_model_record(prog: str, args: argparse.Namespace, model: SPAARS, argv: list[str] | None) -> dict[str, Any]:
+    """The head of a saved-model script's result: provenance, the task, the model file and its step, the command."""
+    command = f"{prog} " + " ".join(sys.argv[1:] if argv is None else argv)
+    return {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
+            "command": command}  # fmt: skip
+
+
+def write_record(path: Path, record: dict[str, Any]) -> None:
+    """Write a saved-model script's result (its folder made if needed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2))

@@ -25,10 +25,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from benchmarks.checkpoints import open_saved_model, saved_model_parser
+from benchmarks.checkpoints import open_saved_model, saved_model_parser, saved_model_record, write_record
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
-from sb3_spaars.provenance import provenance
 from sb3_spaars.common.offline_buffer import monte_carlo_returns
 from sb3_spaars.spaars.equations import exploitation_advantage, gate_fires
 
@@ -136,11 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
     summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max, model.policy.variant, int(model.policy.phase))
-    record = {**provenance(), "task": args.task, "model": str(args.model), "model_num_timesteps": int(model.num_timesteps),
-              "command": "python -m benchmarks.gate_stats " + " ".join(sys.argv[1:] if argv is None else argv),
-              "rollout_steps": args.steps, "seed": args.seed, **summary}
-    args.out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2))
+    record = {**saved_model_record(parser.prog, args, model, argv), "rollout_steps": args.steps, "seed": args.seed, **summary}
+    write_record(path, record)
     print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
                                               "q_minus_mc_return_on_falling_episodes", f"q_minus_mc_return_{TAIL}_steps_before_a_cut")}, indent=1))
     print(f"-> {path}")
