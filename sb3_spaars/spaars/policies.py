@@ -264,12 +264,8 @@ class SPAARSPolicy(BasePolicy):
         z, log_prob = self.latent_actor.sample(obs, deterministic)
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
 
-    def raw_action(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor]:
-        """``a ~ pi_raw(s)`` and its log-prob (a ``(B,)`` bool ``deterministic``: those rows' mode, log-prob 0)."""
-        if isinstance(deterministic, th.Tensor):
-            mode, _ = self.raw_action(obs, deterministic=True)
-            action, log_prob = self.raw_action(obs, deterministic=False)
-            return th.where(deterministic.unsqueeze(-1), mode, action), th.where(deterministic, 0.0, log_prob)
+    def raw_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi_raw(s)`` and its log-prob."""
         if deterministic:
             action = self.actor(obs, deterministic=True)
             return action, th.zeros(action.shape[0], device=action.device)
@@ -306,6 +302,8 @@ class SPAARSPolicy(BasePolicy):
         if with_latent or role.needs_latent:
             z, lp_z, a_z = self.latent_action(obs, deterministic)
         if role.needs_raw:
+            # A per-row mask is the KL trust region's Phase-1 probes, where pi_z alone acts.
+            assert isinstance(deterministic, bool), "a per-env deterministic mask applies to pi_z only"
             a_raw, lp_raw = self.raw_action(obs, deterministic)
         batch = obs.shape[0]
         if role.acts == "latent":
@@ -367,7 +365,8 @@ class SPAARSPolicy(BasePolicy):
     ) -> BehaviourAction:
         """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env.
 
-        ``deterministic``: for every env, or a ``(n_envs,)`` bool tensor naming the envs that act by the modes.
+        ``deterministic``: for every env, or (in a phase where pi_z alone acts) a ``(n_envs,)`` bool tensor naming the
+        envs whose pi_z acts by its mode.
 
         :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
         """
