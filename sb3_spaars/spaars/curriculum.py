@@ -20,6 +20,7 @@ from sb3_spaars.spaars.equations import (
     latent_kl_trust_region,
     phase1_exit,
     rnd_plateau,
+    trust_region_passes,
 )
 
 
@@ -95,6 +96,8 @@ class LatentKLTrustRegion:
     floor: float | None = None
     reference: float | None = None
     returns: list[float] = field(default_factory=list)
+    decisions: int = 0  # windows decided after the reference
+    failures: int = 0  # of which failed the test
 
     def start(self, kl: float, ceiling: float) -> None:
         self.budget = self.floor = min(float(kl), ceiling)
@@ -116,19 +119,25 @@ class LatentKLTrustRegion:
         if self.evidence == "mode" and self.probing.shape == dones.shape:
             self.probing = np.where(dones, ~self.probing, self.probing)
 
-    def add_episode(self, episode_return: float, ceiling: float) -> None:
+    def add_episode(self, episode_return: float, ceiling: float) -> bool | None:
+        """Count one episode of evidence; at a window's end, decide. Returns whether the window passed the test
+        (the reference window passes), or ``None`` mid-window."""
         assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
         self.returns.append(float(episode_return))
         if len(self.returns) < self.window:
-            return
+            return None
         mean = float(np.mean(self.returns))
         se = float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns))) if len(self.returns) > 1 else 0.0
         self.returns = []
         if self.reference is None:
             self.reference, self.reference_se = mean, se
-            return
+            return True
         margin = self.tolerance * float(np.hypot(se, self.reference_se))
         self.budget = latent_kl_trust_region(self.budget, mean, self.reference, self.floor, ceiling, self.factor, margin)
+        self.decisions += 1
+        passed = trust_region_passes(mean, self.reference, margin)
+        self.failures += int(not passed)
+        return passed
 
 
 class CurriculumHost(Protocol):
@@ -145,6 +154,7 @@ class CurriculumHost(Protocol):
     rnd_episode_sum: np.ndarray
     rnd_episode_len: np.ndarray
     latent_kl_ramp: str | bool
+    latent_kl_rollback: bool
     kl_trust_region: LatentKLTrustRegion
     target_latent_entropy: float | None
 
@@ -164,6 +174,8 @@ class CurriculumHost(Protocol):
     def intrinsic_errors(self, unit_actions: np.ndarray) -> np.ndarray: ...
 
     def target_kl(self) -> float: ...
+
+    def trust_region_decided(self, passed: bool) -> None: ...
 
 
 class RNDPlateauCallback(BaseCallback):
@@ -242,7 +254,9 @@ class LatentKLBudgetCallback(BaseCallback):
                             "Monitor (or a VecEnv in VecMonitor), or use latent_kl_ramp='linear'."
                         )
                     if done and region.counts(i):  # the finished episode's extrinsic return
-                        region.add_episode(info["episode"]["r"], model.target_kl())
+                        passed = region.add_episode(info["episode"]["r"], model.target_kl())
+                        if passed is not None:
+                            model.trust_region_decided(passed)
             assert region.budget is not None
             budget = region.budget
         else:  # "linear"

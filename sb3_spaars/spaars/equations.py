@@ -171,6 +171,12 @@ def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:
     return final_kl * min(1.0, max(0.0, step / ramp_steps))
 
 
+def trust_region_passes(window_return: float, reference_return: float, margin: float = 0.0) -> bool:
+    """Not in the paper: a trust-region window's test, no evidence (beyond ``margin``) that pi_z does worse than at
+    its starting budget (:func:`latent_kl_trust_region` grows on it; ``latent_kl_rollback`` accepts pi_z on it)."""
+    return window_return >= reference_return - margin
+
+
 def latent_kl_trust_region(
     budget: float,
     window_return: float,
@@ -189,7 +195,7 @@ def latent_kl_trust_region(
     ``margin`` = 0 asks for evidence of no loss; a few standard errors of the difference asks only for no evidence
     of a loss.
     """
-    grown = budget * factor if window_return >= reference_return - margin else budget / factor
+    grown = budget * factor if trust_region_passes(window_return, reference_return, margin) else budget / factor
     return min(ceiling, max(floor, grown))
 
 

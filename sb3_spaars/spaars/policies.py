@@ -127,6 +127,9 @@ class SPAARSPolicy(BasePolicy):
     :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``) or
         ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``, see :class:`LatentActor`); it is the ``log_prob_z`` of
         every :class:`BehaviourAction`.
+    :param keep_accepted_latent: not in the paper (``SPAARS(latent_kl_rollback=True)`` sets it): also hold
+        ``accepted_latent_actor``, a frozen copy of pi_z's weights at the KL trust region's last passed window;
+        ``predict`` plays it while pi_z alone acts (Phase 1), and :meth:`rollback_latent` restores pi_z to it.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.
@@ -154,6 +157,7 @@ class SPAARSPolicy(BasePolicy):
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         latent_divergence: str = "entropy",
+        keep_accepted_latent: bool = False,
         rnd_hidden: tuple[int, ...] = (128, 128),
         rnd_learning_rate: float = 1e-4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -191,6 +195,14 @@ class SPAARSPolicy(BasePolicy):
         self.latent_divergence = latent_divergence
         self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
+        self.keep_accepted_latent = bool(keep_accepted_latent)
+        self.accepted_latent_actor: LatentActor | None = None
+        if self.keep_accepted_latent:
+            self.accepted_latent_actor = LatentActor(
+                obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl"
+            )
+            self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
+            self.accepted_latent_actor.requires_grad_(False)
         self.critic_layer_norm, self.n_quantiles = bool(critic_layer_norm), int(n_quantiles)
         self.critic_batch_renorm = bool(critic_batch_renorm)
         self.batch_norm_momentum, self.renorm_warmup_steps = batch_norm_momentum, renorm_warmup_steps
@@ -231,6 +243,7 @@ class SPAARSPolicy(BasePolicy):
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
             latent_divergence=self.latent_divergence,
+            keep_accepted_latent=self.keep_accepted_latent,
             rnd_hidden=self.rnd_hidden,
             rnd_learning_rate=self.rnd_learning_rate,
         )
@@ -245,6 +258,8 @@ class SPAARSPolicy(BasePolicy):
     def set_training_mode(self, mode: bool) -> None:
         self.actor.set_training_mode(mode)
         self.latent_actor.train(mode)
+        if self.accepted_latent_actor is not None:
+            self.accepted_latent_actor.eval()
         self.critic.set_training_mode(mode)
         self.skill_model.eval()  # frozen: its batch-norm statistics never move
         self.training = mode
@@ -258,11 +273,28 @@ class SPAARSPolicy(BasePolicy):
         low, high = self.skill_model.action_low, self.skill_model.action_high
         return low + 0.5 * (unit_action + 1.0) * (high - low)
 
-    def latent_action(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """``z ~ pi_z(s)``, its log-prob, and ``Dec(z, s)``; gradients flow through the frozen decoder into pi_z."""
+    def latent_action(
+        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, accepted: bool = False
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``z ~ pi_z(s)``, its log-prob, and ``Dec(z, s)``; gradients flow through the frozen decoder into pi_z.
+
+        :param accepted: sample the accepted copy of pi_z instead (when the policy keeps one).
+        """
         obs = obs.float()  # MuJoCo's float64 observations reach here unconverted from the buffer
-        z, log_prob = self.latent_actor.sample(obs, deterministic)
+        actor = self.accepted_latent_actor if accepted and self.accepted_latent_actor is not None else self.latent_actor
+        z, log_prob = actor.sample(obs, deterministic)
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
+
+    def accept_latent(self) -> None:
+        """pi_z's current weights become the accepted ones (a trust-region window passed)."""
+        if self.accepted_latent_actor is not None:
+            self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
+
+    def rollback_latent(self) -> None:
+        """pi_z returns to the accepted weights, with fresh optimizer moments (the old ones point where it failed)."""
+        if self.accepted_latent_actor is not None:
+            self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
+            self.latent_actor.optimizer.state.clear()
 
     def raw_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
         """``a ~ pi_raw(s)`` and its log-prob."""
@@ -289,18 +321,19 @@ class SPAARSPolicy(BasePolicy):
         critic: EnsembleCritic | None = None,
         with_latent: bool = True,
         role: PhaseRole | None = None,
+        accepted: bool = False,
     ) -> BehaviourAction:
         """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
         ``with_latent=False`` skips Dec(pi_z(s), s) where the executed action does not need it (Phase 3), where only
         the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
-        phase buffer costs a sync per call).
+        phase buffer costs a sync per call). ``accepted``: pi_z's accepted copy acts (see ``keep_accepted_latent``).
         """
         obs = obs.float()
         role = role if role is not None else self.role
         z = a_z = lp_z = a_raw = lp_raw = None
         if with_latent or role.needs_latent:
-            z, lp_z, a_z = self.latent_action(obs, deterministic)
+            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted)
         if role.needs_raw:
             # A per-row mask is the KL trust region's Phase-1 probes, where pi_z alone acts.
             assert isinstance(deterministic, bool), "a per-env deterministic mask applies to pi_z only"
@@ -369,11 +402,13 @@ class SPAARSPolicy(BasePolicy):
         envs whose pi_z acts by its mode.
 
         :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
+            ``"predict"`` plays pi_z's accepted copy while pi_z alone acts, when the policy keeps one.
         """
         obs = obs.float()
         horizon = self.skill_model.horizon
         role = self.role
-        out = self.behaviour_action(obs, deterministic, with_latent=with_latent, role=role)
+        accepted = caller == "predict" and role.acts == "latent"
+        out = self.behaviour_action(obs, deterministic, with_latent=with_latent, role=role, accepted=accepted)
         if horizon == 1 or out.a_z is None:
             return out
         n = obs.shape[0]

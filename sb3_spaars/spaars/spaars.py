@@ -76,6 +76,7 @@ CHECKED_SETTINGS = (
     "latent_kl_window",
     "latent_kl_tolerance",
     "latent_kl_evidence",
+    "latent_kl_rollback",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -131,6 +132,10 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(f"Unknown latent_kl_evidence {evidence!r}; choose one of {LATENT_KL_EVIDENCE}.")
     if evidence == "mode" and "latent_kl_ramp" in settings and ramp != "returns":
         raise ValueError("latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns's trust region: set that too.")
+    if settings.get("latent_kl_rollback") and "latent_kl_evidence" in settings and evidence != "mode":
+        raise ValueError(
+            "latent_kl_rollback keeps the pi_z whose mode passed the trust region's test: set latent_kl_evidence='mode' too."
+        )
     if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
@@ -259,6 +264,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Phase-1 episode, pi_z sampled) or ``"mode"`` (not in the paper: each env alternates sampled episodes with
         episodes pi_z plays by its mode, the policy evaluation scores, and only those are the evidence; every episode
         is stored and trained on as usual).
+    :param latent_kl_rollback: not in the paper (``False``): with ``latent_kl_evidence="mode"``, safe policy
+        improvement on top of the trust region. pi_z's weights at each window that passes the region's test (and at
+        the reference window) are *accepted*; ``predict`` (evaluation, ``enjoy.py``) plays the accepted pi_z while
+        pi_z alone acts; a window that fails also restores pi_z to the accepted weights (and clears its optimizer's
+        moments), and Phase 2 starts from them. The deployed policy changes only on evidence that its mode is no
+        worse than the data's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
+        weights are those at the window's end, after the probes that passed them (the probes span the window).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -324,6 +336,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_window: int = 10,
         latent_kl_tolerance: float = 0.0,
         latent_kl_evidence: str = "training",
+        latent_kl_rollback: bool = False,
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -351,6 +364,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_window=latent_kl_window,
             latent_kl_tolerance=latent_kl_tolerance,
             latent_kl_evidence=latent_kl_evidence,
+            latent_kl_rollback=latent_kl_rollback,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -366,6 +380,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("gate_margin", gate_margin)
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
         policy_kwargs.setdefault("latent_divergence", latent_divergence)
+        policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
@@ -390,6 +405,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
+        self.latent_kl_rollback = bool(latent_kl_rollback)
         self.kl_trust_region = LatentKLTrustRegion(
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
@@ -518,7 +534,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         region_settings = {"latent_kl_window": ("window", int), "latent_kl_tolerance": ("tolerance", float),
                            "latent_kl_evidence": ("evidence", str)}  # fmt: skip
         region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
+        rollback = kwargs.pop("latent_kl_rollback", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if rollback is not None and bool(rollback) != model.latent_kl_rollback:
+            raise ValueError(
+                f"{path} was trained with latent_kl_rollback={model.latent_kl_rollback}; loading cannot change it (the "
+                "accepted copy of pi_z is part of the saved policy). Train a new model for the other setting."
+            )
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
         for (name, kind), value in region.items():
             setattr(model.kl_trust_region, name, kind(value))
@@ -574,6 +596,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def set_alpha(self, alpha: float) -> None:
         self.policy.alpha.fill_(float(np.clip(alpha, 0.0, 1.0)))
 
+    def trust_region_decided(self, passed: bool) -> None:
+        """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts pi_z's
+        weights on a pass and restores the accepted ones on a failure."""
+        if not self.latent_kl_rollback:
+            return
+        if passed:
+            self.policy.accept_latent()
+        else:
+            self.policy.rollback_latent()
+        self.logger.record("spaars/latent_rollbacks", self.kl_trust_region.failures)
+
     def start_phase(self, phase: int, reason: str) -> None:
         """Enter ``phase`` now; printed with the step, and kept in ``phase_log``."""
         old = self.phase
@@ -581,6 +614,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.phase_start = self.num_timesteps
         if phase == 3:
             self.set_alpha(1.0)
+        if old == 1 and phase >= 2 and self.latent_kl_rollback:
+            self.policy.rollback_latent()  # the hand-over starts from the pi_z whose mode last passed the probes
         if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None and self.latent_divergence == "entropy":
             # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover. Under
             # "prior_kl" pi_z's coefficient weighs a KL, not an entropy, so pi_raw keeps its own initial value.
