@@ -606,6 +606,64 @@ def test_latent_kl_evidence_mode_alternates_probe_episodes_played_by_the_mode_an
     np.testing.assert_array_equal(loaded.kl_trust_region.probing, model.kl_trust_region.probing)
 
 
+def weights(module):
+    return {k: v.clone() for k, v in module.state_dict().items()}
+
+
+def same_weights(a, b):
+    return all(th.equal(a[k], b[k]) for k in a)
+
+
+class DecisionLog(BaseCallback):
+    """After every trust-region decision (it runs after the curriculum's callbacks): did pi_z then equal the
+    accepted copy?"""
+
+    def _init_callback(self) -> None:
+        self.decisions, self.matched = 0, []
+
+    def _on_step(self) -> bool:
+        region, policy = self.model.kl_trust_region, self.model.policy
+        if region.decisions > self.decisions:
+            self.decisions = region.decisions
+            self.matched.append(same_weights(weights(policy.latent_actor), weights(policy.accepted_latent_actor)))
+        return True
+
+
+@pytest.mark.parametrize("reference, passes", [(1e9, False), (-1e9, True)])
+def test_latent_kl_rollback_restores_a_failed_pi_z_and_predict_plays_the_accepted_one(tmp_path, reference, passes):
+    """latent_kl_rollback: a window that fails the trust region's test puts pi_z back to the accepted weights; one that
+    passes makes pi_z's weights the accepted ones. predict plays the accepted pi_z in Phase 1, Phase 2 starts from it,
+    and a saved model keeps it."""
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns", latent_kl_window=2,
+                          latent_kl_tolerance=2.0, latent_kl_evidence="mode", latent_kl_rollback=True, learning_starts=0,
+                          max_phase1_steps=10**6)  # fmt: skip
+    start = weights(model.policy.latent_actor)
+    model.kl_trust_region.reference = reference  # every window fails (passes) against it
+    log = DecisionLog()
+    model.learn(1200, callback=log)
+    region, policy = model.kl_trust_region, model.policy
+    assert region.decisions >= 2 and region.failures == (0 if passes else region.decisions)
+    assert len(log.matched) == region.decisions and all(log.matched)
+    accepted = weights(policy.accepted_latent_actor)
+    assert same_weights(accepted, start) != passes  # never accepted: still the starting pi_z
+    assert not same_weights(weights(policy.latent_actor), accepted)  # pi_z trained on after the last decision
+    obs = np.random.default_rng(0).normal(size=(8, 11)).astype(np.float32)
+    obs_t = th.as_tensor(obs)
+    with th.no_grad():
+        accepted_mode = policy.to_env_scale(policy.latent_action(obs_t, True, accepted=True)[2]).numpy()
+        current_mode = policy.to_env_scale(policy.latent_action(obs_t, True)[2]).numpy()
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(action, accepted_mode, atol=1e-5)
+    assert not np.allclose(action, current_mode, atol=1e-4)
+    model.save(tmp_path / "rollback.zip")
+    loaded = SPAARS.load(tmp_path / "rollback.zip")
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+    with pytest.raises(ValueError, match="loading cannot change it"):
+        SPAARS.load(tmp_path / "rollback.zip", latent_kl_rollback=False)
+    model.start_phase(2, "test")
+    assert same_weights(weights(policy.latent_actor), accepted)
+
+
 def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
     """A VecEnv that no Monitor wraps reports no episode return: the trust region would never move, so it says so."""
     bare = DummyVecEnv([lambda: gym.make("hopper-medium")])
@@ -621,6 +679,7 @@ def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
     ({"latent_kl_evidence": "eval"}, "Unknown latent_kl_evidence 'eval'"),
     ({"latent_kl_evidence": "mode", "latent_divergence": "prior_kl", "latent_kl_ramp": "linear"},
      "latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns'"),
+    ({"latent_kl_rollback": True, "latent_kl_evidence": "training"}, "set latent_kl_evidence='mode' too"),
     ({"latent_kl_ramp": "returns", "latent_divergence": "prior_kl", "latent_target_kl": 1.0, "variant": "gate"},
      "which the gate variant has only during its warm-up lockout"),
     ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),
