@@ -341,6 +341,9 @@ def test_mode_vs_sample_plays_the_same_starts_by_the_mode_and_by_samples(tmp_pat
     assert first["mode"]["returns"] == again["mode"]["returns"] and len(first["mode"]["returns"]) == 3
     assert first["sampled"]["returns"] != first["mode"]["returns"]
     assert first["mode"]["falls"] == 3 and "commit" in first  # an untrained hopper falls every episode
+    critic = first["mode"]["critic"]  # every episode fell: the fallen episodes' states are all the states
+    assert critic["q_at_mode_on_falls"] == pytest.approx(critic["q_at_mode"]) and 0 <= critic["share_of_states_mode_above_samples"] <= 1
+    assert critic["return_that_followed_on_falls"] > 0  # hopper's alive bonus: every step's reward is positive until it falls
 
 
 def test_discounted_returns_restart_at_each_episode():
