@@ -629,6 +629,30 @@ class DecisionLog(BaseCallback):
         return True
 
 
+class HoldLog(BaseCallback):
+    """Per step: whether the trust region still lacks its reference, and whether pi_z still has its starting weights."""
+
+    def _init_callback(self) -> None:
+        self.start, self.steps = weights(self.model.policy.latent_actor), []
+
+    def _on_step(self) -> bool:
+        unchanged = same_weights(weights(self.model.policy.latent_actor), self.start)
+        self.steps.append((self.model.kl_trust_region.reference is None, unchanged))
+        return True
+
+
+def test_latent_kl_rollback_holds_pi_z_still_until_the_starting_policy_has_set_the_reference():
+    model = hopper_spaars(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns", latent_kl_window=2,
+                          latent_kl_evidence="mode", latent_kl_rollback=True, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
+    log = HoldLog()
+    model.learn(1200, callback=log)
+    before = [unchanged for no_reference, unchanged in log.steps if no_reference]
+    after = [unchanged for no_reference, unchanged in log.steps if not no_reference]
+    assert len(before) > 20 and all(before)  # the reference window's probes play the starting pi_z
+    assert after and not after[-1]  # then pi_z trains
+    assert model.kl_trust_region.budget is not None  # the starting KL was measured while pi_z held still
+
+
 @pytest.mark.parametrize("reference, passes", [(1e9, False), (-1e9, True)])
 def test_latent_kl_rollback_restores_a_failed_pi_z_and_predict_plays_the_accepted_one(tmp_path, reference, passes):
     """latent_kl_rollback: a window that fails the trust region's test puts pi_z back to the accepted weights; one that

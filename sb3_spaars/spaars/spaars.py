@@ -265,8 +265,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         episodes pi_z plays by its mode, the policy evaluation scores, and only those are the evidence; every episode
         is stored and trained on as usual).
     :param latent_kl_rollback: not in the paper (``False``): with ``latent_kl_evidence="mode"``, safe policy
-        improvement on top of the trust region. pi_z's weights at each window that passes the region's test (and at
-        the reference window) are *accepted*; ``predict`` (evaluation, ``enjoy.py``) plays the accepted pi_z while
+        improvement on top of the trust region. pi_z takes no step until the reference window is over, so the
+        reference is the starting pi_z's own return (the critic and pi_raw's BC train meanwhile, as in WSRL's
+        warm-up); the starting weights are the first accepted ones, and pi_z's weights at each later window that passes
+        the region's test are *accepted*; ``predict`` (evaluation, ``enjoy.py``) plays the accepted pi_z while
         pi_z alone acts; a window that fails also restores pi_z to the accepted weights (and clears its optimizer's
         moments), and Phase 2 starts from them. The deployed policy changes only on evidence that its mode is no
         worse than the data's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
@@ -596,6 +598,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def set_alpha(self, alpha: float) -> None:
         self.policy.alpha.fill_(float(np.clip(alpha, 0.0, 1.0)))
 
+    @property
+    def latent_holds_still(self) -> bool:
+        """``latent_kl_rollback``'s reference window: pi_z takes no step until the trust region has measured the
+        starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one)."""
+        return self.latent_kl_rollback and self.kl_trust_region.reference is None
+
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts pi_z's
         weights on a pass and restores the accepted ones on a failure."""
@@ -844,10 +852,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
                 # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
                 # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
-                if role.trains_latent and sac_step:
+                trains_z = role.trains_latent and sac_step
+                holds = self.latent_holds_still
+                if trains_z and (self.target_latent_entropy is None or not holds):
                     _, log_prob_z, a_z = policy.latent_action(obs)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())
+                if trains_z and not holds:
+                    assert self.target_latent_entropy is not None
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
