@@ -409,12 +409,17 @@ def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path
 
 
 def test_ablation_methods_are_the_tables_spaars_entry_with_one_setting_changed():
+    """Each ablation changes one setting of the table's entry, or adds one to another ablation (a fix that builds on
+    an earlier one, e.g. the trust region's refinements on top of prior_kl)."""
     base = bench.METHODS["spaars"].hyperparams("hopper-medium")
+    ablations = {name: set(m.overrides) for name, m in bench.METHODS.items() if name.startswith("spaars+")}
     for name, method in bench.METHODS.items():
         if not name.startswith("spaars+"):
             continue
         changed = method.hyperparams("hopper-medium")
-        assert method.conf == "spaars_sac.yml" and 1 <= len(method.overrides) <= 4  # one fix (and the prior_kl trust region it builds on)
+        own = ablations[name]
+        assert method.conf == "spaars_sac.yml" and len(own) == len(method.overrides) >= 1
+        assert len(own) == 1 or any(own - {setting} in ablations.values() for setting in own), name
         keys = {key for key, _ in method.overrides}
         assert all(changed[key] == value and base.get(key) != value for key, value in method.overrides)
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
