@@ -39,7 +39,7 @@ def critic_view(model: SPAARS, obs: np.ndarray, rewards: np.ndarray, episode: np
     """Along visited states: Q at Dec(mode(s), s) against Q at decoded samples (ensemble means), and Q against the
     discounted return that followed on the episodes that fell (where that return is exact)."""
     policy = model.policy
-    accepted = policy.role.acts == "latent"  # the pi_z predict plays (its accepted copy, when it keeps one)
+    accepted = policy.plays_accepted("predict", policy.role)  # the pi_z that predict plays
     obs_t = th.as_tensor(obs, dtype=th.float32)
     q_mode = policy.critic(obs_t, policy.latent_action(obs_t, True, accepted)[2]).mean(0)
     repeated = obs_t.repeat_interleave(SAMPLES, dim=0)
@@ -82,7 +82,7 @@ def play(model: SPAARS, task: str, deterministic: bool, episodes: int, seed: int
         "length_mean": float(np.mean(lengths)),
         "falls": int(fell.sum()),
         "returns": [float(r) for r in returns],
-        "critic": critic_view(model, obs, rewards, episode[: len(steps)], fell),
+        "critic": critic_view(model, obs, rewards, episode, fell),
     }
 
 

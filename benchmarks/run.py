@@ -76,6 +76,10 @@ class Method:
         return {**load_hyperparams(self.algo, task, HYPERPARAMS_DIR / self.conf), **dict(self.overrides)}
 
 
+# The trust region on the mode's returns (issue 17), which spaars+kl_rollback builds on.
+_TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
+               ("latent_kl_evidence", "mode"))
+
 METHODS = {
     "sac": Method("sac", "sac.yml"),
     "tqc": Method("tqc", "tqc.yml"),
@@ -97,12 +101,8 @@ METHODS = {
     "spaars+kl_trust": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"))),
     "spaars+kl_trust2se": Method("spaars_sac", "spaars_sac.yml", True,
                                  (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0))),
-    "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True,
-                                   (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
-                                    ("latent_kl_evidence", "mode"))),
-    "spaars+kl_rollback": Method("spaars_sac", "spaars_sac.yml", True,
-                                 (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
-                                  ("latent_kl_evidence", "mode"), ("latent_kl_rollback", True))),
+    "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True, _TRUST_MODE),
+    "spaars+kl_rollback": Method("spaars_sac", "spaars_sac.yml", True, (*_TRUST_MODE, ("latent_kl_rollback", True))),
     "spaars+mc_floor": Method("spaars_sac", "spaars_sac.yml", True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),

@@ -193,14 +193,16 @@ class SPAARSPolicy(BasePolicy):
         self.actor = Actor(observation_space, action_space, pi_arch, self.make_features_extractor(), obs_dim)
         self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.latent_divergence = latent_divergence
-        self.latent_actor = LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
+
+        def make_latent_actor() -> LatentActor:
+            return LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
+
+        self.latent_actor = make_latent_actor()
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.keep_accepted_latent = bool(keep_accepted_latent)
         self.accepted_latent_actor: LatentActor | None = None
         if self.keep_accepted_latent:
-            self.accepted_latent_actor = LatentActor(
-                obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl"
-            )
+            self.accepted_latent_actor = make_latent_actor()
             self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
             self.accepted_latent_actor.requires_grad_(False)
         self.critic_layer_norm, self.n_quantiles = bool(critic_layer_norm), int(n_quantiles)
@@ -258,8 +260,6 @@ class SPAARSPolicy(BasePolicy):
     def set_training_mode(self, mode: bool) -> None:
         self.actor.set_training_mode(mode)
         self.latent_actor.train(mode)
-        if self.accepted_latent_actor is not None:
-            self.accepted_latent_actor.eval()
         self.critic.set_training_mode(mode)
         self.skill_model.eval()  # frozen: its batch-norm statistics never move
         self.training = mode
@@ -278,23 +278,28 @@ class SPAARSPolicy(BasePolicy):
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``z ~ pi_z(s)``, its log-prob, and ``Dec(z, s)``; gradients flow through the frozen decoder into pi_z.
 
-        :param accepted: sample the accepted copy of pi_z instead (when the policy keeps one).
+        :param accepted: sample the accepted copy of pi_z instead (``keep_accepted_latent``).
         """
         obs = obs.float()  # MuJoCo's float64 observations reach here unconverted from the buffer
-        actor = self.accepted_latent_actor if accepted and self.accepted_latent_actor is not None else self.latent_actor
+        actor = self.accepted_latent_actor if accepted else self.latent_actor
+        assert actor is not None, "accepted=True needs a policy built with keep_accepted_latent"
         z, log_prob = actor.sample(obs, deterministic)
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
 
+    def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
+        """Whether ``caller``'s pi_z is the accepted copy: ``predict``'s, while pi_z alone acts, when the policy keeps one."""
+        return caller == "predict" and role.acts == "latent" and self.accepted_latent_actor is not None
+
     def accept_latent(self) -> None:
         """pi_z's current weights become the accepted ones (a trust-region window passed)."""
-        if self.accepted_latent_actor is not None:
-            self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
+        assert self.accepted_latent_actor is not None, "built without keep_accepted_latent"
+        self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
 
     def rollback_latent(self) -> None:
         """pi_z returns to the accepted weights, with fresh optimizer moments (the old ones point where it failed)."""
-        if self.accepted_latent_actor is not None:
-            self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
-            self.latent_actor.optimizer.state.clear()
+        assert self.accepted_latent_actor is not None, "built without keep_accepted_latent"
+        self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
+        self.latent_actor.optimizer.state.clear()
 
     def raw_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
         """``a ~ pi_raw(s)`` and its log-prob."""
@@ -407,7 +412,7 @@ class SPAARSPolicy(BasePolicy):
         obs = obs.float()
         horizon = self.skill_model.horizon
         role = self.role
-        accepted = caller == "predict" and role.acts == "latent"
+        accepted = self.plays_accepted(caller, role)
         out = self.behaviour_action(obs, deterministic, with_latent=with_latent, role=role, accepted=accepted)
         if horizon == 1 or out.a_z is None:
             return out

@@ -271,7 +271,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         the region's test are *accepted*; ``predict`` (evaluation, ``enjoy.py``) plays the accepted pi_z while
         pi_z alone acts; a window that fails also restores pi_z to the accepted weights (and clears its optimizer's
         moments), and Phase 2 starts from them. The deployed policy changes only on evidence that its mode is no
-        worse than the data's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
+        worse than the starting pi_z's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
         weights are those at the window's end, after the probes that passed them (the probes span the window).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
