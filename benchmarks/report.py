@@ -4,7 +4,8 @@
 
 Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 95% Student-t CI over seeds), the
 offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s (these three over the
-first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget.
+first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget;
+on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 
@@ -26,11 +27,23 @@ BUDGETS = (50_000, 100_000, 300_000)
 SAFETY_WINDOW = 100_000  # dip, falls and speed are read over the first this many env steps of every run
 
 
-def value_at(run, step: int) -> float:
-    """The evaluation at ``step`` (the last one at or before it, if the run evaluated in between); NaN if not reached."""
+def value_at(run, step: int, column: str = "normalized") -> float:
+    """The evaluation at ``step`` (the last one at or before it, if the run evaluated in between); NaN if not reached.
+    ``column``: another of the run's CSV columns (``"success"``)."""
     if run.steps.max() < step:
         return float("nan")
-    return float(run.normalized[run.steps <= step][-1])
+    values = run.normalized if column == "normalized" else run.columns.get(column, np.full(len(run.steps), np.nan))
+    return float(values[run.steps <= step][-1])
+
+
+def scores_success(runs: list) -> bool:
+    """Whether the task reports a success rate (maze2d): some run's ``success`` column has a value."""
+    return any(np.isfinite(r.columns.get("success", np.array([np.nan]))).any() for r in runs)
+
+
+def success_runs(runs: list) -> list:
+    """The runs with their success rate, in percent, as the curve ``plot_curves`` draws."""
+    return [replace(r, normalized=100.0 * r.columns["success"]) for r in runs if "success" in r.columns]
 
 
 def cell(values: list[float], digits: int = 1) -> str:
@@ -101,7 +114,8 @@ def dataset_line(record: dict, task: str, names: list[str] | None) -> str:
             f"{str(record.get('commit'))[:7]}, `{record.get('command')}`).{used_by}")
 
 
-def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tuple[dict, list[str]]], curves_link: str) -> list[str]:
+def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tuple[dict, list[str]]], curves_link: str,
+                 success_link: str | None = None) -> list[str]:
     lines = [f"## {task}", ""]
     finished = [m for m in metas.values() if m.get("status") == "finished"]
     for record, names in draws:  # runs are named only when they did not all use the same draw
@@ -113,12 +127,15 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     shapes = sorted({re.sub(r"--methods \S+ --seeds \S+", "--methods <method> --seeds <seed>", str(m.get("command"))) for m in finished})
     lines += [f"Command for each run: {', '.join(f'`{c}`' for c in shapes)}; then `python -m benchmarks.report`.", ""]
     window = f"first {SAFETY_WINDOW // 1000}k"
-    header = f"| method | step 0 | 50k | 100k | 300k | dip (min - first), {window} | falls, {window} | env-steps/s, {window} | seeds |"
+    success = scores_success(runs)
+    rates = " success % at 50k | 100k | 300k |" if success else ""
+    header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | falls, {window} | "
+              f"env-steps/s, {window} | seeds |")
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
     for method in METHODS:
         members = [r for r in runs if r.method == method]
         if not members:
-            lines.append(f"| {method} | not run | not run | not run | not run | - | - | - | 0 |")
+            lines.append(f"| {method} | not run | not run | not run | not run |{' - | - | - |' if success else ''} - | - | - | 0 |")
             continue
         falls, speeds, dips = [], [], []
         for r in (up_to(r, SAFETY_WINDOW) for r in members):
@@ -132,12 +149,16 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         done = [r for r in members if metas[r.name].get("status") == "finished"]
         row = [method, cell([value_at(r, 0) for r in members])]
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
+        if success:
+            row += [cell([100.0 * value_at(r, b, "success") for r in members], digits=0) for b in BUDGETS]
         row.append(cell(dips))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))
         row.append(str(len(done)))
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", against_sac(runs), "", f"![{task}]({curves_link})", ""]
+    if success_link:
+        lines += [f"![{task}: success rate]({success_link})", ""]
     return lines
 
 
@@ -177,7 +198,12 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
         references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]
                       for record, _ in draws if "dataset_normalized_score" in record} or None
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
-        lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix())
+        success_png = None
+        if scores_success(task_runs):
+            success_png = plot_curves(success_runs(task_runs), task, out.parent / "results" / f"success_{task}.png",
+                                      colors=colors, ylabel="evaluation success rate (%)")
+        lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix(),
+                              success_png.relative_to(out.parent).as_posix() if success_png else None)
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)
     out.write_text("\n".join(lines) + "\n")

@@ -15,7 +15,9 @@ CSV columns: ``step`` (env steps), ``normalized`` / ``return`` (deterministic ev
 ``falls`` (training episodes ended by termination so far), ``worst_train_return`` (lowest training-episode return
 so far), ``manifold_distance`` (mean ||a - Dec(mu_z(s, a), s)|| of the executed training actions since the last
 evaluation, measured with the task's frozen CVAE for every method), ``steps_per_s`` (training env steps per second
-since the last evaluation, evaluation time excluded), ``phase`` / ``alpha`` / ``gate_fire_rate`` (SPAARS only).
+since the last evaluation, evaluation time excluded), ``phase`` / ``alpha`` / ``gate_fire_rate`` (SPAARS only),
+``success`` (share of evaluation episodes whose last ``info["success"]`` is true: the maze2d tasks; ``nan`` elsewhere).
+A CSV an older harness wrote without the last columns gets them as ``nan`` when its run resumes.
 """
 
 from __future__ import annotations
@@ -53,13 +55,13 @@ from sb3_spaars.callbacks import GateRate
 from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
-from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, constructor_kwargs, load_hyperparams
+from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, HyperparameterError, constructor_kwargs, load_hyperparams
 
 RESULTS_DIR = Path("benchmarks/results/runs")
 SKILLS_DIR = Path("logs/skills")
 EPISODE_COLUMNS = ("step", "return", "length", "fell", "phase", "alpha", "latent_target_kl", "kl_reference", "probe")
 COLUMNS = ("step", "normalized", "return", "return_std", "falls", "worst_train_return", "manifold_distance",
-           "steps_per_s", "phase", "alpha", "gate_fire_rate")
+           "steps_per_s", "phase", "alpha", "gate_fire_rate", "success")
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ METHODS = {
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
+    "supe": Method("supe", "supe.yml", uses_skill_model=True),  # its OPAL is the YAML's LatentActionWrapper's
     # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
     "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
@@ -115,7 +118,12 @@ def skill_model_path(task: str) -> Path:
     if not path.is_file():
         from sb3_spaars.skills.pretrain import pretrain
 
-        skill_kwargs = load_hyperparams("spaars_sac", task).get("skill_kwargs", {})
+        try:
+            skill_kwargs = load_hyperparams("spaars_sac", task).get("skill_kwargs", {})
+        except HyperparameterError:  # a task spaars_sac.yml does not list (maze2d: its methods use OPAL) gets the defaults
+            skill_kwargs = {}
+        if skill_kwargs.get("kind", "cvae") != "cvae":  # the column's model is a CVAE, whatever the methods decode with
+            skill_kwargs = {}
         print(f"[benchmarks] pretraining the CVAE for {task} -> {path}", flush=True)
         model, _ = pretrain(task, "cvae", progress_bar=False, **skill_kwargs)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -246,7 +254,14 @@ class BenchmarkCallback(BaseCallback):
     def evaluate(self) -> None:
         elapsed = time.perf_counter() - self.clock
         speed = (self.env_steps - self.steps_at_clock) / elapsed if self.env_steps > self.steps_at_clock else float("nan")
-        mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.eval_episodes, deterministic=True)
+        successes: list[float] = []
+
+        def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
+            if local["done"] and "success" in local["info"]:
+                successes.append(float(local["info"]["success"]))
+
+        mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.eval_episodes, deterministic=True,
+                                    callback=record_success)
         model = self.model
         row = {
             "step": self.env_steps,
@@ -260,6 +275,7 @@ class BenchmarkCallback(BaseCallback):
             "phase": getattr(model, "phase", ""),
             "alpha": getattr(model, "alpha", ""),
             "gate_fire_rate": self.gate_rate.read(model),
+            "success": float(np.mean(successes)) if successes else float("nan"),
         }
         with self.csv_path.open("a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in COLUMNS])
@@ -331,8 +347,12 @@ def resumable(folder: Path, settings: dict[str, Any], csv_path: Path) -> tuple[P
     step = checkpoint_step(state)
     with csv_path.open(newline="") as f:
         rows = list(csv.reader(f))
-    kept = [rows[0], *(r for r in rows[1:] if int(r[0]) <= step)]  # rows after the checkpoint are redone
-    if tuple(rows[0]) != COLUMNS or int(kept[-1][0]) != step:
+    header = tuple(rows[0])
+    if header != COLUMNS[: len(header)]:
+        return None
+    missing = ["nan"] * (len(COLUMNS) - len(header))  # columns an older harness did not write
+    kept = [list(COLUMNS), *(r + missing for r in rows[1:] if int(r[0]) <= step)]  # rows after the checkpoint are redone
+    if int(kept[-1][0]) != step:
         return None
     with csv_path.open("w", newline="") as f:
         csv.writer(f).writerows(kept)

@@ -16,3 +16,7 @@ locomotion: &locomotion
 hopper-medium: *locomotion
 walker2d-medium: *locomotion
 halfcheetah-medium: *locomotion
+# maze2d: the same settings (RLPD published none for maze2d).
+maze2d-umaze: *locomotion
+maze2d-medium: *locomotion
+maze2d-large: *locomotion

@@ -19,3 +19,7 @@ halfcheetah-random: *locomotion
 halfcheetah-medium-replay: *locomotion
 halfcheetah-medium-expert: *locomotion
 halfcheetah-expert: *locomotion
+# maze2d (sparse reward, D4RL maps): the same settings, as a user trying SAC there would start.
+maze2d-umaze: *locomotion
+maze2d-medium: *locomotion
+maze2d-large: *locomotion

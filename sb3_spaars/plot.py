@@ -156,11 +156,17 @@ def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
 
 
 def plot_curves(
-    runs: list[Run], task: str, path: Path, references: dict[str, float] | None = None, colors: dict[str, str] | None = None
+    runs: list[Run],
+    task: str,
+    path: Path,
+    references: dict[str, float] | None = None,
+    colors: dict[str, str] | None = None,
+    ylabel: str = "D4RL normalized score",
 ) -> Path:
     """Mean normalized score per method with its 95% band; ``references`` adds labelled horizontal lines (the data's score).
 
     :param colors: a colour per method, so one method looks the same in every task's figure (default: matplotlib's cycle).
+    :param ylabel: what the runs' ``normalized`` holds (another score, such as a success rate in percent).
     """
     import matplotlib
 
@@ -188,9 +194,7 @@ def plot_curves(
         ax.annotate(label, (0, value), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
     # The view follows the means: with two seeds a 95% t band is +/- 12.7 sd wide and would flatten every curve.
     ax.set_ylim(low - 5.0, high + 10.0)
-    ax.set(
-        xlabel="environment steps", ylabel="D4RL normalized score", title=f"{task}: mean and 95% CI over runs (bands clipped)"
-    )
+    ax.set(xlabel="environment steps", ylabel=ylabel, title=f"{task}: mean and 95% CI over runs (bands clipped)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -19,3 +19,28 @@ def isolated_data_dirs(tmp_path, monkeypatch):
     monkeypatch.setenv("SB3_SPAARS_NO_GENERATE", "1")
     os.makedirs(tmp_path / "home", exist_ok=True)
     return tmp_path
+
+
+@pytest.fixture
+def harness_workspace(tmp_path, monkeypatch):
+    """``setup(task, conf_name, yml)``: the benchmark harness run from ``tmp_path``, with a tiny CVAE for the task's
+    manifold-distance column and ``hyperparams/<conf_name>`` holding ``yml``; returns that hyperparameter folder."""
+    import gymnasium as gym
+
+    from benchmarks import run as bench
+    from sb3_spaars.skills import CVAE
+
+    def setup(task: str, conf_name: str, yml: str):
+        monkeypatch.chdir(tmp_path)
+        env = gym.make(task)
+        (tmp_path / "logs" / "skills").mkdir(parents=True, exist_ok=True)
+        obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+        cvae = CVAE(obs_dim, action_dim, max(1, action_dim // 2), env.action_space.low, env.action_space.high, hidden=(16,))
+        cvae.save(tmp_path / "logs" / "skills" / f"{task}_cvae.pt")
+        conf = tmp_path / "hyperparams"
+        conf.mkdir(exist_ok=True)
+        (conf / conf_name).write_text(yml)
+        monkeypatch.setattr(bench, "HYPERPARAMS_DIR", conf)
+        return conf
+
+    return setup

@@ -106,18 +106,12 @@ def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(t
     loaded.learn(10, reset_num_timesteps=False)
 
 
-def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    space = gym.make("hopper-medium").action_space
-    (tmp_path / "logs" / "skills").mkdir(parents=True)
-    CVAE(11, 3, 2, space.low, space.high, hidden=(16,)).save(tmp_path / "logs" / "skills" / "hopper-medium_cvae.pt")
-    conf = tmp_path / "hyperparams"
-    conf.mkdir()
-    (conf / "latent_sac.yml").write_text(
+def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, harness_workspace):
+    conf = harness_workspace(
+        "hopper-medium", "latent_sac.yml",
         "hopper-medium:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n  learning_starts: 50\n  batch_size: 32\n"
         "  policy_kwargs: 'dict(net_arch=[8])'\n  env_wrapper:\n    - sb3_spaars.wrappers.LatentActionWrapper:\n"
         "        skill_model: logs/skills/hopper-medium_cvae.pt\n")
-    monkeypatch.setattr(bench, "HYPERPARAMS_DIR", conf)
     argv = ["--tasks", "hopper-medium", "--methods", "latent_sac", "--seeds", "0", "--steps", "300", "--eval-every", "100",
             "--eval-episodes", "1", "--out", str(tmp_path / "runs")]
     assert bench.main(argv) == 0
@@ -127,6 +121,7 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert tuple(rows[0]) == bench.COLUMNS
     # Measured with the task's CVAE: decoded actions re-encode close to, but not exactly onto, themselves.
     assert all(0 < float(r["manifold_distance"]) < 2 * np.sqrt(3) for r in rows[1:])
+    assert all(np.isnan(float(r["success"])) for r in rows)  # hopper reports no success
     assert [int(r["falls"]) for r in rows] == sorted(int(r["falls"]) for r in rows)
     episodes_path = csv_path.with_name("seed0_episodes.csv")
 
@@ -162,7 +157,7 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     # A killed run (no JSON) resumes too; a row written after its last checkpoint is dropped and redone.
     csv_path.with_suffix(".json").unlink()
     with csv_path.open("a") as f:
-        f.write("450,1,1,0,99,1,0,1,,,\n")
+        f.write("450,1,1,0,99,1,0,1,,,,\n")
     assert bench.main([*argv[:6], "--steps", "500", *argv[8:]]) == 0
     assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [0, 100, 200, 300, 400, 500]
     episodes = read_episodes()  # the episodes after the 400 checkpoint are redone, not duplicated
@@ -194,6 +189,37 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, monkeypatc
     assert bench.main([*argv[:6], "--steps", "600", *argv[8:], "--restart"]) == 0
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == list(range(0, 700, 100)) and meta["segments"] is None
+
+
+def test_harness_scores_the_maze_success_rate_and_resumes_a_csv_written_without_it(tmp_path, monkeypatch, harness_workspace):
+    harness_workspace("maze2d-umaze", "sac.yml", "maze2d-umaze:\n  n_timesteps: 600\n  policy: 'MlpPolicy'\n"
+                      "  learning_starts: 100\n  batch_size: 32\n  policy_kwargs: 'dict(net_arch=[8])'\n")
+    argv = ["--tasks", "maze2d-umaze", "--methods", "sac", "--seeds", "0", "--steps", "600", "--eval-every", "300",
+            "--eval-episodes", "2", "--out", str(tmp_path / "runs")]
+    assert bench.main(argv) == 0
+    csv_path = tmp_path / "runs" / "maze2d-umaze" / "sac" / "seed0.csv"
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [0, 300, 600]
+    for r in rows:  # the return counts steps at the goal, so an episode that scores reached it
+        assert float(r["success"]) in (0.0, 0.5, 1.0) and (float(r["success"]) > 0) == (float(r["return"]) > 0)
+    # A CSV an older harness wrote, without the success column, resumes: its rows get nan, the new rows a rate.
+    with csv_path.open("w", newline="") as f:
+        csv.writer(f).writerows([bench.COLUMNS[:-1], *([r[c] for c in bench.COLUMNS[:-1]] for r in rows)])
+    csv_path.with_suffix(".json").unlink()
+    assert bench.main([*argv[:6], "--steps", "900", *argv[8:]]) == 0
+    resumed = list(csv.DictReader(csv_path.open()))
+    assert tuple(resumed[0]) == bench.COLUMNS and [int(r["step"]) for r in resumed] == [0, 300, 600, 900]
+    assert [np.isnan(float(r["success"])) for r in resumed] == [True, True, True, False]
+    assert [r["return"] for r in resumed[:3]] == [r["return"] for r in rows]
+    import benchmarks.report
+
+    monkeypatch.setattr(benchmarks.report, "BUDGETS", (300, 600, 900))  # the table's budgets, scaled to this run
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    header = next(line for line in report.splitlines() if line.startswith("| method |"))
+    row = next(line for line in report.splitlines() if line.startswith("| sac |")).split(" | ")
+    assert "success % at 50k" in header and header.count("|") == len(row) + 1
+    assert row[5:8] == ["not run", "not run", f"{100 * float(resumed[-1]['success']):.0f} (n=1)"]  # nan before 900
+    assert (tmp_path / "results" / "success_maze2d-umaze.png").is_file()
 
 
 def test_report_names_the_methods_that_lose_to_sac(tmp_path):

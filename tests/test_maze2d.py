@@ -135,3 +135,32 @@ def test_supe_relabels_offline_windows_optimistically_and_round_trips(tmp_path):
     for name, tensor in model.reward_model.state_dict().items():
         assert th.equal(tensor, loaded.reward_model.state_dict()[name])
     assert th.equal(model.rnd.err_mean, loaded.rnd.err_mean) and loaded.gamma == model.gamma
+
+
+def test_supe_runs_through_the_benchmark_harness_in_env_steps_with_its_success_rate(tmp_path, harness_workspace):
+    import csv
+    import json
+
+    import torch as th
+
+    from benchmarks import run as bench
+    from sb3_spaars.skills import OPAL
+
+    assert generate_main(["maze2d-umaze", "--n-steps", "2000"]) == 0
+    harness_workspace(
+        "maze2d-umaze", "supe.yml",
+        "maze2d-umaze:\n  n_timesteps: 400\n  policy: 'MlpPolicy'\n  offline_data: true\n  learning_starts: 20\n"
+        "  batch_size: 32\n  policy_kwargs: 'dict(n_critics=2, layer_norm=True, net_arch=[16])'\n  env_wrapper:\n"
+        "    - sb3_spaars.wrappers.LatentActionWrapper:\n        skill_model: logs/skills/maze2d-umaze_opal4.pt\n"
+        "        gamma: 0.99\n")
+    space = gym.make("maze2d-umaze").action_space
+    th.manual_seed(0)
+    OPAL(4, 2, 2, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1).save("logs/skills/maze2d-umaze_opal4.pt")
+    assert bench.main(["--tasks", "maze2d-umaze", "--methods", "supe", "--seeds", "0", "--steps", "400", "--eval-every", "200",
+                       "--eval-episodes", "1", "--out", str(tmp_path / "runs")]) == 0
+    csv_path = tmp_path / "runs" / "maze2d-umaze" / "supe" / "seed0.csv"
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [0, 200, 400]  # env steps, not the high level's H-step decisions
+    assert all(float(r["success"]) in (0.0, 1.0) for r in rows) and all(int(r["falls"]) == 0 for r in rows)  # never ends early
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    assert meta["status"] == "finished" and meta["algo"] == "supe" and meta["steps"] == 400

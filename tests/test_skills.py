@@ -161,15 +161,44 @@ def test_prior_anchor_pulls_a_drifted_prior_back_into_the_latent_box():
                                               progress_bar=False)
         obs = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (512, 3)), dtype=th.float32)
         offsets[anchored] = float(model.prior(obs)[0].abs().mean())
-    print(offsets, {k: (r.outside_latent_bound, r.epsilon_rec) for k, r in reports.items()})
+    print(offsets, {k: (r.outside_initial_bound, r.latent_bound, r.epsilon_rec) for k, r in reports.items()})
     assert offsets[True] < 0.5 * offsets[False] and offsets[True] < 1.0
-    assert reports[True].outside_latent_bound < 0.5 * reports[False].outside_latent_bound
+    assert reports[True].outside_initial_bound < 0.5 * reports[False].outside_initial_bound
     assert reports[True].epsilon_rec < 1.2 * reports[False].epsilon_rec + 0.02  # the coordinates cost no fit
+
+
+def test_the_latent_box_widens_only_where_the_fitted_latents_leave_it(tmp_path):
+    from sb3_spaars.skills.train import widened_latent_bound
+
+    rng = np.random.default_rng(0)
+    share = 1 - 0.9545**3  # N(0, I_3)'s share outside [-2, 2]^3
+    standard, wide = (np.abs(rng.normal(0, scale, (20_000, 3))).max(-1) for scale in (1.0, 3.0))
+    assert widened_latent_bound(standard, 2.0, share) == 2.0  # a standard normal's latents keep the box
+    bound = widened_latent_bound(wide, 2.0, share)
+    assert bound == pytest.approx(6.0, rel=0.05) and np.mean(wide > bound) == pytest.approx(share, abs=0.01)
+    # A fit whose prior starts far off and is left unanchored: its latents leave [-2, 2]^k, the box follows them,
+    # and the saved model, the warning and the latent action space all read the fitted box.
+    th.manual_seed(0)
+    model = small_cvae(latent_dim=2)
+    with th.no_grad():
+        model.prior_net[-1].bias[:2] += 5.0
+    report = train_skill_model(model, manifold_pairs(5000), steps=400, batch_size=256, anchor_prior=False, progress_bar=False)
+    assert report.outside_initial_bound > 0.5 and report.latent_bound > 2.5
+    assert report.outside_latent_bound == pytest.approx(model.tolerated_outside_share(), abs=0.02)  # k = 2: 8.9%
+    model.save(tmp_path / "wide.pt")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # widened, it no longer warns on load
+        loaded = SkillModel.load(tmp_path / "wide.pt")
+    assert loaded.latent_bound == pytest.approx(report.latent_bound)
+    assert loaded.latent_space.high[0] == pytest.approx(report.latent_bound)  # what LatentActionWrapper exposes
+    kept = train_skill_model(small_cvae(latent_dim=2), manifold_pairs(5000), steps=50, batch_size=256, anchor_prior=False,
+                             fit_latent_bound=False, progress_bar=False)
+    assert kept.latent_bound == 2.0
 
 
 def test_a_skill_model_whose_latents_leave_the_box_warns_when_frozen():
     model = small_cvae()
-    assert model.outside_box_if_standard() == pytest.approx(1 - 0.9545**3, abs=1e-3)  # k = 3: 13% outside [-2, 2]^3
+    assert model.tolerated_outside_share() == pytest.approx(1 - 0.9545**3, abs=1e-3)  # k = 3: 13% outside [-2, 2]^3
     shares = {}
     for outside in (0.4, 0.2):  # above, then within, twice a standard normal's share
         model.train_report = {"outside_latent_bound": outside}

@@ -157,7 +157,7 @@ class SkillModel(nn.Module, abc.ABC):
             param.requires_grad_(False)
             param.grad = None
         outside = float(self.train_report.get("outside_latent_bound", 0.0))
-        if outside > 2.0 * self.outside_box_if_standard():
+        if outside > 2.0 * self.tolerated_outside_share():
             warnings.warn(
                 f"{outside:.0%} of this {self.kind.upper()}'s held-out latents lie outside its latent box "
                 f"[-{self.latent_bound:g}, {self.latent_bound:g}]^{self.latent_dim}, where latent actors act: they cannot "
@@ -167,10 +167,11 @@ class SkillModel(nn.Module, abc.ABC):
             )
         return self
 
-    def outside_box_if_standard(self) -> float:
-        """The share of latents outside ``[-latent_bound, latent_bound]^k`` if they were N(0, I): ``freeze()`` warns
-        when the training report's share is more than twice it (the prior has drifted off the box)."""
-        return 1.0 - math.erf(self.latent_bound / math.sqrt(2.0)) ** self.latent_dim
+    def tolerated_outside_share(self) -> float:
+        """The share of N(0, I) latents outside the default box ``[-2, 2]^k``, what a latent box may leave out:
+        ``freeze()`` warns when the training report's share is more than twice it (the latents have left the box),
+        and a fit widens a box that leaves out more (:func:`~sb3_spaars.skills.train.widened_latent_bound`)."""
+        return 1.0 - math.erf(DEFAULT_LATENT_BOUND / math.sqrt(2.0)) ** self.latent_dim
 
     @property
     def frozen(self) -> bool:

@@ -77,6 +77,7 @@ def pretrain(
     free_bits: float = 0.0,
     decoder_std: float = 0.1,
     anchor_prior: bool = True,
+    fit_latent_bound: bool = True,
     hidden: tuple[int, ...] = (256, 256),
     mu_batchnorm_gamma: float = 0.0,
     allow_large_latent: bool = False,
@@ -115,6 +116,7 @@ def pretrain(
         decoder_std=decoder_std,
         free_bits=free_bits,
         anchor_prior=anchor_prior,
+        fit_latent_bound=fit_latent_bound,
         seed=seed,
         logger=logger,
         progress_bar=progress_bar,
@@ -143,6 +145,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         dest="anchor_prior",
         action="store_false",
         help="leave the learned prior's coordinates free (fits made before the anchor existed)",
+    )
+    parser.add_argument(
+        "--keep-latent-bound",
+        dest="fit_latent_bound",
+        action="store_false",
+        help="keep the latent box [-2, 2]^k even where the fitted latents leave it (fits made before it widened)",
     )
     parser.add_argument("--mu-batchnorm", type=float, default=0.0, help="CVAE: batch-norm mu_z scaled by this gamma")
     parser.add_argument("--allow-large-latent", action="store_true", help="accept a latent dim >= the action dim")
@@ -175,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             free_bits=args.free_bits,
             decoder_std=args.decoder_std,
             anchor_prior=args.anchor_prior,
+            fit_latent_bound=args.fit_latent_bound,
             hidden=tuple(args.hidden),
             mu_batchnorm_gamma=args.mu_batchnorm,
             allow_large_latent=args.allow_large_latent,
@@ -209,7 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         f"[pretrain] {args.model} on {args.task}: eps_rec {report.epsilon_rec:.4f} "
         f"(prior mean: {report.epsilon_rec_prior:.4f}), "
         f"KL/dim {[round(k, 3) for k in report.kl_per_dim]}, active dims {report.active_dims}/{model.latent_dim}, "
-        f"{report.outside_latent_bound:.1%} of latents outside the latent box, {report.wall_time_s:.0f} s -> {output}"
+        f"{report.outside_latent_bound:.1%} of latents outside the latent box [-{report.latent_bound:.3g}, "
+        f"{report.latent_bound:.3g}]^{model.latent_dim} ({report.outside_initial_bound:.1%} outside the initial one), "
+        f"{report.wall_time_s:.0f} s -> {output}"
     )
     return 0
 

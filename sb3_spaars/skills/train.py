@@ -42,6 +42,20 @@ def prior_anchor(prior_mean: th.Tensor, prior_log_std: th.Tensor) -> th.Tensor:
     return gaussian_kl_per_dim(prior_mean, prior_log_std, standard, standard).sum(-1).mean()
 
 
+def widened_latent_bound(max_abs_latent: np.ndarray, bound: float, standard_share: float) -> float:
+    """Not in the paper: the latent box's half-width, from the held-out posterior means' largest ``|mu_j|`` per item.
+
+    The box stays as it is while the share of items outside it is at most twice ``standard_share``, the share of
+    N(0, I) latents outside ``[-2, 2]^k`` (the test :meth:`~sb3_spaars.skills.SkillModel.freeze` warns by). Past that
+    the prior anchor did not hold the latents near N(0, I) (OPAL's KL weight of 0.1 lets the posteriors spread), and
+    the box widens to the bound that leaves out exactly ``standard_share`` of the items: latent actors can then reach
+    the data's latents as they could a standard normal's, with no per-task constant.
+    """
+    if max_abs_latent.size == 0 or float(np.mean(max_abs_latent > bound)) <= 2.0 * standard_share:
+        return float(bound)
+    return max(float(bound), float(np.quantile(max_abs_latent, 1.0 - standard_share)))
+
+
 def beta_schedule(step: int, beta: float, warmup_steps: int) -> float:
     """KL weight annealed linearly from 0 to ``beta`` over ``warmup_steps``."""
     if warmup_steps <= 0:
@@ -59,6 +73,8 @@ class SkillTrainReport:
     :param active_dims: dimensions with KL above ``active_threshold``.
     :param outside_latent_bound: share of held-out items whose posterior mean lies outside the latent box
         ``[-latent_bound, latent_bound]^k`` in some dimension (latent actors cannot reach those latents).
+    :param latent_bound: the box's half-width after the fit (:func:`widened_latent_bound`).
+    :param outside_initial_bound: the same share in the box the model was built with.
     :param collapsed: no active dimension: the decoder ignores z.
     """
 
@@ -68,6 +84,8 @@ class SkillTrainReport:
     active_dims: int
     collapsed: bool
     outside_latent_bound: float
+    latent_bound: float
+    outside_initial_bound: float
     active_threshold: float
     steps: int
     n_train: int
@@ -88,10 +106,11 @@ def _eval_batches(n: int, size: int = 4096) -> list[np.ndarray]:
 def evaluate_skill_model(
     model: SkillModel, data: PairData | ChunkData, idx: np.ndarray, active_threshold: float
 ) -> dict[str, Any]:
-    """eps_rec, eps_rec with the prior mean, and KL per dimension over the items ``idx``."""
+    """eps_rec, eps_rec with the prior mean, KL per dimension, and each item's largest ``|posterior mean|`` (key
+    ``max_abs_latent``, an array) over the items ``idx``."""
     was_training = model.training
     model.eval()
-    sq_err, sq_err_prior, kl_sum, count, outside = 0.0, 0.0, th.zeros(model.latent_dim), 0, 0
+    sq_err, sq_err_prior, kl_sum, count, max_abs = 0.0, 0.0, th.zeros(model.latent_dim), 0, []
     for rows in _eval_batches(len(idx)):
         obs, act = data.batch(idx[rows])
         err = model.reconstruction_error(obs, act)
@@ -101,7 +120,7 @@ def evaluate_skill_model(
         sq_err_prior += float(((model.decode(prior_mean, obs) - act) ** 2).sum())
         mean, log_std = model.encode(obs, act)
         kl_sum += gaussian_kl_per_dim(mean, log_std, *model.prior(model.prior_obs(obs))).sum(0)
-        outside += int((mean.abs() > model.latent_bound).any(-1).sum())
+        max_abs.append(mean.abs().amax(-1))
     model.train(was_training)
     kl_per_dim = (kl_sum / len(idx)).tolist()
     active = int(sum(k > active_threshold for k in kl_per_dim))
@@ -111,7 +130,7 @@ def evaluate_skill_model(
         kl_per_dim=kl_per_dim,
         active_dims=active,
         collapsed=active == 0,
-        outside_latent_bound=outside / len(idx),
+        max_abs_latent=th.cat(max_abs).numpy(),
     )
 
 
@@ -126,6 +145,7 @@ def train_skill_model(
     beta_warmup_steps: int | None = None,
     free_bits: float = 0.0,
     anchor_prior: bool = True,
+    fit_latent_bound: bool = True,
     holdout_fraction: float = 0.05,
     active_threshold: float = 0.05,
     seed: int = 0,
@@ -146,6 +166,9 @@ def train_skill_model(
     :param free_bits: nats per latent dimension below which the KL is not penalized.
     :param anchor_prior: add :func:`prior_anchor` (with the KL's weight), which keeps the learned prior near N(0, I) so
         the data's latents lie inside the latent box (not in the paper; ``False`` reproduces fits made before it).
+    :param fit_latent_bound: widen the latent box after the fit where the held-out latents leave it
+        (:func:`widened_latent_bound`; not in the paper, which does not say how its latent space is bounded;
+        ``False`` keeps the model's box, as fits made before it did).
     :param holdout_fraction: share of items kept for the report.
     :param active_threshold: nats of KL above which a dimension counts as active.
     :param seed: seed for the split, batches and noise.
@@ -208,8 +231,16 @@ def train_skill_model(
                 logger.dump(step + 1)
     model.freeze()
     metrics = evaluate_skill_model(model, data, holdout if n_holdout else train_idx[:MAX_HOLDOUT], active_threshold)
+    max_abs_latent = metrics.pop("max_abs_latent")
+    outside_initial = float(np.mean(max_abs_latent > model.latent_bound))
+    if fit_latent_bound:
+        bound = widened_latent_bound(max_abs_latent, model.latent_bound, model.tolerated_outside_share())
+        model.latent_bound = model.config["latent_bound"] = bound
     report = SkillTrainReport(
         **metrics,
+        outside_latent_bound=float(np.mean(max_abs_latent > model.latent_bound)),
+        latent_bound=model.latent_bound,
+        outside_initial_bound=outside_initial,
         active_threshold=active_threshold,
         steps=steps,
         n_train=n_train,
