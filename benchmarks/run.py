@@ -106,6 +106,10 @@ METHODS = {
                                  (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0))),
     "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True, _TRUST_MODE),
     "spaars+kl_rollback": Method("spaars_sac", "spaars_sac.yml", True, (*_TRUST_MODE, ("latent_kl_rollback", True))),
+    "spaars+handover_guard": Method("spaars_sac", "spaars_sac.yml", True, (("handover_guard", True),)),
+    # Safe policy improvement in both halves: Phase 1's rollback, then the guarded hand-over (same windows and tolerance).
+    "spaars+rollback_guard": Method("spaars_sac", "spaars_sac.yml", True,
+                                    (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard", True))),
     "spaars+mc_floor": Method("spaars_sac", "spaars_sac.yml", True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),

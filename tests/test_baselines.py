@@ -409,6 +409,11 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert "takes no setting ['raw_anchr_coef']" in capsys.readouterr().err
     assert handover.main([*argv, "--set", "variant=gate", "--overwrite"]) == 2  # checked as SPAARS.load checks it
     assert "loading cannot make it 'gate'" in capsys.readouterr().err
+    # The hand-over guard turned on for a replay from a Phase-1 checkpoint: alpha waits for the probes' verdicts.
+    assert handover.main([*argv[:-4], "--label", "guard", "--out", str(tmp_path / "out"), "--set", "handover_guard=True",
+                          "latent_kl_window=50"]) == 0
+    guarded = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard.csv").open()))
+    assert [r["phase"] for r in guarded] == ["2", "2"] and float(guarded[-1]["alpha"]) == 0.0  # still measuring the reference
 
 
 def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):

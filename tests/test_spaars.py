@@ -688,6 +688,89 @@ def test_latent_kl_rollback_restores_a_failed_pi_z_and_predict_plays_the_accepte
     assert same_weights(weights(policy.latent_actor), accepted)
 
 
+class GuardLog(BaseCallback):
+    """The hand-over guard seen from outside: per step after Phase 1 whether its reference is still being measured and
+    pi_raw still has Phase 2's starting weights; after each decision whether pi_raw equals the accepted copy and
+    alpha the accepted alpha. ``reference``: replaces the measured reference (every window then fails or passes)."""
+
+    def __init__(self, reference=None):
+        super().__init__()
+        self.reference = reference
+
+    def _init_callback(self) -> None:
+        self.start, self.steps, self.decisions, self.matched, self.alphas = None, [], 0, [], []
+
+    def _on_step(self) -> bool:
+        model, policy = self.model, self.model.policy
+        windows = model.handover_windows
+        if model.phase < 2:
+            return True
+        if self.start is None:
+            self.start = weights(policy.actor)
+        if windows.reference is not None and self.reference is not None and windows.reference != self.reference:
+            windows.reference = self.reference
+        self.steps.append((windows.reference is None, same_weights(weights(policy.actor), self.start)))
+        self.alphas.append(model.alpha)
+        if windows.decisions > self.decisions:
+            self.decisions = windows.decisions
+            self.matched.append(same_weights(weights(policy.actor), weights(policy.accepted_actor))
+                                and float(policy.alpha) == float(policy.accepted_alpha))  # fmt: skip
+        return True
+
+
+@pytest.mark.parametrize("reference, passes", [(1e9, False), (-1e9, True)])
+def test_handover_guard_ramps_alpha_on_evidence_and_predict_plays_the_accepted_blend(tmp_path, reference, passes):
+    """handover_guard: pi_raw holds still while Phase 2's first probes measure the policy Phase 1 handed over; then
+    alpha climbs at the schedule's rate, a failed window restores pi_raw and alpha to the accepted ones, a passed one
+    accepts them, and Phase 3 comes only from a window passed at alpha = 1. predict plays the accepted blend."""
+    model = hopper_spaars(handover_guard=True, latent_kl_window=2, learning_starts=0, max_phase1_steps=300,
+                          alpha_steps=400)  # fmt: skip
+    log = GuardLog(reference)
+    model.learn(3000, callback=log)
+    windows, policy = model.handover_windows, model.policy
+    held = [unchanged for measuring, unchanged in log.steps if measuring]
+    assert len(held) > 20 and all(held)  # the reference window's probes play what Phase 1 handed over
+    assert windows.decisions >= 3 and windows.failures == (0 if passes else windows.decisions)
+    assert len(log.matched) == windows.decisions and all(log.matched)
+    if passes:
+        assert model.phase == 3 and model.phase_log[-1][2] == "alpha reached 1 and passed the hand-over guard"
+        assert float(policy.accepted_alpha) == 1.0
+    else:  # alpha rises between windows, and every failure takes it back to 0
+        assert model.phase == 2 and float(policy.accepted_alpha) == 0.0 and max(log.alphas) > 0.0
+    obs = observations(8)
+    obs_t = th.as_tensor(obs)
+    with th.no_grad():
+        a_z = policy.latent_action(obs_t, True)[2]
+        accepted_blend = (1 - policy.accepted_alpha) * a_z + policy.accepted_alpha * policy.accepted_actor(obs_t, deterministic=True)
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(action, policy.to_env_scale(accepted_blend).numpy(), atol=1e-5)
+    model.save(tmp_path / "guard.zip")
+    loaded = SPAARS.load(tmp_path / "guard.zip")
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+    assert loaded.handover_windows.reference == windows.reference and loaded.handover_guard
+    with pytest.raises(ValueError, match="loading cannot turn it off"):
+        SPAARS.load(tmp_path / "guard.zip", handover_guard=False)
+
+
+def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):
+    """A hand-over replayed from a Phase-1 checkpoint with the guard on: the loaded policy gains pi_raw's accepted copy,
+    the guard starts with Phase 2, and a save of the result reloads with the copy."""
+    model = hopper_spaars(latent_kl_window=3, latent_kl_tolerance=1.5, max_phase1_steps=400)
+    model.learn(200)
+    model.save(tmp_path / "phase1.zip")
+    loaded = SPAARS.load(tmp_path / "phase1.zip", env=gym.make("hopper-medium"), handover_guard=True)
+    assert loaded.policy.accepted_actor is not None and loaded.phase == 1
+    assert (loaded.handover_windows.window, loaded.handover_windows.tolerance) == (3, 1.5)
+    loaded.learn(400, reset_num_timesteps=False)
+    assert loaded.phase == 2 and loaded.handover_since >= loaded.phase_start >= 400  # the guard started with Phase 2
+    assert loaded.handover_windows.reference is not None  # its probes measured what Phase 1 handed over
+    loaded.save(tmp_path / "guarded.zip")
+    again = SPAARS.load(tmp_path / "guarded.zip")
+    assert again.handover_guard and again.policy.accepted_actor is not None
+    obs = observations(4)
+    np.testing.assert_allclose(again.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0], atol=1e-6)
+
+
 def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
     """A VecEnv that no Monitor wraps reports no episode return: the trust region would never move, so it says so."""
     bare = DummyVecEnv([lambda: gym.make("hopper-medium")])

@@ -9,7 +9,7 @@ through :class:`CurriculumHost`, the part of ``SPAARS``'s public interface a cur
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -64,46 +64,45 @@ class RNDPlateauDetector:
         return abs(self.history[-1] - before) / abs(before)
 
 
+class WindowVerdict(NamedTuple):
+    """A window of returns, decided: ``passed`` its test, its ``mean``, the ``margin`` it was allowed (``reference``:
+    it was the first window, which sets the reference and passes)."""
+
+    passed: bool
+    mean: float
+    margin: float
+    reference: bool
+
+
 @dataclass
-class LatentKLTrustRegion:
-    """Not in the paper (``latent_kl_ramp="returns"``): pi_z's KL(pi_z || p) budget, widened and narrowed by Phase 1's
-    own training returns (:func:`~sb3_spaars.spaars.equations.latent_kl_trust_region`).
+class ReturnWindows:
+    """Not in the paper: the evidence safe policy improvement reads, finished episodes' returns in windows of
+    ``window``, each window's mean tested against the first window's (the reference,
+    :func:`~sb3_spaars.spaars.equations.trust_region_passes`): no worse unless by more than ``tolerance`` standard
+    errors of the difference of the two means.
 
-    The budget starts at the KL pi_z starts with (measured on the first update's batch), or at the cap if that is
-    lower, and never goes below its start;
-    the first ``window`` episodes at that budget set the reference return; each later window moves the budget by
-    ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``: up unless its mean return is below
-    the reference by more than ``tolerance`` standard errors of the difference of the two means.
-
-    With ``evidence="mode"`` (not in the paper) every env alternates its Phase-1 episodes between pi_z's usual samples
-    and *probes*, episodes in which pi_z acts by its mode, the policy that is evaluated; only the probes' returns are
-    the region's evidence (both kinds are stored and trained on). A sampled pi_z's returns can hold while its mode
-    collapses, since the noise carries the policy off the states where the mode fails.
+    With ``evidence="mode"`` every env alternates its episodes between the policy's usual samples and *probes*,
+    episodes it plays by its mode (the policy that is evaluated); only the probes' returns are evidence (both kinds
+    are stored and trained on). A sampled policy's returns can hold while its mode collapses, since the noise carries
+    the policy off the states where the mode fails.
 
     :param window: episodes per decision (probe episodes with ``evidence="mode"``).
-    :param factor: the multiplicative step.
-    :param tolerance: in standard errors; 0 grows only on a mean at least the reference's.
-    :param evidence: whose returns decide: ``"training"`` (every Phase-1 episode) or ``"mode"`` (the probes).
+    :param tolerance: in standard errors; 0 passes only a mean at least the reference's.
+    :param evidence: whose returns decide: ``"training"`` (every episode) or ``"mode"`` (the probes).
     """
 
     window: int = 10
-    factor: float = 1.5
     tolerance: float = 0.0
     evidence: str = "training"
     probing: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # per env: this episode is a probe
     reference_se: float = 0.0
-    budget: float | None = None
-    floor: float | None = None
     reference: float | None = None
     returns: list[float] = field(default_factory=list)
     decisions: int = 0  # windows decided after the reference
     failures: int = 0  # of which failed the test
 
-    def start(self, kl: float, ceiling: float) -> None:
-        self.budget = self.floor = min(float(kl), ceiling)
-
     def probe_mask(self, n_envs: int) -> np.ndarray | None:
-        """Which envs' current episodes pi_z plays by its mode (``None``: none, or ``evidence="training"``)."""
+        """Which envs' current episodes play by the mode (``None``: none, or ``evidence="training"``)."""
         if self.evidence != "mode":
             return None
         if self.probing.shape != (n_envs,):  # a first rollout, or another number of envs: start with sampled episodes
@@ -119,10 +118,12 @@ class LatentKLTrustRegion:
         if self.evidence == "mode" and self.probing.shape == dones.shape:
             self.probing = np.where(dones, ~self.probing, self.probing)
 
-    def add_episode(self, episode_return: float, ceiling: float) -> bool | None:
-        """Count one episode of evidence; at a window's end, decide. Returns whether the window passed the test
-        (the reference window passes), or ``None`` mid-window."""
-        assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
+    def restart(self) -> None:
+        """Forget the reference and the open window: the next window measures a new reference."""
+        self.reference, self.reference_se, self.returns = None, 0.0, []
+
+    def add_return(self, episode_return: float) -> WindowVerdict | None:
+        """Count one episode of evidence; at a window's end, its verdict (``None`` mid-window)."""
         self.returns.append(float(episode_return))
         if len(self.returns) < self.window:
             return None
@@ -131,13 +132,47 @@ class LatentKLTrustRegion:
         self.returns = []
         if self.reference is None:
             self.reference, self.reference_se = mean, se
-            return True
+            return WindowVerdict(True, mean, 0.0, True)
         margin = self.tolerance * float(np.hypot(se, self.reference_se))
-        self.budget = latent_kl_trust_region(self.budget, mean, self.reference, self.floor, ceiling, self.factor, margin)
-        self.decisions += 1
         passed = trust_region_passes(mean, self.reference, margin)
+        self.decisions += 1
         self.failures += int(not passed)
-        return passed
+        return WindowVerdict(passed, mean, margin, False)
+
+
+@dataclass
+class LatentKLTrustRegion(ReturnWindows):
+    """Not in the paper (``latent_kl_ramp="returns"``): pi_z's KL(pi_z || p) budget, widened and narrowed by Phase 1's
+    own returns (:func:`~sb3_spaars.spaars.equations.latent_kl_trust_region`), read in :class:`ReturnWindows`.
+
+    The budget starts at the KL pi_z starts with (measured on the first update's batch), or at the cap if that is
+    lower, and never goes below its start; the first window at that budget sets the reference return; each later
+    window moves the budget by ``factor`` (PPO's adaptive-KL step), up to the model's ``latent_target_kl``: up unless
+    the window fails its test. With ``evidence="mode"`` (not in the paper) the probes are pi_z's mode's episodes.
+
+    :param factor: the multiplicative step.
+    """
+
+    factor: float = 1.5
+    budget: float | None = None
+    floor: float | None = None
+
+    def start(self, kl: float, ceiling: float) -> None:
+        self.budget = self.floor = min(float(kl), ceiling)
+
+    def add_episode(self, episode_return: float, ceiling: float) -> bool | None:
+        """Count one episode of evidence; at a window's end, move the budget. Returns whether the window passed the
+        test (the reference window passes), or ``None`` mid-window."""
+        assert self.budget is not None and self.floor is not None, "start() the region at pi_z's first KL"
+        verdict = self.add_return(episode_return)
+        if verdict is None:
+            return None
+        if not verdict.reference:
+            assert self.reference is not None
+            self.budget = latent_kl_trust_region(
+                self.budget, verdict.mean, self.reference, self.floor, ceiling, self.factor, verdict.margin
+            )
+        return verdict.passed
 
 
 class CurriculumHost(Protocol):
@@ -156,6 +191,8 @@ class CurriculumHost(Protocol):
     latent_kl_ramp: str | bool
     latent_kl_rollback: bool
     kl_trust_region: LatentKLTrustRegion
+    handover_guard: bool
+    handover_windows: ReturnWindows
     target_latent_entropy: float | None
 
     @property
@@ -176,6 +213,10 @@ class CurriculumHost(Protocol):
     def target_kl(self) -> float: ...
 
     def trust_region_decided(self, passed: bool) -> None: ...
+
+    def guarded_alpha(self) -> float: ...
+
+    def handover_decided(self, verdict: WindowVerdict) -> None: ...
 
 
 class RNDPlateauCallback(BaseCallback):
@@ -205,14 +246,35 @@ class RNDPlateauCallback(BaseCallback):
         return True
 
 
+def episode_return(info: dict, what: str) -> float:
+    """The return of the episode that ``info`` ends, from SB3's Monitor; a clear error when the env has none."""
+    if "episode" not in info:
+        raise RuntimeError(
+            f"{what} reads each finished episode's return from SB3's Monitor (info['episode']), and this env gives none: "
+            "wrap it in stable_baselines3.common.monitor.Monitor (or a VecEnv in VecMonitor)."
+        )
+    return float(info["episode"]["r"])
+
+
 class AlphaScheduleCallback(BaseCallback):
-    """Sets alpha on the schedule during Phase 2 and enters Phase 3 when it reaches 1 (schedule variant only)."""
+    """Sets alpha on the schedule during Phase 2 and enters Phase 3 when it reaches 1 (schedule variant only); with
+    ``handover_guard`` (not in the paper) alpha follows the guard's ramp, fed each finished probe's return."""
 
     model: CurriculumHost  # type: ignore[assignment]
 
     def _on_step(self) -> bool:
         model = self.model
+        if model.phase >= 2 and model.handover_guard:
+            windows = model.handover_windows
+            for i, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
+                if done and windows.counts(i):
+                    verdict = windows.add_return(episode_return(info, "handover_guard"))
+                    if verdict is not None:
+                        model.handover_decided(verdict)
         if model.phase == 2:
+            if model.handover_guard:  # Phase 3 comes from the guard's verdict at alpha = 1
+                model.set_alpha(model.guarded_alpha())
+                return True
             model.set_alpha(alpha_schedule(model.num_timesteps, model.phase_start, model.alpha_steps, model.alpha_kind))
             if model.alpha >= 1.0:
                 model.start_phase(3, "alpha reached 1")
@@ -247,14 +309,9 @@ class LatentKLBudgetCallback(BaseCallback):
                 region.start(-model.target_latent_entropy, model.target_kl())
             if model.phase == 1:
                 for i, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
-                    if done and "episode" not in info:
-                        raise RuntimeError(
-                            "latent_kl_ramp='returns' reads each finished episode's return from SB3's Monitor "
-                            "(info['episode']), and this env gives none: wrap it in stable_baselines3.common.monitor."
-                            "Monitor (or a VecEnv in VecMonitor), or use latent_kl_ramp='linear'."
-                        )
                     if done and region.counts(i):  # the finished episode's extrinsic return
-                        passed = region.add_episode(info["episode"]["r"], model.target_kl())
+                        what = "latent_kl_ramp='returns' (or use 'linear')"
+                        passed = region.add_episode(episode_return(info, what), model.target_kl())
                         if passed is not None:
                             model.trust_region_decided(passed)
             assert region.budget is not None

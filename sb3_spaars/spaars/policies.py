@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -130,6 +131,10 @@ class SPAARSPolicy(BasePolicy):
     :param keep_accepted_latent: not in the paper (``SPAARS(latent_kl_rollback=True)`` sets it): also hold
         ``accepted_latent_actor``, a frozen copy of pi_z's weights at the KL trust region's last passed window;
         ``predict`` plays it while pi_z alone acts (Phase 1), and :meth:`rollback_latent` restores pi_z to it.
+    :param keep_accepted_raw: not in the paper (``SPAARS(handover_guard=True)`` sets it): also hold
+        ``accepted_actor``, a frozen copy of pi_raw's weights, and ``accepted_alpha``, both at the hand-over guard's
+        last passed window; ``predict`` plays them once pi_raw acts (Phases 2 and 3), and :meth:`rollback_raw`
+        restores pi_raw to them.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.
@@ -139,6 +144,7 @@ class SPAARSPolicy(BasePolicy):
 
     alpha: th.Tensor  # buffers: saved with the policy, so predict() and a reloaded model follow the curriculum
     phase: th.Tensor
+    accepted_alpha: th.Tensor  # with keep_accepted_raw
 
     def __init__(
         self,
@@ -158,6 +164,7 @@ class SPAARSPolicy(BasePolicy):
         gate_sigma_max: float = 10.0,
         latent_divergence: str = "entropy",
         keep_accepted_latent: bool = False,
+        keep_accepted_raw: bool = False,
         rnd_hidden: tuple[int, ...] = (128, 128),
         rnd_learning_rate: float = 1e-4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -227,6 +234,10 @@ class SPAARSPolicy(BasePolicy):
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
         self.register_buffer("alpha", th.zeros(()))
         self.register_buffer("phase", th.ones((), dtype=th.long))
+        self.keep_accepted_raw = False
+        self.accepted_actor: Actor | None = None
+        if keep_accepted_raw:
+            self.add_accepted_raw()
         # Temporal skills' H-step windows, one set per caller: rollouts and predict() must not share a z.
         self._held: dict[str, dict[str, Any]] = {}
 
@@ -246,6 +257,7 @@ class SPAARSPolicy(BasePolicy):
             gate_sigma_max=self.gate_sigma_max,
             latent_divergence=self.latent_divergence,
             keep_accepted_latent=self.keep_accepted_latent,
+            keep_accepted_raw=self.keep_accepted_raw,
             rnd_hidden=self.rnd_hidden,
             rnd_learning_rate=self.rnd_learning_rate,
         )
@@ -287,8 +299,37 @@ class SPAARSPolicy(BasePolicy):
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
 
     def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
-        """Whether ``caller``'s pi_z is the accepted copy: ``predict``'s, while pi_z alone acts, when the policy keeps one."""
-        return caller == "predict" and role.acts == "latent" and self.accepted_latent_actor is not None
+        """Whether ``caller`` plays the accepted copies: ``predict`` does, where the policy keeps one for the actor
+        that acts (pi_z's while it acts alone, pi_raw's and alpha once pi_raw acts)."""
+        if caller != "predict":
+            return False
+        if role.acts == "latent":
+            return self.accepted_latent_actor is not None
+        return role.acts in ("blend", "raw") and self.accepted_actor is not None
+
+    def add_accepted_raw(self) -> None:
+        """Start holding pi_raw's accepted copy (its current weights) and ``accepted_alpha`` (the current alpha): at
+        construction, or when a model saved without them is loaded with ``handover_guard=True``."""
+        if self.accepted_actor is not None:
+            return
+        self.keep_accepted_raw = True
+        self.accepted_actor = copy.deepcopy(self.actor)
+        self.accepted_actor.optimizer = None  # type: ignore[assignment]  # never stepped: no moments to hold
+        self.accepted_actor.requires_grad_(False)
+        self.register_buffer("accepted_alpha", self.alpha.detach().clone())
+
+    def accept_raw(self) -> None:
+        """pi_raw's current weights and alpha become the accepted ones (a hand-over window passed)."""
+        assert self.accepted_actor is not None, "built without keep_accepted_raw"
+        self.accepted_actor.load_state_dict(self.actor.state_dict())
+        self.accepted_alpha.copy_(self.alpha)
+
+    def rollback_raw(self) -> None:
+        """pi_raw and alpha return to the accepted ones, with fresh optimizer moments (the old ones point where it failed)."""
+        assert self.accepted_actor is not None, "built without keep_accepted_raw"
+        self.actor.load_state_dict(self.accepted_actor.state_dict())
+        self.actor.optimizer.state.clear()
+        self.alpha.copy_(self.accepted_alpha)
 
     def accept_latent(self) -> None:
         """pi_z's current weights become the accepted ones (a trust-region window passed)."""
@@ -301,12 +342,24 @@ class SPAARSPolicy(BasePolicy):
         self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
         self.latent_actor.optimizer.state.clear()
 
-    def raw_action(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
-        """``a ~ pi_raw(s)`` and its log-prob."""
-        if deterministic:
-            action = self.actor(obs, deterministic=True)
+    def raw_action(
+        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, accepted: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi_raw(s)`` and its log-prob (0 where it acts by its mode).
+
+        :param deterministic: for every row, or a ``(B,)`` bool tensor naming the rows that take the mode.
+        :param accepted: the accepted copy of pi_raw acts instead (``keep_accepted_raw``).
+        """
+        actor = self.accepted_actor if accepted else self.actor
+        assert actor is not None, "accepted=True needs a policy built with keep_accepted_raw"
+        if isinstance(deterministic, bool) and deterministic:
+            action = actor(obs, deterministic=True)
             return action, th.zeros(action.shape[0], device=action.device)
-        action, log_prob = self.actor.action_log_prob(obs)
+        action, log_prob = actor.action_log_prob(obs)
+        if isinstance(deterministic, th.Tensor):
+            mode = actor(obs, deterministic=True)
+            action = th.where(deterministic.unsqueeze(-1), mode, action)
+            log_prob = th.where(deterministic, th.zeros_like(log_prob), log_prob)
         return action, log_prob
 
     def rnd_input(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
@@ -332,17 +385,17 @@ class SPAARSPolicy(BasePolicy):
 
         ``with_latent=False`` skips Dec(pi_z(s), s) where the executed action does not need it (Phase 3), where only
         the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
-        phase buffer costs a sync per call). ``accepted``: pi_z's accepted copy acts (see ``keep_accepted_latent``).
+        phase buffer costs a sync per call). ``accepted``: the accepted copy of the actor that acts plays instead (see
+        ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``).
         """
         obs = obs.float()
         role = role if role is not None else self.role
         z = a_z = lp_z = a_raw = lp_raw = None
         if with_latent or role.needs_latent:
-            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted)
+            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent")
         if role.needs_raw:
-            # A per-row mask is the KL trust region's Phase-1 probes, where pi_z alone acts.
-            assert isinstance(deterministic, bool), "a per-env deterministic mask applies to pi_z only"
-            a_raw, lp_raw = self.raw_action(obs, deterministic)
+            # A per-row mask: the probes of the KL trust region (Phase 1) or of the hand-over guard (Phases 2-3).
+            a_raw, lp_raw = self.raw_action(obs, deterministic, accepted)
         batch = obs.shape[0]
         if role.acts == "latent":
             assert a_z is not None
@@ -358,7 +411,8 @@ class SPAARSPolicy(BasePolicy):
             action = self.executed_action(a_z, a_raw, fired, role)
             return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
-        return BehaviourAction(self.executed_action(a_z, a_raw, role=role), z, a_z, a_raw, lp_z, lp_raw, uses_raw)
+        action = self.executed_action(a_z, a_raw, role=role, accepted=accepted)
+        return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw)
 
     def executed_action(
         self,
@@ -366,9 +420,10 @@ class SPAARSPolicy(BasePolicy):
         a_raw: th.Tensor | None,
         fired: th.Tensor | None = None,
         role: PhaseRole | None = None,
+        accepted: bool = False,
     ) -> th.Tensor:
         """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
-        (``fired``: per state, pi_raw's)."""
+        (``fired``: per state, pi_raw's). ``accepted``: blend at ``accepted_alpha`` (``keep_accepted_raw``)."""
         acts = (role if role is not None else self.role).acts
         if acts == "latent":
             assert a_z is not None
@@ -380,7 +435,7 @@ class SPAARSPolicy(BasePolicy):
         if acts == "gate":
             assert fired is not None
             return th.where(fired.unsqueeze(-1), a_raw, a_z)
-        return blend_action(a_z, a_raw, self.alpha)
+        return blend_action(a_z, a_raw, self.accepted_alpha if accepted else self.alpha)
 
     def predict(
         self,
@@ -403,11 +458,10 @@ class SPAARSPolicy(BasePolicy):
     ) -> BehaviourAction:
         """:meth:`behaviour_action`, with temporal skills (horizon H > 1) holding z and the gate for H steps per env.
 
-        ``deterministic``: for every env, or (in a phase where pi_z alone acts) a ``(n_envs,)`` bool tensor naming the
-        envs whose pi_z acts by its mode.
+        ``deterministic``: for every env, or a ``(n_envs,)`` bool tensor naming the envs whose actors act by their modes.
 
         :param caller: whose windows to hold: ``"rollout"`` (training's envs) or ``"predict"`` (evaluation, enjoy).
-            ``"predict"`` plays pi_z's accepted copy while pi_z alone acts, when the policy keeps one.
+            ``"predict"`` plays the accepted copies the policy keeps (:meth:`plays_accepted`).
         """
         obs = obs.float()
         horizon = self.skill_model.horizon
@@ -427,7 +481,7 @@ class SPAARSPolicy(BasePolicy):
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
         out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
-        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role)
+        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role, accepted)
         return out
 
     def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:

@@ -39,8 +39,10 @@ from sb3_spaars.spaars.curriculum import (
     GateLockoutCallback,
     LatentKLBudgetCallback,
     LatentKLTrustRegion,
+    ReturnWindows,
     RNDPlateauCallback,
     RNDPlateauDetector,
+    WindowVerdict,
 )
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
@@ -48,6 +50,7 @@ from sb3_spaars.spaars.equations import (
     LATENT_DIVERGENCES,
     RAW_CRITIC_INPUTS,
     actor_q_value,
+    alpha_schedule,
     anchor_penalty,
     anchor_weight,
     bc_loss,
@@ -77,6 +80,7 @@ CHECKED_SETTINGS = (
     "latent_kl_tolerance",
     "latent_kl_evidence",
     "latent_kl_rollback",
+    "handover_guard",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -136,6 +140,8 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(
             "latent_kl_rollback keeps the pi_z whose mode passed the trust region's test: set latent_kl_evidence='mode' too."
         )
+    if settings.get("handover_guard") and settings.get("variant", "schedule") == "gate":
+        raise ValueError("handover_guard guards the schedule variant's alpha ramp; the gate variant has none.")
     if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
@@ -273,6 +279,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         moments), and Phase 2 starts from them. The deployed policy changes only on evidence that its mode is no
         worse than the starting pi_z's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
         weights are those at the window's end, after the probes that passed them (the probes span the window).
+    :param handover_guard: not in the paper (``False``): the same safe policy improvement over the hand-over
+        (schedule variant). From Phase 2's start each env alternates sampled episodes with probes, episodes the blend
+        plays by both actors' modes (what ``predict`` would play with the current weights), in windows of
+        ``latent_kl_window`` probes tested with ``latent_kl_tolerance`` as the KL trust region's are. The first window
+        measures the reference, the policy Phase 1 handed over (alpha = 0; pi_raw holds still meanwhile, as pi_z does
+        under ``latent_kl_rollback``). After it alpha advances at the schedule's rate; a window that passes accepts
+        pi_raw's weights and alpha, one that fails restores both to the accepted ones (and clears pi_raw's optimizer
+        moments), so alpha climbs only as far as the probes show the blend is no worse than what was handed over.
+        Phase 3 starts when a window passes at alpha = 1, and its windows keep accepting or restoring pi_raw.
+        ``predict`` plays the accepted pi_raw at the accepted alpha from Phase 2 on.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -339,6 +355,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_tolerance: float = 0.0,
         latent_kl_evidence: str = "training",
         latent_kl_rollback: bool = False,
+        handover_guard: bool = False,
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -367,6 +384,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_tolerance=latent_kl_tolerance,
             latent_kl_evidence=latent_kl_evidence,
             latent_kl_rollback=latent_kl_rollback,
+            handover_guard=handover_guard,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -383,6 +401,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
         policy_kwargs.setdefault("latent_divergence", latent_divergence)
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
+        policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
@@ -411,6 +430,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.kl_trust_region = LatentKLTrustRegion(
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
+        self.handover_guard = bool(handover_guard)
+        self.handover_windows = ReturnWindows(
+            window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence="mode"
+        )
+        self.handover_accepted_position = 0.0  # the alpha ramp's position (0..1) at the guard's last passed window
+        self.handover_since = 0  # env step of the guard's last decision (or Phase 2's start)
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -537,7 +562,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                            "latent_kl_evidence": ("evidence", str)}  # fmt: skip
         region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
         rollback = kwargs.pop("latent_kl_rollback", None)
+        guard = kwargs.pop("handover_guard", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if guard is not None and bool(guard) != model.handover_guard:
+            if not guard:
+                raise ValueError(
+                    f"{path} was trained with handover_guard=True; loading cannot turn it off (predict plays the guard's "
+                    "accepted pi_raw). Train a new model without it."
+                )
+            model.enable_handover_guard()
         if rollback is not None and bool(rollback) != model.latent_kl_rollback:
             raise ValueError(
                 f"{path} was trained with latent_kl_rollback={model.latent_kl_rollback}; loading cannot change it (the "
@@ -546,6 +579,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
         for (name, kind), value in region.items():
             setattr(model.kl_trust_region, name, kind(value))
+            if name != "evidence":  # the guard's evidence is always the probes
+                setattr(model.handover_windows, name, kind(value))
         if variant is not None and variant != model.variant:
             raise ValueError(
                 f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
@@ -615,6 +650,60 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.policy.rollback_latent()
         self.logger.record("spaars/latent_rollbacks", self.kl_trust_region.failures)
 
+    @property
+    def raw_holds_still(self) -> bool:
+        """``handover_guard``'s reference window: pi_raw takes no step until the probes have measured the policy
+        Phase 1 handed over."""
+        return self.handover_guard and self.phase >= 2 and self.handover_windows.reference is None
+
+    def enable_handover_guard(self) -> None:
+        """Turn ``handover_guard`` on for a model trained without it (``load(handover_guard=True)``: a hand-over replayed
+        from a Phase-1 checkpoint); its windows take the KL trust region's size and tolerance. A model already past
+        Phase 1 starts the guard now, from its current pi_raw and alpha."""
+        self.handover_guard = True
+        self.handover_windows = ReturnWindows(
+            window=self.kl_trust_region.window, tolerance=self.kl_trust_region.tolerance, evidence="mode"
+        )
+        self.policy.add_accepted_raw()
+        self.policy_kwargs["keep_accepted_raw"] = True  # the next save rebuilds the policy with the copy
+        if self.phase >= 2:
+            self.start_handover_guard()
+
+    def start_handover_guard(self) -> None:
+        """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted."""
+        self.handover_windows.restart()
+        self.handover_accepted_position = float(self.alpha)
+        self.handover_since = self.num_timesteps
+        self.policy.accept_raw()
+
+    def handover_position(self) -> float:
+        """Where the guarded alpha ramp stands (0..1): held while the reference is measured, then the accepted
+        position plus the schedule's progress since the last decision."""
+        if self.handover_windows.reference is None:
+            return self.handover_accepted_position
+        progress = (self.num_timesteps - self.handover_since) / max(self.alpha_steps, 1)
+        return min(1.0, self.handover_accepted_position + progress)
+
+    def guarded_alpha(self) -> float:
+        """alpha at the guarded ramp's position, in the schedule's shape (``alpha_kind``)."""
+        return alpha_schedule(round(self.handover_position() * self.alpha_steps), 0, self.alpha_steps, self.alpha_kind)
+
+    def handover_decided(self, verdict: WindowVerdict) -> None:
+        """The guard decided a window: accept pi_raw and alpha on a pass (entering Phase 3 once alpha is 1), restore
+        them on a failure; the ramp goes on from the accepted position either way."""
+        if verdict.passed and not verdict.reference:  # the reference window held the ramp where it was
+            self.handover_accepted_position = self.handover_position()
+        self.handover_since = self.num_timesteps
+        if verdict.passed:
+            self.set_alpha(self.guarded_alpha())  # the accepted position's alpha
+            self.policy.accept_raw()
+        else:
+            self.policy.rollback_raw()
+        self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
+        self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
+        if self.phase == 2 and self.handover_accepted_position >= 1.0:
+            self.start_phase(3, "alpha reached 1 and passed the hand-over guard")
+
     def start_phase(self, phase: int, reason: str) -> None:
         """Enter ``phase`` now; printed with the step, and kept in ``phase_log``."""
         old = self.phase
@@ -624,6 +713,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.set_alpha(1.0)
         if old == 1 and phase >= 2 and self.latent_kl_rollback:
             self.policy.rollback_latent()  # the hand-over starts from the pi_z whose mode last passed the probes
+        if old == 1 and phase >= 2 and self.handover_guard:
+            self.start_handover_guard()
         if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None and self.latent_divergence == "entropy":
             # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover. Under
             # "prior_kl" pi_z's coefficient weighs a KL, not an entropy, so pi_raw keeps its own initial value.
@@ -634,6 +725,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         print(f"[SPAARS] step {self.num_timesteps}: Phase {old} -> {label} ({reason})", flush=True)
 
     # -- rollouts ---------------------------------------------------------------------------------------------
+    @property
+    def probe_windows(self) -> ReturnWindows | None:
+        """Whose windows choose this phase's probes: the KL trust region's in Phase 1, the hand-over guard's after."""
+        if self.phase == 1:
+            return self.kl_trust_region if self.latent_kl_ramp == "returns" else None
+        return self.handover_windows if self.handover_guard else None
+
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -643,7 +741,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         assert isinstance(obs, th.Tensor)
         # In Phase 3 Dec(pi_z(s), s) only feeds the manifold-distance log: sample it every 10th step.
         with_latent = self.phase < 3 or self.num_timesteps % 10 == 0
-        probes = self.kl_trust_region.probe_mask(n_envs) if self.latent_kl_ramp == "returns" and self.phase == 1 else None
+        probes = self.probe_windows.probe_mask(n_envs) if self.probe_windows is not None else None
         deterministic = False if probes is None else th.as_tensor(probes, device=obs.device)
         with th.no_grad():
             out = self.policy.act(obs, deterministic=deterministic, with_latent=with_latent)
@@ -679,7 +777,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if self._mc_floor is not None:  # an online row (possibly over a dataset row, once the buffer wraps): no floor
             self._mc_floor[row] = -np.inf
         self.policy.end_windows(dones)
-        self.kl_trust_region.end_episodes(np.asarray(dones, dtype=bool).reshape(-1))
+        if self.probe_windows is not None:
+            self.probe_windows.end_episodes(np.asarray(dones, dtype=bool).reshape(-1))
 
     def learn(
         self,
@@ -818,6 +917,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         alpha = self.alpha
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
+        raw_holds = self.raw_holds_still
         logs: dict[str, list[float]] = {}
 
         def log(key: str, value: float | None) -> None:
@@ -872,40 +972,41 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     log("latent_ent_coef", float(coef_z))
                     log("latent_ent_coef_loss", coef_z_loss)
 
-                mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
-                if role.raw_loss == "bc":
-                    # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood (bc_fit_std).
-                    cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
-                    raw_loss = cloned
-                    if self.bc_fit_std:
-                        raw_loss = raw_loss + bc_std_nll(mean, log_std, actions)
-                    log("bc_loss", float(cloned.detach()))
-                else:
-                    # pi_raw: SAC in action space against the shared critic (one forward gives the sample and the mean).
-                    a_raw, log_prob_raw = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
-                    coef, coef_loss = temperature_step(
-                        self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy)
-                    )
-                    a_z_fixed = None
-                    if critic_input == "blend":
-                        with th.no_grad():
-                            a_z_fixed = policy.latent_action(obs)[2]
-                    q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
-                    q_raw = critic(obs, q_input, sample_members(k, device=self.device))
-                    raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
-                    # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
-                    if anchor_w > 0:
-                        with th.no_grad():
-                            _, _, a_z_mean = policy.latent_action(obs, deterministic=True)
-                        anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, anchor_w)
-                        raw_loss = raw_loss + anchor
-                        log("anchor_penalty", float(anchor.detach()))
-                    log("ent_coef", float(coef))
-                    log("ent_coef_loss", coef_loss)
-                self.actor.optimizer.zero_grad()
-                raw_loss.backward()
-                self.actor.optimizer.step()
-                log("actor_loss", float(raw_loss.detach()))
+                if not raw_holds:  # handover_guard: pi_raw waits for the reference window
+                    mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
+                    if role.raw_loss == "bc":
+                        # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood (bc_fit_std).
+                        cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
+                        raw_loss = cloned
+                        if self.bc_fit_std:
+                            raw_loss = raw_loss + bc_std_nll(mean, log_std, actions)
+                        log("bc_loss", float(cloned.detach()))
+                    else:
+                        # pi_raw: SAC in action space against the shared critic (one forward gives the sample and the mean).
+                        a_raw, log_prob_raw = self.actor.action_dist.log_prob_from_params(mean, log_std, **dist_kwargs)
+                        coef, coef_loss = temperature_step(
+                            self.log_ent_coef, self.ent_coef_optimizer, log_prob_raw, float(self.target_entropy)
+                        )
+                        a_z_fixed = None
+                        if critic_input == "blend":
+                            with th.no_grad():
+                                a_z_fixed = policy.latent_action(obs)[2]
+                        q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
+                        q_raw = critic(obs, q_input, sample_members(k, device=self.device))
+                        raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
+                        # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
+                        if anchor_w > 0:
+                            with th.no_grad():
+                                _, _, a_z_mean = policy.latent_action(obs, deterministic=True)
+                            anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, anchor_w)
+                            raw_loss = raw_loss + anchor
+                            log("anchor_penalty", float(anchor.detach()))
+                        log("ent_coef", float(coef))
+                        log("ent_coef_loss", coef_loss)
+                    self.actor.optimizer.zero_grad()
+                    raw_loss.backward()
+                    self.actor.optimizer.step()
+                    log("actor_loss", float(raw_loss.detach()))
                 critic.requires_grad_(True)
 
             if critic_target is not critic and self._n_updates % self.target_update_interval == 0:
