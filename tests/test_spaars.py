@@ -615,17 +615,25 @@ def same_weights(a, b):
 
 
 class DecisionLog(BaseCallback):
-    """After every trust-region decision (it runs after the curriculum's callbacks): did pi_z then equal the
-    accepted copy?"""
+    """After every trust-region decision (it runs after the curriculum's callbacks): after a failure, is pi_z the
+    accepted copy; after a pass, is the accepted copy the candidate the window's probes played (the snapshot taken at
+    the decision before)? And is the next candidate pi_z as it now is?"""
 
     def _init_callback(self) -> None:
-        self.decisions, self.matched = 0, []
+        self.decisions, self.failures, self.matched, self.candidate = 0, 0, [], None
 
     def _on_step(self) -> bool:
         region, policy = self.model.kl_trust_region, self.model.policy
+        if self.candidate is None and "latent" in policy._candidates:
+            self.candidate = weights(policy._candidates["latent"])
         if region.decisions > self.decisions:
-            self.decisions = region.decisions
-            self.matched.append(same_weights(weights(policy.latent_actor), weights(policy.accepted_latent_actor)))
+            failed = region.failures > self.failures
+            self.decisions, self.failures = region.decisions, region.failures
+            accepted = weights(policy.accepted_latent_actor)
+            expected = weights(policy.latent_actor) if failed else self.candidate
+            self.candidate = weights(policy._candidates["latent"])
+            self.matched.append(same_weights(accepted, expected)
+                                and same_weights(self.candidate, weights(policy.latent_actor)))  # fmt: skip
         return True
 
 
@@ -671,6 +679,12 @@ def test_latent_kl_rollback_restores_a_failed_pi_z_and_predict_plays_the_accepte
     accepted = weights(policy.accepted_latent_actor)
     assert same_weights(accepted, start) != passes  # never accepted: still the starting pi_z
     assert not same_weights(weights(policy.latent_actor), accepted)  # pi_z trained on after the last decision
+    # The probes play the window's candidate by its mode; the other envs' episodes sample the training pi_z.
+    probe_obs = th.as_tensor(observations(2))
+    with th.no_grad():
+        out = policy.act(probe_obs, deterministic=th.tensor([True, False]))
+        z_c, _ = policy.candidate("latent").sample(probe_obs, True)
+    np.testing.assert_allclose(out.z[0].numpy(), z_c[0].numpy(), atol=1e-6)
     obs = np.random.default_rng(0).normal(size=(8, 11)).astype(np.float32)
     obs_t = th.as_tensor(obs)
     with th.no_grad():
@@ -698,7 +712,8 @@ class GuardLog(BaseCallback):
         self.reference = reference
 
     def _init_callback(self) -> None:
-        self.start, self.steps, self.decisions, self.matched, self.alphas = None, [], 0, [], []
+        self.start, self.steps, self.decisions, self.failures, self.matched, self.alphas = None, [], 0, 0, [], []
+        self.candidate = None
 
     def _on_step(self) -> bool:
         model, policy = self.model, self.model.policy
@@ -711,10 +726,14 @@ class GuardLog(BaseCallback):
             windows.reference = self.reference
         self.steps.append((windows.reference is None, same_weights(weights(policy.actor), self.start)))
         self.alphas.append(model.alpha)
-        if windows.decisions > self.decisions:
-            self.decisions = windows.decisions
-            self.matched.append(same_weights(weights(policy.actor), weights(policy.accepted_actor))
-                                and float(policy.alpha) == float(policy.accepted_alpha))  # fmt: skip
+        if windows.decisions > self.decisions:  # a failure restores the accepted; a pass accepts the last candidate
+            failed = windows.failures > self.failures
+            self.decisions, self.failures = windows.decisions, windows.failures
+            expected = (weights(policy.actor), float(policy.alpha)) if failed else self.candidate
+            self.matched.append(same_weights(weights(policy.accepted_actor), expected[0])
+                                and float(policy.accepted_alpha) == expected[1])  # fmt: skip
+        if "raw" in policy._candidates:
+            self.candidate = (weights(policy._candidates["raw"]), float(policy._candidates["alpha"]))
         return True
 
 

@@ -100,6 +100,7 @@ class BehaviourAction:
     advantage: th.Tensor | None = None
     sigma_raw: th.Tensor | None = None
     q_values: th.Tensor | None = None  # (K, B) Q of ``action`` under the critic the gate used, when it was computed
+    alpha: th.Tensor | None = None  # (B, 1) per-row alpha of a blend whose probe rows play the candidate's
 
 
 class SPAARSPolicy(BasePolicy):
@@ -238,6 +239,9 @@ class SPAARSPolicy(BasePolicy):
         self.accepted_actor: Actor | None = None
         if keep_accepted_raw:
             self.add_accepted_raw()
+        # The candidates the probes of the open window play: frozen snapshots, outside the state dict (a loaded model
+        # restarts its open window), keyed "latent" (pi_z), "raw" (pi_raw) and "alpha".
+        self._candidates: dict[str, Any] = {}
         # Temporal skills' H-step windows, one set per caller: rollouts and predict() must not share a z.
         self._held: dict[str, dict[str, Any]] = {}
 
@@ -319,10 +323,10 @@ class SPAARSPolicy(BasePolicy):
         self.register_buffer("accepted_alpha", self.alpha.detach().clone())
 
     def accept_raw(self) -> None:
-        """pi_raw's current weights and alpha become the accepted ones (a hand-over window passed)."""
+        """The window's candidate pi_raw and alpha become the accepted ones (a hand-over window passed)."""
         assert self.accepted_actor is not None, "built without keep_accepted_raw"
-        self.accepted_actor.load_state_dict(self.actor.state_dict())
-        self.accepted_alpha.copy_(self.alpha)
+        self.accepted_actor.load_state_dict(self.candidate("raw").state_dict())
+        self.accepted_alpha.copy_(self._candidates["alpha"])
 
     def rollback_raw(self) -> None:
         """pi_raw and alpha return to the accepted ones, with fresh optimizer moments (the old ones point where it failed)."""
@@ -331,10 +335,27 @@ class SPAARSPolicy(BasePolicy):
         self.actor.optimizer.state.clear()
         self.alpha.copy_(self.accepted_alpha)
 
+    def snapshot_candidate(self, kind: str) -> None:
+        """The next window's probes play a frozen copy of the current pi_z (``"latent"``) or pi_raw and alpha
+        (``"raw"``): the window then tests one fixed policy, the one a pass accepts."""
+        actor = self.latent_actor if kind == "latent" else self.actor
+        frozen = copy.deepcopy(actor)
+        frozen.optimizer = None  # type: ignore[assignment]  # never stepped
+        frozen.requires_grad_(False)
+        self._candidates[kind] = frozen
+        if kind == "raw":
+            self._candidates["alpha"] = self.alpha.detach().clone()
+
+    def candidate(self, kind: str) -> Any:
+        """The open window's candidate (:meth:`snapshot_candidate`; taken now if there is none yet)."""
+        if kind not in self._candidates:
+            self.snapshot_candidate(kind)
+        return self._candidates[kind]
+
     def accept_latent(self) -> None:
-        """pi_z's current weights become the accepted ones (a trust-region window passed)."""
+        """The window's candidate pi_z becomes the accepted one (a trust-region window passed)."""
         assert self.accepted_latent_actor is not None, "built without keep_accepted_latent"
-        self.accepted_latent_actor.load_state_dict(self.latent_actor.state_dict())
+        self.accepted_latent_actor.load_state_dict(self.candidate("latent").state_dict())
 
     def rollback_latent(self) -> None:
         """pi_z returns to the accepted weights, with fresh optimizer moments (the old ones point where it failed)."""
@@ -391,11 +412,22 @@ class SPAARSPolicy(BasePolicy):
         obs = obs.float()
         role = role if role is not None else self.role
         z = a_z = lp_z = a_raw = lp_raw = None
+        # A per-row mask names the probes of the KL trust region (Phase 1) or of the hand-over guard (Phases 2-3):
+        # they play the window's candidate by its mode, where the policy keeps accepted copies to test it for.
+        probes = deterministic if isinstance(deterministic, th.Tensor) else None
         if with_latent or role.needs_latent:
             z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent")
+            if probes is not None and role.acts == "latent" and self.accepted_latent_actor is not None:
+                z_c, _ = self.candidate("latent").sample(obs, True)
+                a_c = self.to_unit_scale(self.skill_model.decode(z_c, obs))
+                z, a_z = th.where(probes.unsqueeze(-1), z_c, z), th.where(probes.unsqueeze(-1), a_c, a_z)
+        probe_alpha = None
         if role.needs_raw:
-            # A per-row mask: the probes of the KL trust region (Phase 1) or of the hand-over guard (Phases 2-3).
             a_raw, lp_raw = self.raw_action(obs, deterministic, accepted)
+            if probes is not None and self.accepted_actor is not None:
+                a_c = self.candidate("raw")(obs, deterministic=True)
+                a_raw = th.where(probes.unsqueeze(-1), a_c, a_raw)
+                probe_alpha = th.where(probes, self._candidates["alpha"], self.alpha).unsqueeze(-1)
         batch = obs.shape[0]
         if role.acts == "latent":
             assert a_z is not None
@@ -411,8 +443,12 @@ class SPAARSPolicy(BasePolicy):
             action = self.executed_action(a_z, a_raw, fired, role)
             return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
-        action = self.executed_action(a_z, a_raw, role=role, accepted=accepted)
-        return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw)
+        if probe_alpha is not None and role.acts == "blend":
+            assert a_z is not None
+            action = blend_action(a_z, a_raw, probe_alpha)
+        else:
+            action = self.executed_action(a_z, a_raw, role=role, accepted=accepted)
+        return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw, alpha=probe_alpha)
 
     def executed_action(
         self,
@@ -481,7 +517,13 @@ class SPAARSPolicy(BasePolicy):
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
         out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
-        out.action = self.executed_action(out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role, accepted)
+        if out.alpha is not None and role.acts == "blend":  # probe rows blend at the candidate's alpha
+            assert out.a_raw is not None
+            out.action = blend_action(out.a_z, out.a_raw, out.alpha)
+        else:
+            out.action = self.executed_action(
+                out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role, accepted
+            )
         return out
 
     def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:

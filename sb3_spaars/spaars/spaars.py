@@ -273,22 +273,25 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_kl_rollback: not in the paper (``False``): with ``latent_kl_evidence="mode"``, safe policy
         improvement on top of the trust region. pi_z takes no step until the reference window is over, so the
         reference is the starting pi_z's own return (the critic and pi_raw's BC train meanwhile, as in WSRL's
-        warm-up); the starting weights are the first accepted ones, and pi_z's weights at each later window that passes
-        the region's test are *accepted*; ``predict`` (evaluation, ``enjoy.py``) plays the accepted pi_z while
-        pi_z alone acts; a window that fails also restores pi_z to the accepted weights (and clears its optimizer's
-        moments), and Phase 2 starts from them. The deployed policy changes only on evidence that its mode is no
-        worse than the starting pi_z's, and training resumes from it instead of from a pi_z the probes saw fail. The accepted
-        weights are those at the window's end, after the probes that passed them (the probes span the window).
+        warm-up). Each window tests one fixed *candidate*: its probes play a frozen snapshot of pi_z taken when the
+        window opened, while the sampled episodes train pi_z on. A window that passes the region's test makes its
+        candidate the *accepted* pi_z; one that fails restores the training pi_z to the accepted one (and clears its
+        optimizer's moments); the next candidate is the training pi_z as it then is. ``predict`` (evaluation,
+        ``enjoy.py``) plays the accepted pi_z while pi_z alone acts, and Phase 2 starts from it: the deployed policy
+        is always one the probes measured no worse than the starting pi_z. (Up to commit ca79d6f the probes
+        played the training pi_z and a pass accepted its weights at the window's end, which the probes had not seen:
+        on hopper seed 0 that accepted a collapsed pi_z at ~61k.) A loaded model restarts its open window (the
+        candidate is not saved).
     :param handover_guard: not in the paper (``False``): the same safe policy improvement over the hand-over
-        (schedule variant). From Phase 2's start each env alternates sampled episodes with probes, episodes the blend
-        plays by both actors' modes (what ``predict`` would play with the current weights), in windows of
+        (schedule variant). From Phase 2's start each env alternates sampled episodes with probes, windows of
         ``latent_kl_window`` probes tested with ``latent_kl_tolerance`` as the KL trust region's are. The first window
-        measures the reference, the policy Phase 1 handed over (alpha = 0; pi_raw holds still meanwhile, as pi_z does
-        under ``latent_kl_rollback``). After it alpha advances at the schedule's rate; a window that passes accepts
-        pi_raw's weights and alpha, one that fails restores both to the accepted ones (and clears pi_raw's optimizer
-        moments), so alpha climbs only as far as the probes show the blend is no worse than what was handed over.
-        Phase 3 starts when a window passes at alpha = 1, and its windows keep accepting or restoring pi_raw.
-        ``predict`` plays the accepted pi_raw at the accepted alpha from Phase 2 on.
+        measures the reference, the policy Phase 1 handed over (alpha = 0; pi_raw holds still meanwhile). After it the
+        training actors' alpha advances at the schedule's rate, and each window's probes play its candidate, the blend
+        by both modes with a frozen snapshot of pi_raw and alpha taken when the window opened. A pass accepts the
+        candidate; a failure restores the training pi_raw and alpha (and its ramp) to the accepted ones and clears
+        pi_raw's optimizer moments. alpha is accepted only as far as the probes show the blend no worse than what
+        Phase 1 handed over; Phase 3 starts when a candidate at alpha = 1 passes, and its windows keep accepting or
+        restoring pi_raw. ``predict`` plays the accepted pi_raw at the accepted alpha from Phase 2 on.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -434,8 +437,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.handover_windows = ReturnWindows(
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence="mode"
         )
-        self.handover_accepted_position = 0.0  # the alpha ramp's position (0..1) at the guard's last passed window
-        self.handover_since = 0  # env step of the guard's last decision (or Phase 2's start)
+        # The guarded alpha ramp's positions (0..1): where the training actors' ramp last (re)started, what the open
+        # window's candidate and the last accepted candidate played; and the env step the ramp (re)started at.
+        self.handover_base = self.handover_candidate_position = self.handover_accepted_position = 0.0
+        self.handover_since = 0
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
@@ -577,6 +582,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 "accepted copy of pi_z is part of the saved policy). Train a new model for the other setting."
             )
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
+        # The open windows' candidates are not saved: their probes so far played a snapshot that is gone.
+        if model.latent_kl_rollback:
+            model.kl_trust_region.returns = []
+        if model.handover_guard:
+            model.handover_windows.returns = []
         for (name, kind), value in region.items():
             setattr(model.kl_trust_region, name, kind(value))
             if name != "evidence":  # the guard's evidence is always the probes
@@ -640,14 +650,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         return self.latent_kl_rollback and self.kl_trust_region.reference is None
 
     def trust_region_decided(self, passed: bool) -> None:
-        """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts pi_z's
-        weights on a pass and restores the accepted ones on a failure."""
+        """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
+        window's candidate, the pi_z its probes played, on a pass and restores the accepted pi_z on a failure; the
+        next window's candidate is pi_z as it then is."""
         if not self.latent_kl_rollback:
             return
         if passed:
             self.policy.accept_latent()
         else:
             self.policy.rollback_latent()
+        self.policy.snapshot_candidate("latent")
         self.logger.record("spaars/latent_rollbacks", self.kl_trust_region.failures)
 
     @property
@@ -672,33 +684,39 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def start_handover_guard(self) -> None:
         """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted."""
         self.handover_windows.restart()
-        self.handover_accepted_position = float(self.alpha)
+        self.handover_base = self.handover_accepted_position = self.handover_candidate_position = float(self.alpha)
         self.handover_since = self.num_timesteps
+        self.policy.snapshot_candidate("raw")
         self.policy.accept_raw()
 
     def handover_position(self) -> float:
-        """Where the guarded alpha ramp stands (0..1): held while the reference is measured, then the accepted
-        position plus the schedule's progress since the last decision."""
+        """Where the guarded alpha ramp of the training actors stands (0..1): held while the reference is measured,
+        then the schedule's progress from where it last restarted (Phase 2's start, or a failed window's accepted
+        position)."""
         if self.handover_windows.reference is None:
-            return self.handover_accepted_position
+            return self.handover_base
         progress = (self.num_timesteps - self.handover_since) / max(self.alpha_steps, 1)
-        return min(1.0, self.handover_accepted_position + progress)
+        return min(1.0, self.handover_base + progress)
 
     def guarded_alpha(self) -> float:
         """alpha at the guarded ramp's position, in the schedule's shape (``alpha_kind``)."""
         return alpha_schedule(round(self.handover_position() * self.alpha_steps), 0, self.alpha_steps, self.alpha_kind)
 
     def handover_decided(self, verdict: WindowVerdict) -> None:
-        """The guard decided a window: accept pi_raw and alpha on a pass (entering Phase 3 once alpha is 1), restore
-        them on a failure; the ramp goes on from the accepted position either way."""
-        if verdict.passed and not verdict.reference:  # the reference window held the ramp where it was
-            self.handover_accepted_position = self.handover_position()
-        self.handover_since = self.num_timesteps
-        if verdict.passed:
-            self.set_alpha(self.guarded_alpha())  # the accepted position's alpha
+        """The guard decided a window: a pass accepts its candidate, the pi_raw and alpha its probes played (entering
+        Phase 3 once that alpha is 1), a failure restores the training pi_raw and alpha to the accepted ones; the
+        next window's candidate is the training pi_raw and alpha as they then are."""
+        if verdict.reference:  # the ramp starts now
+            self.handover_since = self.num_timesteps
+        elif verdict.passed:
+            self.handover_accepted_position = self.handover_candidate_position
             self.policy.accept_raw()
         else:
             self.policy.rollback_raw()
+            self.handover_base, self.handover_since = self.handover_accepted_position, self.num_timesteps
+        self.set_alpha(self.guarded_alpha())
+        self.policy.snapshot_candidate("raw")
+        self.handover_candidate_position = self.handover_position()
         self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
         self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
         if self.phase == 2 and self.handover_accepted_position >= 1.0:
