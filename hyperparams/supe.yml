@@ -2,8 +2,9 @@
 # RLPD (half of each batch from the dataset's H-step windows, 10 LayerNorm critics, a random-pair min) choosing an OPAL
 # skill every H = 4 env steps (SUPE's skill length), the offline windows relabelled with a reward model plus an RND
 # bonus. The wrapper loads the frozen OPAL that
-# `python -m sb3_spaars.skills.pretrain maze2d-medium --model opal --horizon 4 --latent-dim 8 -o logs/skills/maze2d-medium_opal4.pt`
-# writes; its gamma sums each window's rewards with SUPE's step_gamma.
+# `python -m sb3_spaars.skills.pretrain maze2d-medium --model opal --horizon 4 --latent-dim 8 --allow-large-latent -o logs/skills/maze2d-medium_opal4.pt`
+# writes (k = 8 equals H x dim(A) = 8 here: SUPE's size, no compression, hence --allow-large-latent); its gamma sums
+# each window's rewards with SUPE's step_gamma.
 maze2d: &maze2d
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
