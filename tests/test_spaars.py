@@ -767,6 +767,9 @@ def test_handover_guard_ramps_alpha_on_evidence_and_predict_plays_the_accepted_b
     loaded = SPAARS.load(tmp_path / "guard.zip")
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
     assert loaded.handover_windows.reference == windows.reference and loaded.handover_guard
+    # The open window restarts on a fresh candidate (snapshots are not saved): the loaded pi_raw where the ramp stands.
+    assert loaded.handover_windows.returns == [] and loaded.handover_candidate_position == loaded.handover_position()
+    assert same_weights(weights(loaded.policy.candidate("raw")), weights(loaded.policy.actor))
     with pytest.raises(ValueError, match="loading cannot turn it off"):
         SPAARS.load(tmp_path / "guard.zip", handover_guard=False)
 

@@ -587,6 +587,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             model.kl_trust_region.returns = []
         if model.handover_guard:
             model.handover_windows.returns = []
+            if model.phase >= 2:  # the restarted window's candidate: the loaded pi_raw and alpha, where the ramp stands
+                model.policy.snapshot_candidate("raw")
+                model.handover_candidate_position = model.handover_position()
         for (name, kind), value in region.items():
             setattr(model.kl_trust_region, name, kind(value))
             if name != "evidence":  # the guard's evidence is always the probes
