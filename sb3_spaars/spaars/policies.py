@@ -317,9 +317,7 @@ class SPAARSPolicy(BasePolicy):
         if self.accepted_actor is not None:
             return
         self.keep_accepted_raw = True
-        self.accepted_actor = copy.deepcopy(self.actor)
-        self.accepted_actor.optimizer = None  # type: ignore[assignment]  # never stepped: no moments to hold
-        self.accepted_actor.requires_grad_(False)
+        self.accepted_actor = self.frozen_copy(self.actor)
         self.register_buffer("accepted_alpha", self.alpha.detach().clone())
 
     def accept_raw(self) -> None:
@@ -335,14 +333,18 @@ class SPAARSPolicy(BasePolicy):
         self.actor.optimizer.state.clear()
         self.alpha.copy_(self.accepted_alpha)
 
+    def frozen_copy(self, actor: nn.Module) -> Any:
+        """``actor``'s weights in a copy that never trains: no gradients, no optimizer, and the policy's one frozen skill
+        model shared, not copied (pi_z holds its prior by reference)."""
+        memo = {id(self.skill_model): self.skill_model, id(getattr(actor, "optimizer", None)): None}
+        frozen = copy.deepcopy(actor, memo)
+        frozen.requires_grad_(False)
+        return frozen
+
     def snapshot_candidate(self, kind: str) -> None:
         """The next window's probes play a frozen copy of the current pi_z (``"latent"``) or pi_raw and alpha
         (``"raw"``): the window then tests one fixed policy, the one a pass accepts."""
-        actor = self.latent_actor if kind == "latent" else self.actor
-        frozen = copy.deepcopy(actor)
-        frozen.optimizer = None  # type: ignore[assignment]  # never stepped
-        frozen.requires_grad_(False)
-        self._candidates[kind] = frozen
+        self._candidates[kind] = self.frozen_copy(self.latent_actor if kind == "latent" else self.actor)
         if kind == "raw":
             self._candidates["alpha"] = self.alpha.detach().clone()
 
@@ -363,24 +365,17 @@ class SPAARSPolicy(BasePolicy):
         self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
         self.latent_actor.optimizer.state.clear()
 
-    def raw_action(
-        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, accepted: bool = False
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """``a ~ pi_raw(s)`` and its log-prob (0 where it acts by its mode).
+    def raw_action(self, obs: th.Tensor, deterministic: bool = False, accepted: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi_raw(s)`` and its log-prob (0 for its mode).
 
-        :param deterministic: for every row, or a ``(B,)`` bool tensor naming the rows that take the mode.
         :param accepted: the accepted copy of pi_raw acts instead (``keep_accepted_raw``).
         """
         actor = self.accepted_actor if accepted else self.actor
         assert actor is not None, "accepted=True needs a policy built with keep_accepted_raw"
-        if isinstance(deterministic, bool) and deterministic:
+        if deterministic:
             action = actor(obs, deterministic=True)
             return action, th.zeros(action.shape[0], device=action.device)
         action, log_prob = actor.action_log_prob(obs)
-        if isinstance(deterministic, th.Tensor):
-            mode = actor(obs, deterministic=True)
-            action = th.where(deterministic.unsqueeze(-1), mode, action)
-            log_prob = th.where(deterministic, th.zeros_like(log_prob), log_prob)
         return action, log_prob
 
     def rnd_input(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
@@ -423,8 +418,9 @@ class SPAARSPolicy(BasePolicy):
                 z, a_z = th.where(probes.unsqueeze(-1), z_c, z), th.where(probes.unsqueeze(-1), a_c, a_z)
         probe_alpha = None
         if role.needs_raw:
-            a_raw, lp_raw = self.raw_action(obs, deterministic, accepted)
-            if probes is not None and self.accepted_actor is not None:
+            assert probes is None or self.accepted_actor is not None, "pi_raw's probes need handover_guard's candidate"
+            a_raw, lp_raw = self.raw_action(obs, isinstance(deterministic, bool) and deterministic, accepted)
+            if probes is not None:
                 a_c = self.candidate("raw")(obs, deterministic=True)
                 a_raw = th.where(probes.unsqueeze(-1), a_c, a_raw)
                 probe_alpha = th.where(probes, self._candidates["alpha"], self.alpha).unsqueeze(-1)
@@ -443,11 +439,7 @@ class SPAARSPolicy(BasePolicy):
             action = self.executed_action(a_z, a_raw, fired, role)
             return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
-        if probe_alpha is not None and role.acts == "blend":
-            assert a_z is not None
-            action = blend_action(a_z, a_raw, probe_alpha)
-        else:
-            action = self.executed_action(a_z, a_raw, role=role, accepted=accepted)
+        action = self.executed_action(a_z, a_raw, role=role, accepted=accepted, alpha=probe_alpha)
         return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw, alpha=probe_alpha)
 
     def executed_action(
@@ -457,9 +449,11 @@ class SPAARSPolicy(BasePolicy):
         fired: th.Tensor | None = None,
         role: PhaseRole | None = None,
         accepted: bool = False,
+        alpha: th.Tensor | None = None,
     ) -> th.Tensor:
         """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
-        (``fired``: per state, pi_raw's). ``accepted``: blend at ``accepted_alpha`` (``keep_accepted_raw``)."""
+        (``fired``: per state, pi_raw's). The blend mixes at ``alpha`` when given (per row: the probes' candidate
+        alpha), else at ``accepted_alpha`` with ``accepted`` (``keep_accepted_raw``), else at the curriculum's."""
         acts = (role if role is not None else self.role).acts
         if acts == "latent":
             assert a_z is not None
@@ -471,7 +465,9 @@ class SPAARSPolicy(BasePolicy):
         if acts == "gate":
             assert fired is not None
             return th.where(fired.unsqueeze(-1), a_raw, a_z)
-        return blend_action(a_z, a_raw, self.accepted_alpha if accepted else self.alpha)
+        if alpha is None:
+            alpha = self.accepted_alpha if accepted else self.alpha
+        return blend_action(a_z, a_raw, alpha)
 
     def predict(
         self,
@@ -517,13 +513,8 @@ class SPAARSPolicy(BasePolicy):
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
         out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
-        if out.alpha is not None and role.acts == "blend":  # probe rows blend at the candidate's alpha
-            assert out.a_raw is not None
-            out.action = blend_action(out.a_z, out.a_raw, out.alpha)
-        else:
-            out.action = self.executed_action(
-                out.a_z, out.a_raw, held["raw"] if out.gate is not None else None, role, accepted
-            )
+        fired = held["raw"] if out.gate is not None else None
+        out.action = self.executed_action(out.a_z, out.a_raw, fired, role, accepted, out.alpha)
         return out
 
     def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:

@@ -762,7 +762,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         assert isinstance(obs, th.Tensor)
         # In Phase 3 Dec(pi_z(s), s) only feeds the manifold-distance log: sample it every 10th step.
         with_latent = self.phase < 3 or self.num_timesteps % 10 == 0
-        probes = self.probe_windows.probe_mask(n_envs) if self.probe_windows is not None else None
+        windows = self.probe_windows
+        probes = windows.probe_mask(n_envs) if windows is not None else None
         deterministic = False if probes is None else th.as_tensor(probes, device=obs.device)
         with th.no_grad():
             out = self.policy.act(obs, deterministic=deterministic, with_latent=with_latent)
@@ -798,8 +799,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if self._mc_floor is not None:  # an online row (possibly over a dataset row, once the buffer wraps): no floor
             self._mc_floor[row] = -np.inf
         self.policy.end_windows(dones)
-        if self.probe_windows is not None:
-            self.probe_windows.end_episodes(np.asarray(dones, dtype=bool).reshape(-1))
+        windows = self.probe_windows
+        if windows is not None:
+            windows.end_episodes(np.asarray(dones, dtype=bool).reshape(-1))
 
     def learn(
         self,
