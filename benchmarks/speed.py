@@ -57,7 +57,7 @@ BACKENDS: dict[str, tuple[type, type[SPAARS]]] = {"sac": (SAC, SPAARS), "tqc": (
 
 
 def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillModel | None, phase: int | None, variant: str = "schedule",
-            backend: str = "sac") -> dict[str, Any]:
+            backend: str = "sac", cache: bool = True) -> dict[str, Any]:
     env = gym.make("Hopper-v5")
     common = dict(learning_starts=args.learning_starts, seed=args.seed, device="cpu", policy_kwargs={"n_critics": n_critics})
     base_class, spaars_class = BACKENDS[backend]
@@ -65,12 +65,13 @@ def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillMod
         model = base_class("MlpPolicy", env, **common)
     else:
         model = spaars_class("MlpPolicy", env, skill_model=skill, variant=variant, max_phase1_steps=10**9, alpha_steps=10**9,
-                             warmup_steps=10**9, **common)
+                             warmup_steps=10**9, frozen_feature_cache=cache, **common)
         if phase is not None and phase > 1:
             model.start_phase(phase, "benchmark")
             if phase == 2 and variant == "schedule":
                 model.set_alpha(0.5)
-    row = {"name": name, "backend": backend, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None}
+    row = {"name": name, "backend": backend, "n_critics": n_critics, "phase": phase, "variant": variant if skill else None,
+           "frozen_feature_cache": cache if skill else None}
     if args.flops_only:  # fill the buffer, make one update, count
         model.learn(args.learning_starts + 1)
     else:
@@ -98,8 +99,13 @@ def one_pass(args: argparse.Namespace, skill: SkillModel) -> list[dict[str, Any]
         rows.append(run_one(base_class.__name__, 2, args, None, None, backend=backend))
         for phase in args.phases:
             rows.append(run_one(f"{spaars_class.__name__} schedule, Phase {phase}", 2, args, skill, phase, backend=backend))
+            if args.without_cache and phase < 3:  # Phase 3 reads no frozen features
+                rows.append(run_one(f"{spaars_class.__name__} schedule, Phase {phase}, no cache", 2, args, skill, phase,
+                                    backend=backend, cache=False))
     rows.append(run_one("SAC", 10, args, None, None))
     rows.append(run_one("SPAARS gate, gating", 10, args, skill, 2, variant="gate"))
+    if args.without_cache:
+        rows.append(run_one("SPAARS gate, gating, no cache", 10, args, skill, 2, variant="gate", cache=False))
     return rows
 
 
@@ -116,6 +122,8 @@ def main() -> None:
     parser.add_argument("--phases", type=int, nargs="+", default=[1, 3])
     parser.add_argument("--backends", nargs="+", default=["sac"], choices=list(BACKENDS))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--without-cache", action="store_true",
+                        help="also time each SPAARS phase that reads them with frozen_feature_cache=False")
     parser.add_argument("--repeats", type=positive_int, default=1, help="passes over every configuration (ratios: median)")
     parser.add_argument("--flops", type=int, default=0, help="also count the FLOPs of this many updates (first pass)")
     parser.add_argument("--flops-only", action="store_true", help="count FLOPs (--flops updates) without timing anything")

@@ -917,7 +917,7 @@ def test_critic_mc_floor_holds_dataset_targets_at_their_returns_and_leaves_onlin
     np.testing.assert_allclose(model.mc_floor()[:n], 7.0 * (1 - gamma**to_go) / (1 - gamma), rtol=1e-5)
     assert np.isneginf(model.mc_floor()[n:]).all()
     model.learn(60)
-    data, floor = model.sample_batch(256)
+    data, floor, _ = model.sample_batch(256)
     online = data.rewards.squeeze(-1) != 7.0
     assert online.any() and th.isneginf(floor[online]).all() and (floor[~online] >= 7.0).all()
     # The floor enters the critic's target: a floor above every soft target is the target.

@@ -62,10 +62,13 @@ class LatentActor(nn.Module):
         nn.init.zeros_(last.bias)
         self._prior = skill_model.prior  # a bound method: the skill model stays registered once, on the policy
 
-    def sample(self, obs: th.Tensor, deterministic: bool | th.Tensor = False) -> tuple[th.Tensor, th.Tensor]:
+    def sample(
+        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, prior: tuple[th.Tensor, th.Tensor] | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
         """``z`` (reparameterised) and ``log pi_z(z | s)`` in z-space, ``(B,)`` (minus ``log p(z | s)`` when
-        ``relative_to_prior``). ``deterministic`` may be a ``(B,)`` bool tensor: those rows take pi_z's mode."""
-        prior_mean, prior_log_std = self._prior(obs)
+        ``relative_to_prior``). ``deterministic`` may be a ``(B,)`` bool tensor: those rows take pi_z's mode.
+        ``prior``: p(z | s) at ``obs`` when the caller has it (:class:`~sb3_spaars.spaars.frozen_features.FrozenFeatures`)."""
+        prior_mean, prior_log_std = prior if prior is not None else self._prior(obs)
         mean, log_std = self.trunk(obs).chunk(2, dim=-1)
         log_std = (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
         if isinstance(deterministic, th.Tensor):
@@ -290,16 +293,21 @@ class SPAARSPolicy(BasePolicy):
         return low + 0.5 * (unit_action + 1.0) * (high - low)
 
     def latent_action(
-        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, accepted: bool = False
+        self,
+        obs: th.Tensor,
+        deterministic: bool | th.Tensor = False,
+        accepted: bool = False,
+        prior: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``z ~ pi_z(s)``, its log-prob, and ``Dec(z, s)``; gradients flow through the frozen decoder into pi_z.
 
         :param accepted: sample the accepted copy of pi_z instead (``keep_accepted_latent``).
+        :param prior: p(z | s) at ``obs``, when the caller has it (the frozen-feature cache); else computed.
         """
         obs = obs.float()  # MuJoCo's float64 observations reach here unconverted from the buffer
         actor = self.accepted_latent_actor if accepted else self.latent_actor
         assert actor is not None, "accepted=True needs a policy built with keep_accepted_latent"
-        z, log_prob = actor.sample(obs, deterministic)
+        z, log_prob = actor.sample(obs, deterministic, prior)
         return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
 
     def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
@@ -378,10 +386,13 @@ class SPAARSPolicy(BasePolicy):
         action, log_prob = actor.action_log_prob(obs)
         return action, log_prob
 
-    def rnd_input(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
-        """RND's input ``(s, z)``: the state and the latent embedding of the executed action."""
+    def rnd_input(self, obs: th.Tensor, unit_actions: th.Tensor, embedding: th.Tensor | None = None) -> th.Tensor:
+        """RND's input ``(s, z)``: the state and the latent embedding of the executed action (``embedding``, when the
+        caller has it)."""
         obs = obs.float()
-        return th.cat([obs, self.skill_model.embed_step(obs, self.to_env_scale(unit_actions))], dim=-1)
+        if embedding is None:
+            embedding = self.skill_model.embed_step(obs, self.to_env_scale(unit_actions))
+        return th.cat([obs, embedding], dim=-1)
 
     @property
     def role(self) -> PhaseRole:
@@ -396,13 +407,15 @@ class SPAARSPolicy(BasePolicy):
         with_latent: bool = True,
         role: PhaseRole | None = None,
         accepted: bool = False,
+        prior: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> BehaviourAction:
         """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
         ``with_latent=False`` skips Dec(pi_z(s), s) where the executed action does not need it (Phase 3), where only
         the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
         phase buffer costs a sync per call). ``accepted``: the accepted copy of the actor that acts plays instead (see
-        ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``).
+        ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``). ``prior``: p(z | s)
+        at ``obs`` when the caller has it.
         """
         obs = obs.float()
         role = role if role is not None else self.role
@@ -411,7 +424,7 @@ class SPAARSPolicy(BasePolicy):
         # they play the window's candidate by its mode, where the policy keeps accepted copies to test it for.
         probes = deterministic if isinstance(deterministic, th.Tensor) else None
         if with_latent or role.needs_latent:
-            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent")
+            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent", prior)
             if probes is not None and role.acts == "latent" and self.accepted_latent_actor is not None:
                 z_c, _ = self.candidate("latent").sample(obs, True)
                 a_c = self.to_unit_scale(self.skill_model.decode(z_c, obs))

@@ -62,6 +62,7 @@ from sb3_spaars.spaars.equations import (
     sac_actor_loss,
     soft_td_target,
 )
+from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
 from sb3_spaars.spaars.phases import VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 
@@ -315,6 +316,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         bound where rewards are non-negative).
     :param critic_pretrain_steps: critic-only gradient steps on the buffer before the first rollout (useful
         with ``offline_data``: the actors then follow a critic that has seen the behaviour policy's returns).
+    :param frozen_feature_cache: keep the frozen skill model's p(z | s), p(z | s') and action embedding of every buffer
+        row instead of recomputing them for every batch (:class:`~sb3_spaars.spaars.frozen_features.FrozenFeatureCache`;
+        the same numbers, three fewer forward passes per update, ``5 k`` floats per buffer row). Where the buffer does
+        not allow it (another buffer class, several envs, ``optimize_memory_usage``, ``VecNormalize``) they are
+        computed per batch, as with ``False``.
     :param learning_starts: env steps before updates start (SPAARS always acts with its policy, never uniformly).
     :param kwargs: everything else is SB3 ``SAC``'s.
     """
@@ -365,6 +371,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         offline_ratio: float | None = None,
         critic_mc_floor: bool = False,
         critic_pretrain_steps: int = 0,
+        frozen_feature_cache: bool = True,
         learning_starts: int = 1000,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
@@ -448,6 +455,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
         self.critic_mc_floor = bool(critic_mc_floor)
         self._mc_floor: np.ndarray | None = None  # per buffer row (critic_mc_floor), rebuilt from the buffer, not saved
+        self.frozen_feature_cache = bool(frozen_feature_cache)
+        self._frozen_features: FrozenFeatureCache | None = None
         self.plateau_detector = RNDPlateauDetector(tau=plateau_tau, window=plateau_window, ema_coef=plateau_ema)
         self.bc_loss_ema: float | None = None
         self.dataset_metadata: dict[str, Any] | None = None  # of the offline data in the buffer, for the run's records
@@ -611,7 +620,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         return model
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_rollout_stats", "_mc_floor"]
+        return [*super()._excluded_save_params(), "_rollout_stats", "_mc_floor", "_frozen_features"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -623,6 +632,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def add_offline_data(self, dataset: OfflineDataset) -> None:
         """Seed the replay buffer with an offline dataset's transitions (actions rescaled to [-1, 1])."""
         self.offline_rows = seed_replay_buffer(self, dataset)
+        if self._frozen_features is not None:
+            self._frozen_features.forget()
 
     # -- curriculum state -------------------------------------------------------------------------------------
     @property
@@ -798,6 +809,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if self._mc_floor is not None:  # an online row (possibly over a dataset row, once the buffer wraps): no floor
             self._mc_floor[row] = -np.inf
+        if self._frozen_features is not None:
+            self._frozen_features.forget(row)
         self.policy.end_windows(dones)
         windows = self.probe_windows
         if windows is not None:
@@ -852,12 +865,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     # -- updates ----------------------------------------------------------------------------------------------
     @th.no_grad()
-    def next_behaviour(self, next_obs: th.Tensor, role: PhaseRole) -> tuple[BehaviourAction, th.Tensor]:
+    def next_behaviour(
+        self, next_obs: th.Tensor, role: PhaseRole, next_prior: tuple[th.Tensor, th.Tensor] | None = None
+    ) -> tuple[BehaviourAction, th.Tensor]:
         """a' ~ the phase's behaviour at s' (the gate decides under the target critic) and the charge the soft target
-        subtracts for it, the density the phase table names (:func:`~sb3_spaars.spaars.equations.entropy_charge`)."""
+        subtracts for it, the density the phase table names (:func:`~sb3_spaars.spaars.equations.entropy_charge`).
+        ``next_prior``: p(z | s') when the caller has it (:class:`~sb3_spaars.spaars.frozen_features.FrozenFeatures`)."""
         ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
         policy, critic = self.policy, self.critic_target
-        nxt = policy.behaviour_action(next_obs, deterministic=False, critic=critic, with_latent=False, role=role)
+        nxt = policy.behaviour_action(
+            next_obs, deterministic=False, critic=critic, with_latent=False, role=role, prior=next_prior
+        )
         return nxt, entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
 
     @th.no_grad()
@@ -868,16 +886,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         discounts: th.Tensor | float,
         next_obs: th.Tensor,
         role: PhaseRole | None = None,
+        next_prior: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> th.Tensor:
         """The soft TD target y of a batch in this phase (one draw of a' and of the target members); ``role`` is the
-        phase's row when the caller holds it.
+        phase's row when the caller holds it, ``next_prior`` p(z | s') when it has it.
 
         a' and its charge are :meth:`next_behaviour`'s; the value is :func:`ensemble_target`, ``(B,)``, or with a
         quantile critic TQC's truncated atoms, ``(B, K (N - top_quantiles_to_drop_per_net))``. CrossQ's critic (no
         target network) is read here with its running statistics; its training target is :meth:`critic_loss`'s.
         """
         critic_target = self.critic_target
-        nxt, charge = self.next_behaviour(next_obs, role if role is not None else self.policy.role)
+        nxt, charge = self.next_behaviour(next_obs, role if role is not None else self.policy.role, next_prior)
         if critic_target.n_quantiles > 1:  # TQC: (B, atoms), every member's quantiles pooled, the top ones dropped
             next_quantiles = critic_target.quantiles(next_obs, nxt.action)
             atoms = truncated_quantile_target(next_quantiles, self.top_quantiles_to_drop_per_net)
@@ -900,14 +919,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         next_obs: th.Tensor,
         role: PhaseRole,
         floor: th.Tensor | None = None,
+        next_prior: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> th.Tensor:
         """The shared critic's loss on a batch: SAC's squared error per member against :meth:`critic_target_values`,
         TQC's quantile Huber loss with a quantile critic, or CrossQ's: no target network, one forward over (s, a) and
         (s', a') together with the batch-renorm statistics moving, so they are the mixture's (CrossQ's argument).
-        ``floor`` (``critic_mc_floor``) holds each row's target at or above it."""
+        ``floor`` (``critic_mc_floor``) holds each row's target at or above it; ``next_prior``: p(z | s')."""
         critic = self.critic
         if critic.batch_renorm:
-            nxt, charge = self.next_behaviour(next_obs, role)
+            nxt, charge = self.next_behaviour(next_obs, role, next_prior)
             critic.set_bn_training_mode(True)
             q_both = critic(th.cat([obs, next_obs]), th.cat([actions, nxt.action]))
             critic.set_bn_training_mode(False)
@@ -918,7 +938,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             if floor is not None:
                 target_q = monte_carlo_floor(target_q, floor)
             return critic_regression_loss(current, target_q)
-        target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role)
+        target_q = self.critic_target_values(rewards, not_done, discounts, next_obs, role, next_prior)
         if floor is not None:
             target_q = monte_carlo_floor(target_q, floor)
         if critic.n_quantiles > 1:
@@ -941,6 +961,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         raw_holds = self.raw_holds_still
+        with_features = role.needs_latent or role.intrinsic_reward  # Phase 3 reads neither pi_z nor RND
         logs: dict[str, list[float]] = {}
 
         def log(key: str, value: float | None) -> None:
@@ -948,22 +969,23 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 logs.setdefault(key, []).append(value)
 
         for _ in range(gradient_steps):
-            data, floor = self.sample_batch(batch_size)
+            data, floor, frozen = self.sample_batch(batch_size, with_features)
             obs, actions, next_obs = data.observations, data.actions, data.next_observations
+            prior, next_prior = (frozen.prior, frozen.next_prior) if frozen is not None else (None, None)
             rewards, not_done = data.rewards.squeeze(-1), 1.0 - data.dones.squeeze(-1)
             discounts = data.discounts.squeeze(-1) if data.discounts is not None else self.gamma
 
             # Phase 1's intrinsic reward: r + beta * r_int(s, z), RND over the state and the action's latent embedding.
             if role.intrinsic_reward and self.rnd_coef > 0:
                 with th.no_grad():
-                    rnd_x = policy.rnd_input(obs, actions)
+                    rnd_x = policy.rnd_input(obs, actions, frozen.embedding if frozen is not None else None)
                 r_int, rnd_loss = policy.rnd.update(rnd_x)
                 rewards = rewards + self.rnd_coef * r_int
                 log("rnd_loss", rnd_loss)
                 log("intrinsic_reward", float(r_int.mean()))
 
             # Shared critic: soft TD target from the phase's behaviour action at s', charged the density the table names.
-            critic_loss = self.critic_loss(obs, actions, rewards, not_done, discounts, next_obs, role, floor)
+            critic_loss = self.critic_loss(obs, actions, rewards, not_done, discounts, next_obs, role, floor, next_prior)
             critic.optimizer.zero_grad()
             critic_loss.backward()
             critic.optimizer.step()
@@ -978,7 +1000,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 trains_z = role.trains_latent and sac_step
                 holds = self.latent_holds_still
                 if trains_z and (self.target_latent_entropy is None or not holds):
-                    _, log_prob_z, a_z = policy.latent_action(obs)
+                    _, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())
                 if trains_z and not holds:
@@ -999,7 +1021,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     mean, log_std, dist_kwargs = self.actor.get_action_dist_params(obs)
                     if role.raw_loss == "bc":
                         # pi_raw: behaviour cloning on the same buffer (its mean), its std fitted by likelihood (bc_fit_std).
-                        cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions))
+                        cloned = bc_loss(th.tanh(mean), self.bc_targets(obs, actions, prior))
                         raw_loss = cloned
                         if self.bc_fit_std:
                             raw_loss = raw_loss + bc_std_nll(mean, log_std, actions)
@@ -1013,14 +1035,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                         a_z_fixed = None
                         if critic_input == "blend":
                             with th.no_grad():
-                                a_z_fixed = policy.latent_action(obs)[2]
+                                a_z_fixed = policy.latent_action(obs, prior=prior)[2]
                         q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
                         q_raw = critic(obs, q_input, sample_members(k, device=self.device))
                         raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
                         # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
                         if anchor_w > 0:
                             with th.no_grad():
-                                _, _, a_z_mean = policy.latent_action(obs, deterministic=True)
+                                _, _, a_z_mean = policy.latent_action(obs, deterministic=True, prior=prior)
                             anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, anchor_w)
                             raw_loss = raw_loss + anchor
                             log("anchor_penalty", float(anchor.detach()))
@@ -1038,17 +1060,29 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
         self._record_update(logs, phase)
 
-    def sample_batch(self, batch_size: int) -> tuple[ReplayBufferSamples, th.Tensor | None]:
+    def sample_batch(
+        self, batch_size: int, with_features: bool = True
+    ) -> tuple[ReplayBufferSamples, th.Tensor | None, FrozenFeatures | None]:
         """One training batch: uniform over the buffer, or split between offline and online rows (``offline_ratio``,
-        :func:`~sb3_spaars.common.offline_buffer.batch_indices`); and with ``critic_mc_floor`` each row's Monte Carlo
-        floor (``-inf`` on online rows), else ``None``."""
+        :func:`~sb3_spaars.common.offline_buffer.batch_indices`); with ``critic_mc_floor`` each row's Monte Carlo
+        floor (``-inf`` on online rows), else ``None``; and the rows' :class:`FrozenFeatures` where the cache holds
+        (``frozen_feature_cache``) and ``with_features`` asks for them (the phase reads pi_z or RND), else ``None``."""
         buffer, env = self.replay_buffer, self._vec_normalize_env
         assert buffer is not None
-        if not self.critic_mc_floor and (self.offline_ratio is None or self.offline_rows is None):
-            return buffer.sample(batch_size, env=env), None  # the paper's buffer, whatever its class
-        rows = batch_indices(buffer, batch_size, self.offline_rows, self.offline_ratio)
+        cache = with_features and self.frozen_feature_cache and FrozenFeatureCache.supports(buffer, env)
+        if not cache and not self.critic_mc_floor and (self.offline_ratio is None or self.offline_rows is None):
+            return buffer.sample(batch_size, env=env), None, None  # the paper's buffer, whatever its class
+        rows = batch_indices(buffer, batch_size, self.offline_rows, self.offline_ratio)  # uniform: SB3's own draw
         floor = th.as_tensor(self.mc_floor()[rows], device=self.device) if self.critic_mc_floor else None
-        return buffer._get_samples(rows, env=env), floor
+        frozen = self.frozen_features.lookup(buffer, rows) if cache else None
+        return buffer._get_samples(rows, env=env), floor, frozen
+
+    @property
+    def frozen_features(self) -> FrozenFeatureCache:
+        """The buffer rows' frozen-skill-model features (``frozen_feature_cache``), made on first use, not saved."""
+        if self._frozen_features is None:
+            self._frozen_features = FrozenFeatureCache(self.policy.skill_model, self.policy.to_env_scale)
+        return self._frozen_features
 
     def mc_floor(self) -> np.ndarray:
         """``critic_mc_floor``'s floor for every buffer row, computed from the buffer the first time it is needed."""
@@ -1074,11 +1108,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         return self._mc_floor
 
     @th.no_grad()
-    def bc_targets(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def bc_targets(self, obs: th.Tensor, actions: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None = None) -> th.Tensor:
         """What Phase 1's BC regresses pi_raw's mean onto at the batch's states (``bc_target``)."""
         if self.bc_target == "buffer":
             return actions
-        return self.policy.latent_action(obs, deterministic=True)[2]
+        return self.policy.latent_action(obs, deterministic=True, prior=prior)[2]
 
     def _record_update(self, logs: dict[str, list[float]], phase: int) -> None:
         """Log one ``train`` call's losses and the rollouts' statistics since the last one; the BC loss's EMA is what
