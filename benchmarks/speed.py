@@ -8,8 +8,10 @@ to the end, so only steps that train are timed. SPAARS runs are pinned to one ph
 phase does different work; each is divided by its own backend's class (``SPAARSTQC`` by ``TQC``, ...), and the gate
 (K = 10) by SB3 SAC with K = 10. This machine's speed drifts by up to 1.5x between identical back-to-back runs
 (measured 2026-12-16: SB3 SAC 31 then 49 steps/s), so ``--repeats`` runs the whole list that many times, in order,
-and each ratio is the median over repeats of the configuration against its baseline *of the same repeat*. Writes
-``benchmarks/results/speed.json`` with the ratios, each repeat's, and the provenance.
+and each ratio is the median over repeats of the configuration against its baseline *of the same repeat*.
+``--without-cache`` adds each SPAARS configuration that reads the frozen skill model again with
+``frozen_feature_cache=False`` (what the cache saves). Writes ``benchmarks/results/speed.json`` with the ratios, each
+repeat's, and the provenance.
 """
 
 from __future__ import annotations
