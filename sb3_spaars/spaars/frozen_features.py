@@ -33,22 +33,25 @@ class FrozenFeatureCache:
 
     The skill model is frozen, so these depend on the row alone; an update needs them for the batch three times
     (pi_z's prior at s' for the soft target and at s for its loss, the embedding for RND's input). The cache fills
-    the rows already written in one pass, on first use (a million rows: seconds), then computes a row when a batch
-    first samples it after it was written (:meth:`forget` marks written rows). Its values equal the per-batch ones
-    bit for bit (:data:`MIN_ROWS`), so a run samples and learns exactly what it would without it.
+    every written row in a few large passes when it meets a buffer and after :meth:`forget` of all rows (a million
+    rows: ~20 s), and computes a row that :meth:`forget` marks (over)written when a batch first samples it. Its
+    values equal the per-batch ones bit for bit (:data:`MIN_ROWS`), so a run samples and learns exactly what it would
+    without it.
 
     It holds only where a row's stored arrays are what a batch reads: SB3's own ``ReplayBuffer`` with one env,
     without ``optimize_memory_usage``, and no ``VecNormalize`` (:meth:`supports`); it costs ``5 k`` floats per row.
 
     :param skill_model: the policy's frozen skill model.
-    :param to_env_scale: maps the buffer's [-1, 1] actions to the env's scale, which the encoder reads.
+    :param action_embedding: the latent embedding of the buffer's [-1, 1] actions at their states
+        (:meth:`~sb3_spaars.spaars.policies.SPAARSPolicy.action_embedding`).
     """
 
-    def __init__(self, skill_model: SkillModel, to_env_scale: Callable[[th.Tensor], th.Tensor]) -> None:
-        self.skill_model, self.to_env_scale = skill_model, to_env_scale
+    def __init__(self, skill_model: SkillModel, action_embedding: Callable[[th.Tensor, th.Tensor], th.Tensor]) -> None:
+        self.skill_model, self.action_embedding = skill_model, action_embedding
         self.buffer: ReplayBuffer | None = None
         self.table = th.zeros(0)
         self.valid = np.zeros(0, dtype=bool)
+        self.refill = True  # every written row is due: a new buffer, or all rows forgotten
 
     @staticmethod
     def supports(buffer: Any, vec_normalize_env: Any) -> bool:
@@ -63,39 +66,36 @@ class FrozenFeatureCache:
     def forget(self, row: int | None = None) -> None:
         """``row`` was (over)written; ``None``: every row may have changed."""
         if row is None:
-            self.valid[:] = False
+            self.refill = True
         elif row < len(self.valid):
             self.valid[row] = False
 
     def lookup(self, buffer: ReplayBuffer, rows: np.ndarray) -> FrozenFeatures:
         """The features of ``rows`` of ``buffer``, computing the rows not cached yet."""
-        if buffer is not self.buffer or len(self.valid) != buffer.buffer_size:  # a new or reloaded buffer
-            self.buffer = buffer
-            k = self.skill_model.latent_dim
+        k = self.skill_model.latent_dim
+        if buffer is not self.buffer:  # a new or reloaded buffer
+            self.buffer, self.refill = buffer, True
             self.table = th.zeros(buffer.buffer_size, 5 * k, device=self.skill_model.action_low.device)
+        if self.refill:
+            self.refill = False
             self.valid = np.zeros(buffer.buffer_size, dtype=bool)
+            self._fill(buffer, np.arange(buffer.buffer_size if buffer.full else buffer.pos))
         stale = rows[~self.valid[rows]]
         if len(stale):
-            upper = buffer.buffer_size if buffer.full else buffer.pos
-            # Many stale rows (a fresh cache, a dataset just added): fill every written row in a few large passes.
-            todo = np.flatnonzero(~self.valid[:upper]) if len(stale) > MIN_ROWS else np.unique(stale)
-            for start in range(0, len(todo), CHUNK_ROWS):
-                chunk = todo[start : start + CHUNK_ROWS]
-                self.table[th.as_tensor(chunk)] = self._compute(buffer, chunk)
-            self.valid[todo] = True
-        k = self.skill_model.latent_dim
+            self._fill(buffer, np.unique(stale))
         prior_mean, prior_log_std, next_mean, next_log_std, embedding = self.table[th.as_tensor(rows)].split(k, dim=-1)
         return FrozenFeatures((prior_mean, prior_log_std), (next_mean, next_log_std), embedding)
 
     @th.no_grad()
-    def _compute(self, buffer: ReplayBuffer, rows: np.ndarray) -> th.Tensor:
-        """``(len(rows), 5 k)``: the rows' prior at s and at s', then the embedding, as a batch computes them."""
-        n = len(rows)
-        padded = np.resize(rows, max(n, MIN_ROWS))
-        device = self.table.device
-        obs = th.as_tensor(buffer.observations[padded, 0], device=device).float()
-        next_obs = th.as_tensor(buffer.next_observations[padded, 0], device=device).float()
-        actions = th.as_tensor(buffer.actions[padded, 0], device=device)
-        model = self.skill_model
-        embedding = model.embed_step(obs, self.to_env_scale(actions))
-        return th.cat([*model.prior(obs), *model.prior(next_obs), embedding], dim=-1)[:n]
+    def _fill(self, buffer: ReplayBuffer, rows: np.ndarray) -> None:
+        """Compute ``rows``' prior at s and at s', then the embedding, as a batch computes them, and mark them valid."""
+        device, prior = self.table.device, self.skill_model.prior
+        for start in range(0, len(rows), CHUNK_ROWS):
+            chunk = rows[start : start + CHUNK_ROWS]
+            padded = np.resize(chunk, max(len(chunk), MIN_ROWS))
+            obs = th.as_tensor(buffer.observations[padded, 0], device=device).float()
+            next_obs = th.as_tensor(buffer.next_observations[padded, 0], device=device).float()
+            actions = th.as_tensor(buffer.actions[padded, 0], device=device)
+            features = th.cat([*prior(obs), *prior(next_obs), self.action_embedding(obs, actions)], dim=-1)
+            self.table[th.as_tensor(chunk)] = features[: len(chunk)]
+        self.valid[rows] = True

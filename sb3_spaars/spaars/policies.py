@@ -386,13 +386,15 @@ class SPAARSPolicy(BasePolicy):
         action, log_prob = actor.action_log_prob(obs)
         return action, log_prob
 
+    def action_embedding(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
+        """Where an executed action sits in the latent space: the skill model's ``embed_step`` of ``(s, a)``."""
+        return self.skill_model.embed_step(obs.float(), self.to_env_scale(unit_actions))
+
     def rnd_input(self, obs: th.Tensor, unit_actions: th.Tensor, embedding: th.Tensor | None = None) -> th.Tensor:
         """RND's input ``(s, z)``: the state and the latent embedding of the executed action (``embedding``, when the
         caller has it)."""
         obs = obs.float()
-        if embedding is None:
-            embedding = self.skill_model.embed_step(obs, self.to_env_scale(unit_actions))
-        return th.cat([obs, embedding], dim=-1)
+        return th.cat([obs, embedding if embedding is not None else self.action_embedding(obs, unit_actions)], dim=-1)
 
     @property
     def role(self) -> PhaseRole:

@@ -971,14 +971,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         for _ in range(gradient_steps):
             data, floor, frozen = self.sample_batch(batch_size, with_features)
             obs, actions, next_obs = data.observations, data.actions, data.next_observations
-            prior, next_prior = (frozen.prior, frozen.next_prior) if frozen is not None else (None, None)
+            prior, next_prior, embedding = (frozen.prior, frozen.next_prior, frozen.embedding) if frozen else (None,) * 3
             rewards, not_done = data.rewards.squeeze(-1), 1.0 - data.dones.squeeze(-1)
             discounts = data.discounts.squeeze(-1) if data.discounts is not None else self.gamma
 
             # Phase 1's intrinsic reward: r + beta * r_int(s, z), RND over the state and the action's latent embedding.
             if role.intrinsic_reward and self.rnd_coef > 0:
                 with th.no_grad():
-                    rnd_x = policy.rnd_input(obs, actions, frozen.embedding if frozen is not None else None)
+                    rnd_x = policy.rnd_input(obs, actions, embedding)
                 r_int, rnd_loss = policy.rnd.update(rnd_x)
                 rewards = rewards + self.rnd_coef * r_int
                 log("rnd_loss", rnd_loss)
@@ -1081,7 +1081,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def frozen_features(self) -> FrozenFeatureCache:
         """The buffer rows' frozen-skill-model features (``frozen_feature_cache``), made on first use, not saved."""
         if self._frozen_features is None:
-            self._frozen_features = FrozenFeatureCache(self.policy.skill_model, self.policy.to_env_scale)
+            self._frozen_features = FrozenFeatureCache(self.policy.skill_model, self.policy.action_embedding)
         return self._frozen_features
 
     def mc_floor(self) -> np.ndarray:
