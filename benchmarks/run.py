@@ -207,7 +207,8 @@ class BenchmarkCallback(BaseCallback):
 
     def episode_row(self, episode: dict[str, Any], fell: bool, env: int) -> dict[str, Any]:
         """One finished training episode of env ``env``, with what SPAARS's curriculum and KL budget stood at when it
-        ended (``probe``: pi_z played it by its mode, ``latent_kl_evidence="mode"``)."""
+        ended (``probe``: the policy played it by its mode for the windows of the phase it ended in: the KL trust
+        region's in Phase 1, ``handover_guard``'s after)."""
         model = self.model
         row: dict[str, Any] = {"step": self.env_steps, "return": float(episode["r"]), "length": int(episode["l"]), "fell": int(fell),
                                "phase": getattr(model, "phase", ""), "alpha": getattr(model, "alpha", ""),
@@ -216,8 +217,9 @@ class BenchmarkCallback(BaseCallback):
             region = model.kl_trust_region
             row["latent_target_kl"] = -float(model.target_latent_entropy)
             row["kl_reference"] = "" if region.reference is None else region.reference
-            if region.evidence == "mode":  # the ended episode's kind: the model flips it after this callback
-                row["probe"] = int(region.counts(env))
+        windows = getattr(model, "probe_windows", None)
+        if windows is not None and windows.evidence == "mode":  # the ended episode's kind: the model flips it after this callback
+            row["probe"] = int(windows.counts(env))
         return row
 
     @property

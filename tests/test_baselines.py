@@ -414,6 +414,10 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
                           "latent_kl_window=50"]) == 0
     guarded = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard.csv").open()))
     assert [r["phase"] for r in guarded] == ["2", "2"] and float(guarded[-1]["alpha"]) == 0.0  # still measuring the reference
+    # Each Phase-2 episode is logged as the guard's probe or not: they alternate, the first one sampled.
+    episodes = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard_episodes.csv").open()))
+    kinds = [int(r["probe"]) for r in episodes if r["phase"] == "2"]
+    assert len(kinds) >= 3 and kinds == [i % 2 for i in range(len(kinds))]
 
 
 def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):

@@ -1,0 +1,288 @@
+"""Baselines against their reference implementations: this project's IQL and d3rlpy's, same data and evaluation.
+
+    python -m benchmarks.peer iql hopper-medium walker2d-medium --seeds 0 1 2 --steps 100000
+
+For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
+d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
+script says) and this project's IQL (``hyperparams/iql.yml``) offline on the dataset ``load_dataset(TASK)`` returns,
+the same number of gradient steps, batch 256, 256x256 networks, one torch thread. Both are evaluated here, by the
+same code: every ``--eval-every`` gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env
+seeded as ``benchmarks.run`` seeds its own (seed + 10000), so both implementations meet the same start states.
+
+Writes ``<--out>/<task>/iql_<impl>_seed<k>.csv`` (step, normalized, return, return_std, wall_s) with a JSON beside it
+(dataset provenance, settings, versions, commit, command), and ``<--out>/summary.json`` and ``summary.md``: per task
+and implementation the mean of each seed's last five evaluations, with a 95% Student-t interval over seeds. A
+finished run with the same settings is kept (rerun with ``--overwrite``); d3rlpy's saved policies go to
+``logs/peer/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+
+import sb3_spaars
+from benchmarks.run import METHODS, dataset_provenance, evaluation_env
+from sb3_spaars.cli import positive_int
+from sb3_spaars.data import OfflineDataset, load_dataset
+from sb3_spaars.iql import IQL
+from sb3_spaars.plot import confidence_band
+from sb3_spaars.provenance import provenance
+from sb3_spaars.zoo import constructor_kwargs
+
+OUT_DIR = Path("benchmarks/results/peer")
+POLICY_DIR = Path("logs/peer")
+DEFAULT_VENV = Path(".venv-d3rlpy")
+D3RLPY = "d3rlpy==2.8.1"
+WORKER = Path(__file__).with_name("peer_d3rlpy.py")
+COLUMNS = ("step", "normalized", "return", "return_std", "wall_s")
+IMPLEMENTATIONS = ("d3rlpy", "sb3_spaars")
+LAST = 5  # evaluations averaged per seed
+
+
+class TorchScriptPolicy:
+    """A greedy policy saved as TorchScript (d3rlpy's ``save_policy``), with the ``predict`` SB3's ``evaluate_policy``
+    calls: observations in, env-scale actions out."""
+
+    def __init__(self, path: Path) -> None:
+        self.module = th.jit.load(str(path), map_location="cpu")
+        self.module.eval()
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
+        with th.no_grad():
+            action = self.module(th.as_tensor(np.asarray(observation), dtype=th.float32))
+        return action.numpy(), None
+
+
+def export_dataset(dataset: OfflineDataset, path: Path) -> Path:
+    """The dataset's ``(s, a, r, terminal, timeout)`` as an ``.npz`` d3rlpy's ``MDPDataset`` reads; an episode the
+    data leaves open at its end is closed by a timeout (d3rlpy needs every episode ended)."""
+    timeouts = dataset["timeouts"].copy()
+    if len(timeouts) and not (timeouts[-1] or dataset["terminals"][-1]):
+        timeouts[-1] = True
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        path,
+        observations=dataset["observations"],
+        actions=dataset["actions"],
+        rewards=dataset["rewards"],
+        terminals=dataset["terminals"],
+        timeouts=timeouts,
+    )
+    return path
+
+
+def ensure_venv(venv: Path) -> Path:
+    """The peer venv's Python: reused when it already has d3rlpy, else made (``python -m venv``, then d3rlpy and this
+    environment's torch version, so a cached CPU build serves both)."""
+    python = venv / "bin" / "python"
+    check = [str(python), "-c", "import d3rlpy; print(d3rlpy.__version__)"]
+    found = subprocess.run(check, capture_output=True, text=True) if python.is_file() else None
+    if found is not None and found.returncode == 0:
+        print(f"[peer] reusing {venv} (d3rlpy {found.stdout.strip()})", flush=True)
+        return python
+    torch_pin = "torch==" + th.__version__.split("+")[0]
+    print(f"[peer] making {venv}: {D3RLPY} {torch_pin} (d3rlpy pins gymnasium 1.0.0, so it has a venv of its own)", flush=True)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    subprocess.run([str(python), "-m", "pip", "install", "-q", torch_pin, D3RLPY], check=True)
+    return python
+
+
+def evaluate(policy: Any, task: str, env: gym.Env, episodes: int) -> dict[str, float]:
+    mean, std = evaluate_policy(policy, env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=False)
+    assert isinstance(mean, float) and isinstance(std, float)
+    return {"normalized": float(sb3_spaars.get_normalized_score(task, mean)), "return": float(mean), "return_std": float(std)}
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, float]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def train_project_iql(
+    task: str, seed: int, steps: int, eval_every: int, dataset: OfflineDataset, evaluate_at: Callable[[Any, int], None]
+) -> dict[str, Any]:
+    """This project's IQL (``hyperparams/iql.yml``) offline on ``dataset`` for ``steps`` gradient steps, evaluated every
+    ``eval_every``."""
+    kwargs, _ = constructor_kwargs(METHODS["iql"].hyperparams(task))
+    kwargs.update(offline_data=dataset, offline_steps=0)
+    model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
+    for done in range(eval_every, steps + 1, eval_every):
+        model.offline_steps = done
+        model.learn(0, reset_num_timesteps=False)  # trains offline up to ``offline_steps``, takes no env step
+        evaluate_at(model, done)
+    return {"hyperparams": {k: repr(v) for k, v in kwargs.items() if k != "offline_data"}, "reward_scale": model.reward_scale}
+
+
+def train_d3rlpy_iql(
+    python: Path, data: Path, folder: Path, seed: int, steps: int, eval_every: int, evaluate_at: Callable[[Any, int], None]
+) -> dict[str, Any]:
+    """d3rlpy's IQL in the peer venv (``peer_d3rlpy.py``), then each saved policy evaluated here."""
+    command = [
+        str(python),
+        str(WORKER),
+        str(data),
+        str(folder),
+        "--seed",
+        str(seed),
+        "--steps",
+        str(steps),
+        "--save-every",
+        str(eval_every),
+    ]
+    subprocess.run(command, check=True)
+    for done in range(eval_every, steps + 1, eval_every):
+        policy = folder / f"policy_{done:07d}.pt"
+        if not policy.is_file():
+            raise RuntimeError(f"d3rlpy's run in {folder} saved no {policy.name}; see its output above.")
+        evaluate_at(TorchScriptPolicy(policy), done)
+    return json.loads((folder / "settings.json").read_text())
+
+
+def run_one(
+    impl: str, task: str, seed: int, args: argparse.Namespace, dataset: OfflineDataset, python: Path | None, data: Path | None
+) -> Path:
+    """One implementation on one task and seed: its CSV and JSON (kept if already finished with these settings)."""
+    csv_path = args.out / task / f"iql_{impl}_seed{seed}.csv"
+    meta_path = csv_path.with_suffix(".json")
+    settings = {"steps": args.steps, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes}
+    if meta_path.is_file():
+        finished = json.loads(meta_path.read_text())
+        if finished.get("status") == "finished" and {k: finished.get(k) for k in settings} == settings and not args.overwrite:
+            print(f"[peer] {csv_path} is finished with these settings; kept (--overwrite reruns it)", flush=True)
+            return csv_path
+        if not args.overwrite:
+            raise FileExistsError(
+                f"{meta_path} holds a finished run with other settings "
+                f"({ {k: finished.get(k) for k in settings} }); pass --overwrite to replace it."
+            )
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    meta_path.unlink(missing_ok=True)  # an old record must not vouch for the new CSV
+    th.set_num_threads(1)
+    env = evaluation_env(gym.make(task), seed, 0)
+    rows: list[dict[str, float]] = []
+    start = time.perf_counter()
+
+    def evaluate_at(policy: Any, step: int) -> None:
+        rows.append(
+            {"step": step, **evaluate(policy, task, env, args.eval_episodes), "wall_s": round(time.perf_counter() - start, 1)}
+        )
+        write_csv(csv_path, rows)
+        print(f"[peer] {csv_path}: step {step} normalized {rows[-1]['normalized']:.1f}", flush=True)
+
+    if impl == "sb3_spaars":
+        details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at)
+    else:
+        assert python is not None and data is not None
+        details = train_d3rlpy_iql(
+            python, data, POLICY_DIR / task / f"seed{seed}", seed, args.steps, args.eval_every, evaluate_at
+        )
+    record = provenance(
+        status="finished",
+        implementation=impl,
+        task=task,
+        seed=seed,
+        **settings,
+        wall_s=round(time.perf_counter() - start, 1),
+        command=f"python -m benchmarks.peer iql {task} --seeds {seed} --steps {args.steps} --eval-every {args.eval_every} "
+        f"--eval-episodes {args.eval_episodes} --impl {impl}",
+        dataset_provenance=dataset_provenance(dataset.metadata),
+        n_transitions=dataset.n_transitions,
+        details=details,
+    )
+    meta_path.write_text(json.dumps(record, indent=2, default=str))
+    return csv_path
+
+
+def last_evaluations(csv_path: Path, last: int = LAST) -> list[float]:
+    rows = list(csv.DictReader(csv_path.open()))
+    return [float(r["normalized"]) for r in rows[-last:]]
+
+
+def summarize(out: Path, tasks: Sequence[str]) -> dict[str, Any]:
+    """Per task and implementation, over the finished seeds: each seed's mean of its last five evaluations, their
+    mean and 95% Student-t half-width; writes ``summary.json`` and a Markdown table ``summary.md``."""
+    summary: dict[str, Any] = {}
+    for task in tasks:
+        for impl in IMPLEMENTATIONS:
+            seeds, means = [], []
+            for meta in sorted((out / task).glob(f"iql_{impl}_seed*.json")):
+                record = json.loads(meta.read_text())
+                if record.get("status") != "finished":
+                    continue
+                seeds.append(int(record["seed"]))
+                means.append(float(np.mean(last_evaluations(meta.with_suffix(".csv")))))
+            if means:
+                mean, half = confidence_band(np.array(means))
+                summary.setdefault(task, {})[impl] = {
+                    "seeds": seeds,
+                    "last5_per_seed": means,
+                    "mean": float(mean),
+                    "ci95": float(half),
+                }
+    lines = ["| task | d3rlpy IQL | sb3_spaars IQL | seeds |", "|---|---|---|---|"]
+    for task, impls in summary.items():
+        cells = [f"{impls[i]['mean']:.1f} ± {impls[i]['ci95']:.1f}" if i in impls else "-" for i in IMPLEMENTATIONS]
+        seeds = sorted({s for i in impls.values() for s in i["seeds"]})
+        lines.append(f"| {task} | {cells[0]} | {cells[1]} | {', '.join(map(str, seeds))} |")
+    (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary), indent=2))
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.peer", description=__doc__.split("\n")[0])
+    parser.add_argument("algo", choices=["iql"], help="the baseline to compare with its reference implementation")
+    parser.add_argument("tasks", nargs="+")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--steps", type=positive_int, default=100_000, help="offline gradient steps")
+    parser.add_argument("--eval-every", type=positive_int, default=10_000)
+    parser.add_argument("--eval-episodes", type=positive_int, default=10)
+    parser.add_argument("--impl", choices=[*IMPLEMENTATIONS, "both"], default="both")
+    parser.add_argument("--venv", type=Path, default=DEFAULT_VENV, help="d3rlpy's venv (made if missing)")
+    parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument("--overwrite", action="store_true", help="rerun finished runs and replace their files")
+    args = parser.parse_args(argv)
+    if args.steps % args.eval_every:
+        parser.error(f"--steps {args.steps} is not a multiple of --eval-every {args.eval_every}.")
+    for task in args.tasks:
+        if task not in sb3_spaars.TASKS:
+            parser.error(f"unknown task {task!r}; known: {', '.join(sorted(sb3_spaars.TASKS))}.")
+    impls = IMPLEMENTATIONS if args.impl == "both" else (args.impl,)
+    print(f"[peer] {shlex.join(['python', '-m', 'benchmarks.peer', *(argv or sys.argv[1:])])}", flush=True)
+    python = ensure_venv(args.venv) if "d3rlpy" in impls else None
+    try:
+        for task in args.tasks:
+            dataset = load_dataset(task)
+            data = export_dataset(dataset, POLICY_DIR / task / "dataset.npz") if python is not None else None
+            for seed in args.seeds:
+                for impl in impls:
+                    run_one(impl, task, seed, args, dataset, python, data)
+    except (FileExistsError, RuntimeError, subprocess.CalledProcessError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    summary = summarize(args.out, args.tasks)
+    print((args.out / "summary.md").read_text(), end="")
+    return 0 if summary else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""``benchmarks.peer``: this project's IQL beside d3rlpy's on the same data, evaluated by the same code."""
+
+import argparse
+import csv
+import json
+import os
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from benchmarks import peer
+from sb3_spaars.data import OfflineDataset
+
+
+def episodes_dataset(lengths=(5, 7, 4), seed=0, close_last=False):
+    """Hopper-shaped episodes of the given lengths: the first falls (terminal), the rest time out, the last maybe open."""
+    rng = np.random.default_rng(seed)
+    n = sum(lengths)
+    terminals, timeouts = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    ends = np.cumsum(lengths) - 1
+    terminals[ends[0]] = True
+    timeouts[ends[1:-1]] = True
+    timeouts[ends[-1]] = close_last
+    return OfflineDataset(
+        rng.normal(size=(n, 11)).astype(np.float32),
+        rng.uniform(-1, 1, (n, 3)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        rng.normal(size=(n, 11)).astype(np.float32),
+        terminals,
+        timeouts,
+        metadata={"source": "test"},
+    )
+
+
+def test_export_keeps_the_transitions_and_closes_an_open_last_episode(tmp_path):
+    dataset = episodes_dataset()
+    data = np.load(peer.export_dataset(dataset, tmp_path / "d.npz"))
+    for key in ("observations", "actions", "rewards", "terminals"):
+        np.testing.assert_array_equal(data[key], dataset[key])
+    assert data["timeouts"].tolist() == [*dataset["timeouts"][:-1].tolist(), True]  # d3rlpy needs every episode ended
+    closed = episodes_dataset(close_last=True)
+    np.testing.assert_array_equal(np.load(peer.export_dataset(closed, tmp_path / "c.npz"))["timeouts"], closed["timeouts"])
+
+
+class Linear(th.nn.Module):
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        return th.tanh(obs[:, :3])
+
+
+def test_a_torchscript_policy_is_evaluated_on_the_seeded_starts_as_by_hand(tmp_path):
+    from benchmarks.run import evaluation_env
+
+    path = tmp_path / "policy.pt"
+    th.jit.trace(Linear(), th.zeros(1, 11)).save(str(path))
+    policy = peer.TorchScriptPolicy(path)
+    score = peer.evaluate(policy, "hopper-medium", evaluation_env(gym.make("hopper-medium"), 3, 0), episodes=2)
+
+    env = evaluation_env(gym.make("hopper-medium"), 3, 0)  # the same starts, played here step by step
+    returns = []
+    for _ in range(2):
+        obs, _ = env.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(np.tanh(obs[:3]))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    assert score["return"] == pytest.approx(np.mean(returns), rel=1e-5)
+    assert score["return_std"] == pytest.approx(np.std(returns), rel=1e-4, abs=1e-4)
+
+
+def args_for(tmp_path, steps=20, overwrite=False):
+    return argparse.Namespace(steps=steps, eval_every=10, eval_episodes=1, out=tmp_path / "out", overwrite=overwrite)
+
+
+def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_path, capsys):
+    dataset = episodes_dataset(lengths=(300, 200))
+    csv_path = peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [10, 20] and tuple(rows[0]) == peer.COLUMNS
+    record = json.loads(csv_path.with_suffix(".json").read_text())
+    assert (record["status"], record["implementation"], record["steps"], record["n_transitions"]) == (
+        "finished",
+        "sb3_spaars",
+        20,
+        500,
+    )
+    assert "--impl sb3_spaars" in record["command"] and record["commit"]
+    before = csv_path.stat().st_mtime_ns
+    peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    assert csv_path.stat().st_mtime_ns == before and "kept" in capsys.readouterr().out
+    with pytest.raises(FileExistsError, match="--overwrite"):  # other settings never replace a finished run silently
+        peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path, steps=30), dataset, None, None)
+    peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path, steps=30, overwrite=True), dataset, None, None)
+    assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [10, 20, 30]
+
+
+def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path):
+    folder = tmp_path / "hopper-medium"
+    folder.mkdir()
+    for seed, curve in ((0, [0, 0, 10, 20, 30, 40, 50]), (1, [0, 0, 20, 30, 40, 50, 60]), (2, [9] * 7)):
+        peer.write_csv(
+            folder / f"iql_d3rlpy_seed{seed}.csv",
+            [{"step": 10 * (i + 1), "normalized": v, "return": v, "return_std": 0, "wall_s": 0} for i, v in enumerate(curve)],
+        )
+        status = "finished" if seed < 2 else "running"  # an unfinished run does not count
+        (folder / f"iql_d3rlpy_seed{seed}.json").write_text(json.dumps({"status": status, "seed": seed}))
+    summary = peer.summarize(tmp_path, ["hopper-medium"])
+    row = summary["hopper-medium"]["d3rlpy"]
+    assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
+    assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
+    assert "sb3_spaars" not in summary["hopper-medium"]
+    assert "| hopper-medium | 35.0 ± 63.5 | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+
+
+def test_unknown_task_and_steps_off_the_evaluation_grid_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        peer.main(["iql", "hoper-medium", "--impl", "sb3_spaars"])
+    assert "unknown task 'hoper-medium'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        peer.main(["iql", "hopper-medium", "--steps", "15", "--eval-every", "10"])
+    assert "not a multiple" in capsys.readouterr().err
+
+
+VENV = Path(os.environ.get("SB3_SPAARS_PEER_VENV", Path(__file__).resolve().parents[1] / peer.DEFAULT_VENV))
+
+
+@pytest.mark.skipif(
+    not (VENV / "bin" / "python").exists(), reason=f"d3rlpy's venv {VENV} is not made (benchmarks.peer makes it)"
+)
+def test_d3rlpy_trains_in_its_venv_and_its_policies_play_here(tmp_path, monkeypatch):
+    monkeypatch.setattr(peer, "POLICY_DIR", tmp_path / "policies")
+    dataset = episodes_dataset(lengths=(300, 200))
+    data = peer.export_dataset(dataset, tmp_path / "d.npz")
+    csv_path = peer.run_one("d3rlpy", "hopper-medium", 0, args_for(tmp_path), dataset, VENV / "bin" / "python", data)
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [10, 20] and all(float(r["return"]) > 0 for r in rows)
+    record = json.loads(csv_path.with_suffix(".json").read_text())
+    assert record["details"]["d3rlpy"] == "2.8.1" and record["details"]["settings"]["expectile"] == 0.7
