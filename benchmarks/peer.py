@@ -217,11 +217,12 @@ def last_evaluations(csv_path: Path, last: int = LAST) -> list[float]:
     return [float(r["normalized"]) for r in rows[-last:]]
 
 
-def summarize(out: Path, tasks: Sequence[str]) -> dict[str, Any]:
-    """Per task and implementation, over the finished seeds: each seed's mean of its last five evaluations, their
-    mean and 95% Student-t half-width; writes ``summary.json`` and a Markdown table ``summary.md``."""
+def summarize(out: Path) -> dict[str, Any]:
+    """Per task (every folder under ``out``) and implementation, over the finished seeds: each seed's mean of its last
+    five evaluations, their mean and 95% Student-t half-width; writes ``summary.json`` and a Markdown table
+    ``summary.md``."""
     summary: dict[str, Any] = {}
-    for task in tasks:
+    for task in sorted(p.name for p in out.iterdir() if p.is_dir()):
         for impl in IMPLEMENTATIONS:
             seeds, means = [], []
             for meta in sorted((out / task).glob(f"iql_{impl}_seed*.json")):
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileExistsError, RuntimeError, subprocess.CalledProcessError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    summary = summarize(args.out, args.tasks)
+    summary = summarize(args.out)
     print((args.out / "summary.md").read_text(), end="")
     return 0 if summary else 1
 

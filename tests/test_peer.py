@@ -108,11 +108,12 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
         )
         status = "finished" if seed < 2 else "running"  # an unfinished run does not count
         (folder / f"iql_d3rlpy_seed{seed}.json").write_text(json.dumps({"status": status, "seed": seed}))
-    summary = peer.summarize(tmp_path, ["hopper-medium"])
+    (tmp_path / "walker2d-medium").mkdir()  # a task with no finished run yet: no row
+    summary = peer.summarize(tmp_path)
     row = summary["hopper-medium"]["d3rlpy"]
     assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
     assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
-    assert "sb3_spaars" not in summary["hopper-medium"]
+    assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
     assert "| hopper-medium | 35.0 ± 63.5 | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
 
