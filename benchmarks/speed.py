@@ -27,6 +27,7 @@ import torch as th
 from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from torch.utils.flop_counter import FlopCounterMode
 
 import sb3_spaars  # noqa: F401
 from sb3_spaars import SPAARS, SPAARSTQC, SPAARSCrossQ
@@ -86,11 +87,12 @@ def run_one(name: str, n_critics: int, args: argparse.Namespace, skill: SkillMod
 
 
 def flops_per_update(model: Any, updates: int) -> float:
-    """Floating-point operations of one gradient update (torch.profiler's count over matmuls and convolutions, which
-    is where an MLP update's arithmetic is), averaged over ``updates`` updates run after the clock stopped."""
-    with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU], with_flops=True) as prof:
+    """Floating-point operations of one gradient update (``torch.utils.flop_counter``'s count over the matrix products
+    of the forward and backward passes, which is where an MLP update's arithmetic is), averaged over ``updates``
+    updates run after the clock stopped. Counted as the ops dispatch, so it costs no profiler trace to parse."""
+    with FlopCounterMode(display=False) as counter:
         model.train(gradient_steps=updates, batch_size=model.batch_size)
-    return sum(event.flops for event in prof.key_averages()) / updates
+    return counter.get_total_flops() / updates
 
 
 def one_pass(args: argparse.Namespace, skill: SkillModel) -> list[dict[str, Any]]:
