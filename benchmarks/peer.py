@@ -148,6 +148,8 @@ def train_d3rlpy_iql(
         "--save-every",
         str(eval_every),
     ]
+    for stale in folder.glob("policy_*.pt"):  # an earlier run's policies must not stand in for this one's
+        stale.unlink()
     subprocess.run(command, check=True)
     for done in range(eval_every, steps + 1, eval_every):
         policy = folder / f"policy_{done:07d}.pt"
