@@ -1,0 +1,138 @@
+"""Issue 17's bounds read off benchmark runs: the Phase-1 dip, the hand-over's worst drop and fall rate, the 300k score.
+
+    python -m benchmarks.criteria benchmarks/results/candidate_rollback/runs [--methods spaars+rollback_guard]
+
+For every run (a ``seed<k>.csv`` of :mod:`benchmarks.run`) under the folder, one Markdown row:
+
+- **dip**: the lowest evaluation in the first 100k env steps minus the step-0 one (bound: >= -10), and the training
+  falls over those steps;
+- **hand-over**: Phase 2's start (the first evaluation the curriculum logged in a phase past 1), the score there (the
+  last evaluation at or before it), the worst Phase-2 evaluation minus it (bound: >= -15), and the training falls per
+  10k env steps in Phase 2 against Phase 1's (bound: at most 1.5x);
+- **300k**: the mean of the last five evaluations once the run has reached 300k (bound: 95 on hopper-medium, 100 on
+  walker2d-medium).
+
+A run still in Phase 2 is read up to its last evaluation; the table says to which step Phase 2 was read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sb3_spaars.plot import Run, load_runs
+
+SAFETY_WINDOW = 100_000
+LATE = 300_000
+BOUNDS = {"dip": -10.0, "drop": -15.0, "fall_ratio": 1.5}
+TARGET_300K = {"hopper-medium": 95.0, "walker2d-medium": 100.0}
+
+
+def read_criteria(run: Run, episodes: dict[str, np.ndarray] | None = None) -> dict[str, float | int | str | None]:
+    """The numbers the bounds read, from one run's evaluation rows and (for where Phase 2 began) its episode log."""
+    steps, scores = run.steps, run.normalized
+    falls, phase = run.columns["falls"], run.columns.get("phase", np.full(len(steps), np.nan))
+    early = steps <= SAFETY_WINDOW
+    row: dict[str, float | int | str | None] = {
+        "task": run.task, "run": run.name, "last_step": int(steps[-1]),
+        "dip": float(scores[early].min() - scores[0]), "falls_100k": int(falls[early][-1]),
+    }  # fmt: skip
+    later = np.flatnonzero(phase >= 2)
+    if len(later) == 0:
+        return row
+    start = phase2_start_row(steps, int(later[0]), episodes)
+    in_phase2 = np.flatnonzero(phase == 2)
+    in_phase2 = in_phase2[in_phase2 > start]
+    row["phase2_start"], row["phase2_score"] = int(steps[start]), float(scores[start])
+    phase1_rate = 1e4 * falls[start] / max(steps[start], 1.0)
+    row["phase1_falls_per_10k"] = float(phase1_rate)
+    if len(in_phase2):
+        end = in_phase2[-1]
+        row["phase2_until"] = int(steps[end])
+        row["in_phase3"] = bool(phase[-1] == 3)
+        row["phase2_worst_drop"] = float(scores[in_phase2].min() - scores[start])
+        rate = 1e4 * (falls[end] - falls[start]) / (steps[end] - steps[start])
+        row["phase2_falls_per_10k"] = float(rate)
+        row["fall_ratio"] = float(rate / phase1_rate) if phase1_rate > 0 else float("inf")
+    if steps[-1] >= LATE:
+        row["last5_300k"] = float(scores[steps <= LATE][-5:].mean())
+    return row
+
+
+def phase2_start_row(steps: np.ndarray, first: int, episodes: dict[str, np.ndarray] | None) -> int:
+    """The evaluation that scores the policy Phase 1 handed over: the first one logged in Phase 2 when no Phase-2
+    episode had ended by then (Phase 1 ended at that step, as ``max_phase1_steps`` ends it), else the one before."""
+    if episodes is None or first == 0:
+        return first
+    ended_in_phase2 = episodes["step"][episodes["phase"] >= 2]
+    return first if not len(ended_in_phase2) or ended_in_phase2.min() > steps[first] else first - 1
+
+
+def read_episodes(runs_dir: Path, run: Run) -> dict[str, np.ndarray] | None:
+    """A run's ``seed<k>_episodes.csv`` (step and phase of every finished training episode), if it has one."""
+    path = runs_dir / run.task / f"{run.name}_episodes.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        rows = [(float(r["step"]), float(r["phase"] or 1)) for r in csv.DictReader(f)]
+    data = np.array(rows, dtype=float).reshape(-1, 2)
+    return {"step": data[:, 0], "phase": data[:, 1]}
+
+
+def verdicts(row: dict) -> dict[str, bool | None]:
+    """Each bound: passed, failed, or ``None`` (not measured yet)."""
+    out: dict[str, bool | None] = {"dip": row["dip"] >= BOUNDS["dip"]}
+    out["drop"] = row["phase2_worst_drop"] >= BOUNDS["drop"] if "phase2_worst_drop" in row else None
+    out["fall_ratio"] = row["fall_ratio"] <= BOUNDS["fall_ratio"] if "fall_ratio" in row else None
+    target = TARGET_300K.get(str(row["task"]))
+    out["300k"] = row["last5_300k"] >= target if "last5_300k" in row and target is not None else None
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    def mark(value: bool | None) -> str:
+        return "" if value is None else (" ok" if value else " **no**")
+
+    lines = [
+        "| task | run | last step | dip (>= -10) | falls 100k | Phase 2 from | score there | worst Phase-2 drop (>= -15) "
+        "| falls/10k Phase 1 -> 2 (<= 1.5x) | last five at 300k |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        ok = verdicts(row)
+        drop = f"{row['phase2_worst_drop']:.1f}{mark(ok['drop'])}" if "phase2_worst_drop" in row else "-"
+        ratio = "-"
+        if "fall_ratio" in row:
+            rates = f"{row['phase1_falls_per_10k']:.1f} -> {row['phase2_falls_per_10k']:.1f}"
+            ratio = f"{rates} ({row['fall_ratio']:.2f}x){mark(ok['fall_ratio'])}"
+        late = f"{row['last5_300k']:.1f}{mark(ok['300k'])}" if "last5_300k" in row else "-"
+        start = f"{row['phase2_start']}" if "phase2_start" in row else "-"
+        if row.get("phase2_until") is not None:
+            start += f" (to {row['phase2_until']}{', then Phase 3' if row['in_phase3'] else ''})"
+        score = f"{row['phase2_score']:.1f}" if "phase2_score" in row else "-"
+        lines.append(
+            f"| {row['task']} | {row['run']} | {row['last_step']} | {row['dip']:.1f}{mark(ok['dip'])} | {row['falls_100k']} "
+            f"| {start} | {score} | {drop} | {ratio} | {late} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.criteria", description=__doc__.split("\n")[0])
+    parser.add_argument("runs", type=Path, help="a benchmark results folder (<task>/<method>/seed<k>.csv)")
+    parser.add_argument("--methods", nargs="*", help="only these methods (default: every one found)")
+    args = parser.parse_args(argv)
+    runs = [r for r in load_runs(args.runs) if "falls" in r.columns and (not args.methods or r.method in args.methods)]
+    if not runs:
+        print(f"error: no benchmark run under {args.runs}" + (f" for {args.methods}" if args.methods else ""), file=sys.stderr)
+        return 2
+    print(table([read_criteria(r, read_episodes(args.runs, r)) for r in runs]), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

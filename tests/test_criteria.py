@@ -1,0 +1,53 @@
+"""``benchmarks.criteria``: issue 17's bounds read off a run's evaluation rows and episode log."""
+
+import csv
+
+import pytest
+
+from benchmarks import criteria
+from benchmarks.run import COLUMNS, EPISODE_COLUMNS
+
+
+def write_run(folder, evaluations, episodes):
+    """``evaluations``: (step, normalized, falls, phase); ``episodes``: (end step, phase)."""
+    folder.mkdir(parents=True)
+    with (folder / "seed0.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS, restval="")
+        writer.writeheader()
+        writer.writerows({"step": s, "normalized": v, "falls": n, "phase": p} for s, v, n, p in evaluations)
+    with (folder / "seed0_episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=EPISODE_COLUMNS, restval="")
+        writer.writeheader()
+        writer.writerows({"step": s, "return": 1.0, "length": 1, "fell": 0, "phase": p} for s, p in episodes)
+
+
+def test_bounds_read_the_dip_the_hand_over_and_the_fall_rates(tmp_path, capsys):
+    # Phase 1 to 100k (the 100k evaluation is logged in Phase 2, no Phase-2 episode ended yet), Phase 3 from 130k.
+    evaluations = [
+        (0, 50.0, 0, 1),
+        (50_000, 42.0, 10, 1),
+        (100_000, 60.0, 20, 2),
+        (110_000, 50.0, 25, 2),
+        (120_000, 40.0, 30, 2),
+        (130_000, 70.0, 31, 3),
+    ]
+    write_run(tmp_path / "hopper-medium" / "m", evaluations, [(99_000, 1), (100_500, 2), (131_000, 3)])
+    run = criteria.load_runs(tmp_path)[0]
+    row = criteria.read_criteria(run, criteria.read_episodes(tmp_path, run))
+    assert (row["dip"], row["falls_100k"], row["phase2_start"], row["phase2_score"]) == (-8.0, 20, 100_000, 60.0)
+    assert row["phase2_worst_drop"] == -20.0 and row["phase2_until"] == 120_000 and row["in_phase3"]
+    assert row["phase1_falls_per_10k"] == pytest.approx(2.0) and row["phase2_falls_per_10k"] == pytest.approx(5.0)
+    assert criteria.verdicts(row) == {"dip": True, "drop": False, "fall_ratio": False, "300k": None}
+    assert criteria.main([str(tmp_path)]) == 0
+    assert "| hopper-medium | m/seed0 | 130000 | -8.0 ok | 20 | 100000 (to 120000, then Phase 3) | 60.0 | -20.0 **no** |" in (
+        capsys.readouterr().out
+    )
+
+
+def test_a_phase_1_that_ends_between_evaluations_is_scored_at_the_evaluation_before(tmp_path):
+    evaluations = [(0, 50.0, 0, 1), (70_000, 55.0, 7, 1), (80_000, 30.0, 9, 2), (90_000, 45.0, 10, 2)]
+    write_run(tmp_path / "walker2d-medium" / "m", evaluations, [(73_000, 1), (74_000, 2)])
+    run = criteria.load_runs(tmp_path)[0]
+    row = criteria.read_criteria(run, criteria.read_episodes(tmp_path, run))
+    assert (row["phase2_start"], row["phase2_score"], row["phase2_worst_drop"]) == (70_000, 55.0, -25.0)
+    assert criteria.main([str(tmp_path), "--methods", "other"]) == 2
