@@ -9,7 +9,8 @@ the checkpoint's) compares row by row with that run's own CSV after the checkpoi
 constructor settings (``raw_anchor_coef``, ``alpha_steps``, ``gate_margin``, ...), applied as ``SPAARS.load`` applies
 them, so they are checked the same way; a name SPAARS does not take is an error. A JSON beside the CSV records the
 checkpoint, the settings and the provenance; ``<label>_train/progress.csv`` holds the training internals (losses,
-entropy coefficients, the anchor's penalty).
+entropy coefficients, the anchor's penalty). ``--raw-alone N`` also plays the training pi_raw alone (alpha = 1) for N
+deterministic episodes at every evaluation (``<label>_raw_alone.csv``): whether Phase 2 keeps the actor it hands over to.
 """
 
 from __future__ import annotations
@@ -25,11 +26,14 @@ from typing import Any
 import inspect
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
+import sb3_spaars
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
 from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
 from sb3_spaars import SPAARS
@@ -39,6 +43,49 @@ from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.tasks import UnknownTaskError, get_task
 
 OUT_DIR = Path("benchmarks/results/handover")
+RAW_COLUMNS = ("step", "alpha", "raw_alone_normalized", "raw_alone_falls", "raw_alone_episodes")
+
+
+class RawAloneProbe(BaseCallback):
+    """Every ``every`` env steps, ``episodes`` deterministic episodes played by the *training* pi_raw alone (alpha = 1,
+    whatever alpha the run stands at), in an env of its own: whether Phase 2's SAC keeps the actor it hands control to
+    (Phase 1's BC pi_raw plays the behaviour policy's level), before alpha ever reaches it. Rows go to ``path``."""
+
+    def __init__(self, task: str, path: Path, every: int, episodes: int, seed: int) -> None:
+        super().__init__()
+        self.task, self.path, self.every, self.episodes = task, path, every, episodes
+        self.env = gym.make(task)
+        self.env.reset(seed=seed + 20_000)
+        self.next_step: int | None = None
+        with path.open("w", newline="") as f:
+            csv.writer(f).writerow(RAW_COLUMNS)
+
+    def _on_step(self) -> bool:
+        if self.next_step is None:
+            self.next_step = (self.num_timesteps // self.every + 1) * self.every
+        if self.num_timesteps >= self.next_step:
+            self.probe()
+            self.next_step += self.every
+        return True
+
+    def probe(self) -> None:
+        assert isinstance(self.model, SPAARS)
+        policy = self.model.policy
+        returns, falls = [], 0
+        for _ in range(self.episodes):
+            obs, _ = self.env.reset()
+            total, done = 0.0, False
+            while not done:
+                with th.no_grad():
+                    action, _ = policy.raw_action(th.as_tensor(obs, dtype=th.float32)[None], deterministic=True)
+                obs, reward, terminated, truncated, _ = self.env.step(policy.unscale_action(action.numpy())[0])
+                total += float(reward)
+                falls += int(terminated)
+                done = terminated or truncated
+            returns.append(total)
+        score = float(np.mean(sb3_spaars.get_normalized_score(self.task, np.asarray(returns))))
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([self.num_timesteps, float(policy.alpha), score, falls, self.episodes])
 
 
 def parse_settings(items: list[str]) -> dict[str, Any]:
@@ -72,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-every", type=positive_int, default=10_000)
     parser.add_argument("--eval-episodes", type=positive_int, default=10)
     parser.add_argument("--label", required=True, help="name of the output files")
+    parser.add_argument("--raw-alone", type=int, default=0, metavar="EPISODES",
+                        help="also play the training pi_raw alone, this many episodes per evaluation (<label>_raw_alone.csv)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
     args = parser.parse_args(argv)
@@ -107,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
     callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
                                  None, state["counters"], state)
     start = checkpoint_step(state)
-    model.learn(total_timesteps=args.steps, callback=callback, reset_num_timesteps=False)
+    callbacks: list[BaseCallback] = [callback]
+    if args.raw_alone > 0:
+        raw_path = args.out / f"{args.task}_{args.label}_raw_alone.csv"
+        callbacks.append(RawAloneProbe(args.task, raw_path, args.eval_every, args.raw_alone, seed))
+    model.learn(total_timesteps=args.steps, callback=CallbackList(callbacks), reset_num_timesteps=False)
     callback.finish()
     record = provenance(
         command="python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv),

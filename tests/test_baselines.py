@@ -411,7 +411,10 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert "loading cannot make it 'gate'" in capsys.readouterr().err
     # The hand-over guard turned on for a replay from a Phase-1 checkpoint: alpha waits for the probes' verdicts.
     assert handover.main([*argv[:-4], "--label", "guard", "--out", str(tmp_path / "out"), "--set", "handover_guard=True",
-                          "latent_kl_window=50"]) == 0
+                          "latent_kl_window=50", "--raw-alone", "1"]) == 0
+    raw = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard_raw_alone.csv").open()))
+    assert [int(r["step"]) for r in raw] == [300, 400] and all(r["raw_alone_episodes"] == "1" for r in raw)
+    assert all(float(r["alpha"]) == 0.0 for r in raw)  # pi_raw alone is played whatever alpha the run is at
     guarded = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard.csv").open()))
     assert [r["phase"] for r in guarded] == ["2", "2"] and float(guarded[-1]["alpha"]) == 0.0  # still measuring the reference
     # Each Phase-2 episode is logged as the guard's probe or not: they alternate, the first one sampled.
