@@ -32,8 +32,11 @@ OUT_DIR = Path("benchmarks/results/blend_stats")
 ALPHAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
-def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: int) -> dict[str, Any]:
-    """Deterministic episodes acting with the blend at a fixed ``alpha``; score, falls, the actors' gap and Q along them."""
+def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: int, accepted_raw: bool = False) -> dict[str, Any]:
+    """Deterministic episodes acting with the blend at a fixed ``alpha``; score, falls, the actors' gap and Q along them.
+
+    :param accepted_raw: blend with the hand-over guard's accepted pi_raw instead of the training one.
+    """
     policy, env = model.policy, gym.make(task)
     returns, falls, gaps, q_blend, q_z, q_raw = [], 0, [], [], [], []
     for episode in range(episodes):
@@ -43,7 +46,7 @@ def blend_episodes(model: SPAARS, task: str, alpha: float, episodes: int, seed: 
             obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
             with th.no_grad():
                 _, _, a_z = policy.latent_action(obs_t, deterministic=True)
-                a_raw, _ = policy.raw_action(obs_t, deterministic=True)
+                a_raw, _ = policy.raw_action(obs_t, deterministic=True, accepted=accepted_raw)
                 action = blend_action(a_z, a_raw, alpha)
                 gaps.append(float(th.linalg.vector_norm(a_raw - a_z)))
                 q = policy.critic(obs_t.expand(3, -1), th.cat([action, a_z, a_raw])).mean(dim=0)  # one pass, three actions
@@ -69,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.blend_stats", __doc__, OUT_DIR)
     parser.add_argument("--episodes", type=positive_int, default=5, help="deterministic episodes per alpha")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(ALPHAS))
+    parser.add_argument("--accepted-raw", action="store_true",
+                        help="blend with handover_guard's accepted pi_raw (the one predict plays) instead of the training one")
     args = parser.parse_args(argv)
     if any(not 0.0 <= a <= 1.0 for a in args.alphas):
         print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
@@ -81,9 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     if model.policy.variant != "schedule":
         print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
         return 2
-    rows = [blend_episodes(model, args.task, a, args.episodes, args.seed) for a in args.alphas]
+    if args.accepted_raw and model.policy.accepted_actor is None:
+        print(f"error: {args.model} keeps no accepted pi_raw (it was trained without handover_guard)", file=sys.stderr)
+        return 2
+    rows = [blend_episodes(model, args.task, a, args.episodes, args.seed, args.accepted_raw) for a in args.alphas]
     record = {**saved_model_record(parser.prog, args, model, argv), "model_phase": int(model.policy.phase),
-              "model_alpha": float(model.policy.alpha), "by_alpha": rows}  # fmt: skip
+              "model_alpha": float(model.policy.alpha), "raw_actor": "accepted" if args.accepted_raw else "training",
+              "by_alpha": rows}  # fmt: skip
     write_record(path, record)
     for row in rows:
         print(row)
