@@ -18,16 +18,15 @@ A run still in Phase 2 is read up to its last evaluation; the table says to whic
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from sb3_spaars.plot import Run, load_runs
+from benchmarks.report import BUDGETS, SAFETY_WINDOW, up_to
+from sb3_spaars.plot import Run, _read_csv, load_runs
 
-SAFETY_WINDOW = 100_000
-LATE = 300_000
+LATE = BUDGETS[-1]  # 300k
 BOUNDS = {"dip": -10.0, "drop": -15.0, "fall_ratio": 1.5}
 TARGET_300K = {"hopper-medium": 95.0, "walker2d-medium": 100.0}
 
@@ -36,10 +35,10 @@ def read_criteria(run: Run, episodes: dict[str, np.ndarray] | None = None) -> di
     """The numbers the bounds read, from one run's evaluation rows and (for where Phase 2 began) its episode log."""
     steps, scores = run.steps, run.normalized
     falls, phase = run.columns["falls"], run.columns.get("phase", np.full(len(steps), np.nan))
-    early = steps <= SAFETY_WINDOW
+    early = up_to(run, SAFETY_WINDOW)  # the report's window for the dip and the falls
     row: dict[str, float | int | str | None] = {
         "task": run.task, "run": run.name, "last_step": int(steps[-1]),
-        "dip": float(scores[early].min() - scores[0]), "falls_100k": int(falls[early][-1]),
+        "dip": float(early.normalized.min() - early.normalized[0]), "falls_100k": int(early.columns["falls"][-1]),
     }  # fmt: skip
     later = np.flatnonzero(phase >= 2)
     if len(later) == 0:
@@ -77,10 +76,8 @@ def read_episodes(runs_dir: Path, run: Run) -> dict[str, np.ndarray] | None:
     path = runs_dir / run.task / f"{run.name}_episodes.csv"
     if not path.is_file():
         return None
-    with path.open() as f:
-        rows = [(float(r["step"]), float(r["phase"] or 1)) for r in csv.DictReader(f)]
-    data = np.array(rows, dtype=float).reshape(-1, 2)
-    return {"step": data[:, 0], "phase": data[:, 1]}
+    table = _read_csv(path)
+    return {"step": table.get("step", np.zeros(0)), "phase": table.get("phase", np.zeros(0))}
 
 
 def verdicts(row: dict) -> dict[str, bool | None]:

@@ -26,14 +26,13 @@ from typing import Any
 import inspect
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
-import sb3_spaars
+from benchmarks.blend_stats import blend_episodes
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
 from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
 from sb3_spaars import SPAARS
@@ -47,15 +46,14 @@ RAW_COLUMNS = ("step", "alpha", "raw_alone_normalized", "raw_alone_falls", "raw_
 
 
 class RawAloneProbe(BaseCallback):
-    """Every ``every`` env steps, ``episodes`` deterministic episodes played by the *training* pi_raw alone (alpha = 1,
-    whatever alpha the run stands at), in an env of its own: whether Phase 2's SAC keeps the actor it hands control to
-    (Phase 1's BC pi_raw plays the behaviour policy's level), before alpha ever reaches it. Rows go to ``path``."""
+    """Every ``every`` env steps, ``episodes`` deterministic episodes played by the *training* pi_raw alone (the blend
+    at alpha = 1, :func:`benchmarks.blend_stats.blend_episodes`, whatever alpha the run stands at; the same start
+    states each time): whether Phase 2's SAC keeps the actor it hands control to (Phase 1's BC pi_raw plays the
+    behaviour policy's level), before alpha ever reaches it. Rows go to ``path``."""
 
     def __init__(self, task: str, path: Path, every: int, episodes: int, seed: int) -> None:
         super().__init__()
-        self.task, self.path, self.every, self.episodes = task, path, every, episodes
-        self.env = gym.make(task)
-        self.env.reset(seed=seed + 20_000)
+        self.task, self.path, self.every, self.episodes, self.seed = task, path, every, episodes, seed + 20_000
         self.next_step: int | None = None
         with path.open("w", newline="") as f:
             csv.writer(f).writerow(RAW_COLUMNS)
@@ -64,28 +62,13 @@ class RawAloneProbe(BaseCallback):
         if self.next_step is None:
             self.next_step = (self.num_timesteps // self.every + 1) * self.every
         if self.num_timesteps >= self.next_step:
-            self.probe()
+            assert isinstance(self.model, SPAARS)
+            alone = blend_episodes(self.model, self.task, 1.0, self.episodes, self.seed)
+            row = [self.num_timesteps, float(self.model.policy.alpha), alone["normalized_mean"], alone["falls"]]
+            with self.path.open("a", newline="") as f:
+                csv.writer(f).writerow([*row, self.episodes])
             self.next_step += self.every
         return True
-
-    def probe(self) -> None:
-        assert isinstance(self.model, SPAARS)
-        policy = self.model.policy
-        returns, falls = [], 0
-        for _ in range(self.episodes):
-            obs, _ = self.env.reset()
-            total, done = 0.0, False
-            while not done:
-                with th.no_grad():
-                    action, _ = policy.raw_action(th.as_tensor(obs, dtype=th.float32)[None], deterministic=True)
-                obs, reward, terminated, truncated, _ = self.env.step(policy.unscale_action(action.numpy())[0])
-                total += float(reward)
-                falls += int(terminated)
-                done = terminated or truncated
-            returns.append(total)
-        score = float(np.mean(sb3_spaars.get_normalized_score(self.task, np.asarray(returns))))
-        with self.path.open("a", newline="") as f:
-            csv.writer(f).writerow([self.num_timesteps, float(policy.alpha), score, falls, self.episodes])
 
 
 def parse_settings(items: list[str]) -> dict[str, Any]:
