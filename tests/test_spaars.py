@@ -231,6 +231,54 @@ def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_pat
         hopper_spaars(raw_anchor_coef=0.4, variant="gate")
 
 
+def test_trailing_anchor_keeps_pulling_pi_raw_after_alpha_reaches_1(tmp_path):
+    obs = observations(256, seed=1)
+    drift, handed = {}, {}
+    for target in ("latent_actor", "trailing"):
+        model = hopper_spaars(raw_anchor_coef=100.0, raw_anchor_target=target)
+        model.set_logger(configure(str(tmp_path / target), ["csv"]))
+        model.learn(300)
+        model.start_phase(2, "test")
+        model.start_phase(3, "test")  # alpha = 1: the "latent_actor" anchor weighs 0
+        with th.no_grad():
+            handed[target] = model.actor(obs, deterministic=True)
+        model.train(300, batch_size=64)  # num_timesteps stands still: pi_bar stays at the pi_raw handed over
+        with th.no_grad():
+            drift[target] = float((model.actor(obs, deterministic=True) - handed[target]).norm(dim=-1).mean())
+        model.logger.dump(model.num_timesteps)
+        logged = list(csv.DictReader(open(tmp_path / target / "progress.csv")))[-1]
+        assert ("train/anchor_penalty" in logged) == (target == "trailing")
+    assert drift["trailing"] < 0.6 * drift["latent_actor"]  # held where it was handed over, not free to wander
+
+    # pi_bar follows pi_raw at trailing_rate: (1 - r) pi_bar + r pi_raw, r = env steps / alpha_steps.
+    policy = model.policy
+    before = [p.clone() for p in policy.trailing_actor.parameters()]
+    model.num_timesteps += model.alpha_steps // 4
+    model.train(1, batch_size=64)
+    for old, new, raw in zip(before, policy.trailing_actor.parameters(), policy.actor.parameters()):
+        th.testing.assert_close(new, 0.75 * old + 0.25 * raw)
+    assert not any(p.requires_grad for p in policy.trailing_actor.parameters())
+
+    # Saved and loaded with it; a model saved without it gets one, starting at its pi_raw.
+    model.save(tmp_path / "trailing.zip")
+    loaded = SPAARS.load(tmp_path / "trailing.zip")
+    for a, b in zip(policy.trailing_actor.parameters(), loaded.policy.trailing_actor.parameters()):
+        th.testing.assert_close(a, b)
+    plain = hopper_spaars(raw_anchor_coef=0.4)
+    plain.save(tmp_path / "plain.zip")
+    assert plain.policy.trailing_actor is None
+    switched = SPAARS.load(tmp_path / "plain.zip", raw_anchor_target="trailing")
+    for a, b in zip(switched.policy.actor.parameters(), switched.policy.trailing_actor.parameters()):
+        th.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="set raw_anchor_coef > 0"):
+        hopper_spaars(raw_anchor_target="trailing")
+    with pytest.raises(ValueError, match="Unknown raw_anchor_target"):
+        hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="average")
+    hopper_spaars(raw_anchor_coef=0.0).save(tmp_path / "off.zip")
+    with pytest.raises(ValueError, match="set raw_anchor_coef > 0"):
+        SPAARS.load(tmp_path / "off.zip", raw_anchor_target="trailing")
+
+
 def test_offline_data_seeds_the_buffer():
     from sb3_spaars.data import OfflineDataset
 

@@ -17,6 +17,7 @@ ALPHA_KINDS = ("linear", "cosine")
 LATENT_DIVERGENCES = ("entropy", "prior_kl")
 BC_TARGETS = ("buffer", "latent_actor")
 RAW_CRITIC_INPUTS = ("raw", "blend")
+RAW_ANCHOR_TARGETS = ("latent_actor", "trailing")
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------
@@ -234,9 +235,34 @@ def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.T
     return (0.5 * ((u - mean.detach()) / log_std.exp()) ** 2 + log_std).sum(-1).mean()
 
 
-def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int) -> float:
-    """Not in the paper: the anchor's weight, ``raw_anchor_coef * (1 - alpha)`` during Phase 2's ramp, else 0."""
-    return raw_anchor_coef * (1.0 - alpha) if phase == 2 and raw_anchor_coef > 0 else 0.0
+def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int, target: str = "latent_actor") -> float:
+    """Not in the paper: the anchor's weight. Toward ``"latent_actor"``, ``raw_anchor_coef * (1 - alpha)`` during
+    Phase 2's ramp, else 0; toward the ``"trailing"`` target, ``raw_anchor_coef`` from Phase 2 on (the target, not the
+    weight, hands over)."""
+    if raw_anchor_coef <= 0 or phase < 2:
+        return 0.0
+    if target == "trailing":
+        return raw_anchor_coef
+    return raw_anchor_coef * (1.0 - alpha) if phase == 2 else 0.0
+
+
+def trailing_anchor_target(a_z: th.Tensor | None, a_trailing: th.Tensor, alpha: float) -> th.Tensor:
+    """Not in the paper: the ``"trailing"`` anchor's target, ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_bar(s)``.
+
+    ``pi_bar`` is a slow average of pi_raw (:func:`trailing_rate`), so the target is the executed blend with pi_raw
+    replaced by where it was lately: at alpha = 0 the latent actor (as the ``"latent_actor"`` anchor), at alpha = 1
+    pi_raw's own recent past (PROTO's iterative policy regularisation). pi_raw may leave the data, but no faster than
+    the average follows it. ``a_z`` may be ``None`` at alpha = 1 (Phase 3 reads no pi_z).
+    """
+    if a_z is None or alpha >= 1.0:
+        return a_trailing
+    return (1.0 - alpha) * a_z + alpha * a_trailing
+
+
+def trailing_rate(env_steps: int, alpha_steps: int) -> float:
+    """Not in the paper: the Polyak rate of the trailing average ``pi_bar`` over ``env_steps`` env steps, an average
+    with a time constant of ``alpha_steps`` (the hand-over's own length, so no new time scale): ``min(1, n / T)``."""
+    return min(1.0, max(env_steps, 0) / max(alpha_steps, 1))
 
 
 def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:

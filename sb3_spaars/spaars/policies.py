@@ -13,6 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac.policies import Actor
 from torch import nn
 
@@ -139,6 +140,9 @@ class SPAARSPolicy(BasePolicy):
         ``accepted_actor``, a frozen copy of pi_raw's weights, and ``accepted_alpha``, both at the hand-over guard's
         last passed window; ``predict`` plays them once pi_raw acts (Phases 2 and 3), and :meth:`rollback_raw`
         restores pi_raw to them.
+    :param keep_trailing_raw: not in the paper (``SPAARS(raw_anchor_target="trailing")`` sets it): also hold
+        ``trailing_actor``, pi_bar, a slow Polyak average of pi_raw's weights from the hand-over on (the trailing
+        anchor's target, :func:`~sb3_spaars.spaars.equations.trailing_anchor_target`); it never acts.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.
@@ -169,6 +173,7 @@ class SPAARSPolicy(BasePolicy):
         latent_divergence: str = "entropy",
         keep_accepted_latent: bool = False,
         keep_accepted_raw: bool = False,
+        keep_trailing_raw: bool = False,
         rnd_hidden: tuple[int, ...] = (128, 128),
         rnd_learning_rate: float = 1e-4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -242,6 +247,10 @@ class SPAARSPolicy(BasePolicy):
         self.accepted_actor: Actor | None = None
         if keep_accepted_raw:
             self.add_accepted_raw()
+        self.keep_trailing_raw = False
+        self.trailing_actor: Actor | None = None
+        if keep_trailing_raw:
+            self.add_trailing_raw()
         # The candidates the probes of the open window play: frozen snapshots, outside the state dict (a loaded model
         # restarts its open window), keyed "latent" (pi_z), "raw" (pi_raw) and "alpha".
         self._candidates: dict[str, Any] = {}
@@ -265,6 +274,7 @@ class SPAARSPolicy(BasePolicy):
             latent_divergence=self.latent_divergence,
             keep_accepted_latent=self.keep_accepted_latent,
             keep_accepted_raw=self.keep_accepted_raw,
+            keep_trailing_raw=self.keep_trailing_raw,
             rnd_hidden=self.rnd_hidden,
             rnd_learning_rate=self.rnd_learning_rate,
         )
@@ -340,6 +350,23 @@ class SPAARSPolicy(BasePolicy):
         self.actor.load_state_dict(self.accepted_actor.state_dict())
         self.actor.optimizer.state.clear()
         self.alpha.copy_(self.accepted_alpha)
+
+    def add_trailing_raw(self) -> None:
+        """Start holding pi_bar, the trailing average of pi_raw (from its current weights): at construction, or when a
+        model saved without it is loaded with ``raw_anchor_target="trailing"``."""
+        if self.trailing_actor is None:
+            self.keep_trailing_raw = True
+            self.trailing_actor = self.frozen_copy(self.actor)
+
+    def restart_trailing_raw(self) -> None:
+        """pi_bar becomes pi_raw as it is now (the hand-over's start: the average begins at the policy handed over)."""
+        assert self.trailing_actor is not None, "built without keep_trailing_raw"
+        self.trailing_actor.load_state_dict(self.actor.state_dict())
+
+    def trail_raw(self, rate: float) -> None:
+        """pi_bar <- (1 - rate) pi_bar + rate pi_raw, weight by weight."""
+        assert self.trailing_actor is not None, "built without keep_trailing_raw"
+        polyak_update(self.actor.parameters(), self.trailing_actor.parameters(), rate)
 
     def frozen_copy(self, actor: nn.Module) -> Any:
         """``actor``'s weights in a copy that never trains: no gradients, no optimizer, and the policy's one frozen skill

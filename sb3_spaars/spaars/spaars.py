@@ -48,6 +48,7 @@ from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
     LATENT_DIVERGENCES,
+    RAW_ANCHOR_TARGETS,
     RAW_CRITIC_INPUTS,
     actor_q_value,
     alpha_schedule,
@@ -61,6 +62,8 @@ from sb3_spaars.spaars.equations import (
     raw_actor_critic_input,
     sac_actor_loss,
     soft_td_target,
+    trailing_anchor_target,
+    trailing_rate,
 )
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
 from sb3_spaars.spaars.phases import VARIANTS, PhaseRole
@@ -70,6 +73,7 @@ CHECKED_SETTINGS = (
     "variant",
     "alpha_kind",
     "raw_anchor_coef",
+    "raw_anchor_target",
     "gate_margin",
     "gate_sigma_max",
     "latent_ent_coef",
@@ -96,6 +100,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "latent_divergence": ("entropy", LATENT_DIVERGENCES),
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
+    "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
 }
 
 
@@ -165,6 +170,8 @@ def check_settings(**settings: Any) -> None:
         raise ValueError(
             "raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0)."
         )
+    if settings.get("raw_anchor_target", "latent_actor") == "trailing" and "raw_anchor_coef" in settings and anchor <= 0:
+        raise ValueError("raw_anchor_target='trailing' weighs its pull by raw_anchor_coef: set raw_anchor_coef > 0 (0.4).")
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -234,6 +241,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``raw_anchor_coef * (1 - alpha) * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``
         (:func:`~sb3_spaars.spaars.equations.anchor_penalty`), which keeps the blend near the decoder's manifold
         while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4.
+    :param raw_anchor_target: not in the paper unless the anchor is off. What the anchor pulls pi_raw toward:
+        ``"latent_actor"`` (Dec(pi_z(s), s), its weight fading with ``1 - alpha`` to 0 at Phase 3) or ``"trailing"``
+        (:func:`~sb3_spaars.spaars.equations.trailing_anchor_target`: ``(1 - alpha) Dec(pi_z(s), s) + alpha
+        pi_bar(s)`` at the full weight ``raw_anchor_coef`` in Phases 2 and 3, where pi_bar, a Polyak average of pi_raw
+        that starts at the pi_raw handed over, follows it with a time constant of ``alpha_steps`` env steps). With
+        ``"latent_actor"`` nothing holds pi_raw once alpha is 1; with ``"trailing"`` it keeps moving, at the
+        average's pace.
     :param raw_critic_input: where pi_raw's Phase-2 SAC loss evaluates the critic: ``"raw"`` (the paper's: at
         pi_raw's action) or ``"blend"`` (not in the paper: at the executed blend with Dec(pi_z(s), s) held fixed,
         :func:`~sb3_spaars.spaars.equations.raw_actor_critic_input`).
@@ -352,6 +366,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         alpha_kind: str = "linear",
         raw_anchor_coef: float = 0.0,
         raw_critic_input: str = "raw",
+        raw_anchor_target: str = "latent_actor",
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         warmup_steps: int = 10_000,
@@ -383,6 +398,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             alpha_kind=alpha_kind,
             raw_anchor_coef=raw_anchor_coef,
             raw_critic_input=raw_critic_input,
+            raw_anchor_target=raw_anchor_target,
             gate_margin=gate_margin,
             gate_sigma_max=gate_sigma_max,
             latent_ent_coef=latent_ent_coef,
@@ -412,6 +428,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("latent_divergence", latent_divergence)
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
+        policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
@@ -432,6 +449,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.bc_fit_std = bool(bc_fit_std)
         self.alpha_steps, self.alpha_kind, self.warmup_steps = alpha_steps, alpha_kind, warmup_steps
         self.raw_anchor_coef, self.raw_critic_input = raw_anchor_coef, raw_critic_input
+        self.raw_anchor_target = raw_anchor_target
+        self.trailing_since = 0  # the env step pi_bar last followed pi_raw (raw_anchor_target="trailing")
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
@@ -609,8 +628,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one)."
             )
         # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
+        model.raw_anchor_target = getattr(model, "raw_anchor_target", "latent_actor")  # saved before the setting
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
-                       latent_divergence=model.latent_divergence)  # fmt: skip
+                       latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target)  # fmt: skip
+        if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
+            model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
         for key, value in detector.items():
             setattr(model.plateau_detector, key, type(getattr(model.plateau_detector, key))(value))
@@ -695,6 +717,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if self.phase >= 2:
             self.start_handover_guard()
 
+    def enable_trailing_anchor(self) -> None:
+        """Give a model saved without pi_bar (``load(raw_anchor_target="trailing")``) its trailing average: a model past
+        Phase 1 starts it from its current pi_raw, now."""
+        self.policy.add_trailing_raw()
+        self.policy_kwargs["keep_trailing_raw"] = True  # the next save rebuilds the policy with it
+        self.trailing_since = self.num_timesteps
+
     def start_handover_guard(self) -> None:
         """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted."""
         self.handover_windows.restart()
@@ -747,6 +776,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.policy.rollback_latent()  # the hand-over starts from the pi_z whose mode last passed the probes
         if old == 1 and phase >= 2 and self.handover_guard:
             self.start_handover_guard()
+        if old == 1 and phase >= 2 and self.policy.trailing_actor is not None:
+            self.policy.restart_trailing_raw()
+            self.trailing_since = self.num_timesteps
         if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None and self.latent_divergence == "entropy":
             # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover. Under
             # "prior_kl" pi_z's coefficient weighs a KL, not an entropy, so pi_raw keeps its own initial value.
@@ -958,7 +990,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         phase, role, k, quantile_critic = self.phase, policy.role, critic.n_critics, critic.n_quantiles > 1
         # alpha only moves between train() calls (the curriculum's callbacks): read it, and what follows from it, once.
         alpha = self.alpha
-        anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase)
+        anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase, self.raw_anchor_target)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         raw_holds = self.raw_holds_still
         with_features = role.needs_latent or role.intrinsic_reward  # Phase 3 reads neither pi_z nor RND
@@ -1039,11 +1071,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                         q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
                         q_raw = critic(obs, q_input, sample_members(k, device=self.device))
                         raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
-                        # Not the paper's: Phase 2's anchor toward Dec(pi_z(s), s), fading with alpha.
+                        # Not the paper's: the anchor toward Dec(pi_z(s), s), or toward the trailing target.
                         if anchor_w > 0:
-                            with th.no_grad():
-                                _, _, a_z_mean = policy.latent_action(obs, deterministic=True, prior=prior)
-                            anchor = anchor_penalty(th.tanh(mean), a_z_mean, q_raw, anchor_w)
+                            anchor = anchor_penalty(th.tanh(mean), self.anchor_target(obs, prior, alpha), q_raw, anchor_w)
                             raw_loss = raw_loss + anchor
                             log("anchor_penalty", float(anchor.detach()))
                         log("ent_coef", float(coef))
@@ -1058,7 +1088,28 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 polyak_update(critic.parameters(), critic_target.parameters(), self.tau)
             self._n_updates += 1
 
+        self.follow_trailing_average()
         self._record_update(logs, phase)
+
+    def follow_trailing_average(self) -> None:
+        """``raw_anchor_target="trailing"``: pi_bar takes a Polyak step toward pi_raw for the env steps since its last
+        one (:func:`~sb3_spaars.spaars.equations.trailing_rate`), once per ``train`` call from Phase 2 on."""
+        if self.phase >= 2 and self.raw_anchor_target == "trailing" and self.policy.trailing_actor is not None:
+            self.policy.trail_raw(trailing_rate(self.num_timesteps - self.trailing_since, self.alpha_steps))
+            self.trailing_since = self.num_timesteps
+
+    @th.no_grad()
+    def anchor_target(self, obs: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None, alpha: float) -> th.Tensor:
+        """Where ``raw_anchor_coef``'s anchor pulls pi_raw's mean: Dec(pi_z(s), s) at pi_z's mode (``"latent_actor"``),
+        or :func:`~sb3_spaars.spaars.equations.trailing_anchor_target` (``"trailing"``)."""
+        a_z = None
+        if self.raw_anchor_target == "latent_actor" or alpha < 1.0:
+            a_z = self.policy.latent_action(obs, deterministic=True, prior=prior)[2]
+        if self.raw_anchor_target == "latent_actor":
+            assert a_z is not None
+            return a_z
+        assert self.policy.trailing_actor is not None
+        return trailing_anchor_target(a_z, self.policy.trailing_actor(obs.float(), deterministic=True), alpha)
 
     def sample_batch(
         self, batch_size: int, with_features: bool = True
