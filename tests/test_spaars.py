@@ -270,8 +270,24 @@ def test_trailing_anchor_keeps_pulling_pi_raw_after_alpha_reaches_1(tmp_path):
     switched = SPAARS.load(tmp_path / "plain.zip", raw_anchor_target="trailing")
     for a, b in zip(switched.policy.actor.parameters(), switched.policy.trailing_actor.parameters()):
         th.testing.assert_close(a, b)
+    # The hand-over guard's rollback restarts pi_bar at the restored pi_raw (it had followed the rejected candidate).
+    from sb3_spaars.spaars.curriculum import WindowVerdict
+
+    guarded = hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="trailing", handover_guard=True)
+    guarded.set_logger(configure(str(tmp_path / "guarded"), ["csv"]))
+    guarded.start_phase(2, "test")
+    with th.no_grad():
+        for p in guarded.policy.trailing_actor.parameters():
+            p.add_(1.0)
+    guarded.num_timesteps += 10
+    guarded.handover_decided(WindowVerdict(passed=False, mean=0.0, margin=0.0, reference=False))
+    for raw, bar in zip(guarded.policy.actor.parameters(), guarded.policy.trailing_actor.parameters()):
+        th.testing.assert_close(raw, bar)
+    assert guarded.trailing_since == guarded.num_timesteps
     with pytest.raises(ValueError, match="set raw_anchor_coef > 0"):
         hopper_spaars(raw_anchor_target="trailing")
+    with pytest.raises(ValueError, match="needs pi_bar"):
+        hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="trailing", policy_kwargs={"keep_trailing_raw": False})
     with pytest.raises(ValueError, match="Unknown raw_anchor_target"):
         hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="average")
     hopper_spaars(raw_anchor_coef=0.0).save(tmp_path / "off.zip")

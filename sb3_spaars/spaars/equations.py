@@ -266,16 +266,16 @@ def trailing_rate(env_steps: int, alpha_steps: int) -> float:
 
 
 def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:
-    """Not in the paper: Phase 2's pull of pi_raw toward the latent actor,
-    ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
+    """Not in the paper: the pull of pi_raw toward the latent actor (or the trailing target,
+    :func:`trailing_anchor_target`), ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
 
     Proposition 2 bounds the blend's distance from the manifold by ``alpha ||pi_raw(s) - Dec(pi_z(s), s)||``, which
     Phase 1's BC keeps small only until Phase 2 trains pi_raw by SAC against a critic calibrated on the manifold
     alone. Scaling by the batch's mean |Q| (TD3+BC's normalisation) makes ``weight`` independent of the reward scale.
 
     :param a_raw: pi_raw's mean action.
-    :param a_z: Dec(pi_z(s), s), the anchor (no gradient).
+    :param a_z: Dec(pi_z(s), s) or the trailing target, the anchor (no gradient).
     :param q: the critic's values that the actor ascends in the same loss.
-    :param weight: the penalty's weight (SPAARS: ``raw_anchor_coef * (1 - alpha)``).
+    :param weight: the penalty's weight (:func:`anchor_weight`).
     """
     return weight * q.abs().mean().detach() * bc_loss(a_raw, a_z.detach())

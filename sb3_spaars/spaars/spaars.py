@@ -429,6 +429,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
+        if raw_anchor_target == "trailing" and not policy_kwargs["keep_trailing_raw"]:
+            raise ValueError("raw_anchor_target='trailing' needs pi_bar: drop policy_kwargs['keep_trailing_raw']=False.")
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
@@ -722,7 +724,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Phase 1 starts it from its current pi_raw, now."""
         self.policy.add_trailing_raw()
         self.policy_kwargs["keep_trailing_raw"] = True  # the next save rebuilds the policy with it
-        self.trailing_since = self.num_timesteps
+        self.restart_trailing_average()
+
+    def restart_trailing_average(self) -> None:
+        """pi_bar starts again from pi_raw as it is now (the hand-over's start, or the guard's rollback), if kept."""
+        if self.policy.trailing_actor is not None:
+            self.policy.restart_trailing_raw()
+            self.trailing_since = self.num_timesteps
 
     def start_handover_guard(self) -> None:
         """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted."""
@@ -757,6 +765,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         else:
             self.policy.rollback_raw()
             self.handover_base, self.handover_since = self.handover_accepted_position, self.num_timesteps
+            self.restart_trailing_average()  # pi_bar had followed the rejected candidate
         self.set_alpha(self.guarded_alpha())
         self.policy.snapshot_candidate("raw")
         self.handover_candidate_position = self.handover_position()
@@ -776,9 +785,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.policy.rollback_latent()  # the hand-over starts from the pi_z whose mode last passed the probes
         if old == 1 and phase >= 2 and self.handover_guard:
             self.start_handover_guard()
-        if old == 1 and phase >= 2 and self.policy.trailing_actor is not None:
-            self.policy.restart_trailing_raw()
-            self.trailing_since = self.num_timesteps
+        if old == 1 and phase >= 2:
+            self.restart_trailing_average()
         if old == 1 and phase >= 2 and self.ent_coef_optimizer is not None and self.latent_divergence == "entropy":
             # pi_raw starts SAC with pi_z's current temperature, not SAC's initial 1.0: a smooth handover. Under
             # "prior_kl" pi_z's coefficient weighs a KL, not an entropy, so pi_raw keeps its own initial value.
