@@ -420,7 +420,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     # Each Phase-2 episode is logged as the guard's probe or not: they alternate, the first one sampled.
     episodes = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard_episodes.csv").open()))
     kinds = [int(r["probe"]) for r in episodes if r["phase"] == "2"]
-    assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 15 episodes: the replay is not bit-reproducible
+    assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 19 episodes: the replay is not bit-reproducible
     # The trailing anchor on a checkpoint saved without pi_bar: the replay adds it, and it pays the anchor in Phase 2.
     assert handover.main([*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--set", "raw_anchor_coef=0.4",
                           "raw_anchor_target=trailing"]) == 0
