@@ -246,19 +246,6 @@ def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int, target: str 
     return raw_anchor_coef * (1.0 - alpha) if phase == 2 else 0.0
 
 
-def trailing_anchor_target(a_z: th.Tensor | None, a_trailing: th.Tensor, alpha: float) -> th.Tensor:
-    """Not in the paper: the ``"trailing"`` anchor's target, ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_bar(s)``.
-
-    ``pi_bar`` is a slow average of pi_raw (:func:`trailing_rate`), so the target is the executed blend with pi_raw
-    replaced by where it was lately: at alpha = 0 the latent actor (as the ``"latent_actor"`` anchor), at alpha = 1
-    pi_raw's own recent past (PROTO's iterative policy regularisation). pi_raw may leave the data, but no faster than
-    the average follows it. ``a_z`` may be ``None`` at alpha = 1 (Phase 3 reads no pi_z).
-    """
-    if a_z is None or alpha >= 1.0:
-        return a_trailing
-    return (1.0 - alpha) * a_z + alpha * a_trailing
-
-
 def trailing_rate(env_steps: int, alpha_steps: int) -> float:
     """Not in the paper: the Polyak rate of the trailing average ``pi_bar`` over ``env_steps`` env steps, an average
     with a time constant of ``alpha_steps`` (the hand-over's own length, so no new time scale): ``min(1, n / T)``."""
@@ -267,7 +254,7 @@ def trailing_rate(env_steps: int, alpha_steps: int) -> float:
 
 def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:
     """Not in the paper: the pull of pi_raw toward the latent actor (or the trailing target,
-    :func:`trailing_anchor_target`), ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
+    ``blend_action(Dec(pi_z(s), s), pi_bar(s), alpha)``), ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
 
     Proposition 2 bounds the blend's distance from the manifold by ``alpha ||pi_raw(s) - Dec(pi_z(s), s)||``, which
     Phase 1's BC keeps small only until Phase 2 trains pi_raw by SAC against a critic calibrated on the manifold

@@ -142,7 +142,7 @@ class SPAARSPolicy(BasePolicy):
         restores pi_raw to them.
     :param keep_trailing_raw: not in the paper (``SPAARS(raw_anchor_target="trailing")`` sets it): also hold
         ``trailing_actor``, pi_bar, a slow Polyak average of pi_raw's weights from the hand-over on (the trailing
-        anchor's target, :func:`~sb3_spaars.spaars.equations.trailing_anchor_target`); it never acts.
+        anchor's target, ``SPAARS.anchor_target``); it never acts.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.

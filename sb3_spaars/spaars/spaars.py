@@ -56,13 +56,13 @@ from sb3_spaars.spaars.equations import (
     anchor_weight,
     bc_loss,
     bc_std_nll,
+    blend_action,
     ensemble_target,
     entropy_charge,
     monte_carlo_floor,
     raw_actor_critic_input,
     sac_actor_loss,
     soft_td_target,
-    trailing_anchor_target,
     trailing_rate,
 )
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
@@ -243,8 +243,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4.
     :param raw_anchor_target: not in the paper unless the anchor is off. What the anchor pulls pi_raw toward:
         ``"latent_actor"`` (Dec(pi_z(s), s), its weight fading with ``1 - alpha`` to 0 at Phase 3) or ``"trailing"``
-        (:func:`~sb3_spaars.spaars.equations.trailing_anchor_target`: ``(1 - alpha) Dec(pi_z(s), s) + alpha
-        pi_bar(s)`` at the full weight ``raw_anchor_coef`` in Phases 2 and 3, where pi_bar, a Polyak average of pi_raw
+        (the executed blend with pi_raw replaced by pi_bar, ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_bar(s)``, at the
+        full weight ``raw_anchor_coef`` in Phases 2 and 3, where pi_bar, a Polyak average of pi_raw
         that starts at the pi_raw handed over, follows it with a time constant of ``alpha_steps`` env steps). With
         ``"latent_actor"`` nothing holds pi_raw once alpha is 1; with ``"trailing"`` it keeps moving, at the
         average's pace.
@@ -1109,15 +1109,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     @th.no_grad()
     def anchor_target(self, obs: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None, alpha: float) -> th.Tensor:
         """Where ``raw_anchor_coef``'s anchor pulls pi_raw's mean: Dec(pi_z(s), s) at pi_z's mode (``"latent_actor"``),
-        or :func:`~sb3_spaars.spaars.equations.trailing_anchor_target` (``"trailing"``)."""
-        a_z = None
-        if self.raw_anchor_target == "latent_actor" or alpha < 1.0:
-            a_z = self.policy.latent_action(obs, deterministic=True, prior=prior)[2]
-        if self.raw_anchor_target == "latent_actor":
-            assert a_z is not None
-            return a_z
-        assert self.policy.trailing_actor is not None
-        return trailing_anchor_target(a_z, self.policy.trailing_actor(obs.float(), deterministic=True), alpha)
+        or (``"trailing"``) the executed blend with pi_raw replaced by pi_bar, its slow average: at alpha = 0 the latent
+        actor, at alpha = 1 pi_raw's own recent past (PROTO's iterative regularisation; Phase 3 reads no pi_z)."""
+        if self.raw_anchor_target == "trailing":
+            assert self.policy.trailing_actor is not None
+            a_bar = self.policy.trailing_actor(obs.float(), deterministic=True)
+            if alpha >= 1.0:
+                return a_bar
+        a_z = self.policy.latent_action(obs, deterministic=True, prior=prior)[2]
+        return a_z if self.raw_anchor_target == "latent_actor" else blend_action(a_z, a_bar, alpha)
 
     def sample_batch(
         self, batch_size: int, with_features: bool = True
