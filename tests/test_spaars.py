@@ -295,6 +295,60 @@ def test_trailing_anchor_keeps_pulling_pi_raw_after_alpha_reaches_1(tmp_path):
         SPAARS.load(tmp_path / "off.zip", raw_anchor_target="trailing")
 
 
+def test_accepted_anchor_holds_pi_raw_at_the_guards_accepted_copy(tmp_path):
+    from sb3_spaars.spaars.curriculum import WindowVerdict
+
+    obs = observations(256, seed=2)
+    model = hopper_spaars(raw_anchor_coef=100.0, raw_anchor_target="accepted", handover_guard=True)
+    model.set_logger(configure(str(tmp_path / "accepted"), ["csv"]))
+    model.learn(300)
+    model.start_phase(2, "test")  # the guard accepts the pi_raw handed over
+    model.handover_windows.reference = 0.0  # the reference window is over: pi_raw trains
+    policy = model.policy
+    with th.no_grad():
+        accepted = policy.accepted_actor(obs, deterministic=True)
+        a_z = policy.latent_action(obs, deterministic=True)[2]
+        th.testing.assert_close(model.anchor_target(obs, None, 0.25), 0.75 * a_z + 0.25 * accepted)
+        th.testing.assert_close(model.anchor_target(obs, None, 1.0), accepted)
+    model.set_alpha(1.0)
+    model.train(300, batch_size=64)
+    with th.no_grad():
+        held = float((policy.actor(obs, deterministic=True) - accepted).norm(dim=-1).mean())
+    free = hopper_spaars(raw_anchor_coef=100.0, handover_guard=True)  # the fading anchor weighs 0 at alpha = 1
+    free.set_logger(configure(str(tmp_path / "free"), ["csv"]))
+    free.learn(300)
+    free.start_phase(2, "test")
+    free.handover_windows.reference = 0.0
+    free.set_alpha(1.0)
+    with th.no_grad():
+        handed = free.actor(obs, deterministic=True)
+    free.train(300, batch_size=64)
+    with th.no_grad():
+        wandered = float((free.actor(obs, deterministic=True) - handed).norm(dim=-1).mean())
+    assert held < 0.6 * wandered
+    # The target moves only where the guard accepts: a passed window's candidate becomes it, a failure keeps it.
+    before = [p.clone() for p in policy.accepted_actor.parameters()]
+    model.handover_decided(WindowVerdict(passed=False, mean=0.0, margin=0.0, reference=False))
+    for old, new in zip(before, policy.accepted_actor.parameters()):
+        th.testing.assert_close(old, new)
+    model.train(50, batch_size=64)  # the next window's candidate is snapshotted when this one is decided
+    model.handover_decided(WindowVerdict(passed=True, mean=0.0, margin=0.0, reference=False))
+    candidate = [p.clone() for p in policy.candidate("raw").parameters()]
+    model.handover_decided(WindowVerdict(passed=True, mean=0.0, margin=0.0, reference=False))
+    for cand, new in zip(candidate, policy.accepted_actor.parameters()):
+        th.testing.assert_close(cand, new)
+    assert any(not th.equal(old, new) for old, new in zip(before, policy.accepted_actor.parameters()))
+    with th.no_grad():
+        th.testing.assert_close(model.anchor_target(obs, None, 1.0), policy.accepted_actor(obs, deterministic=True))
+    with pytest.raises(ValueError, match="set handover_guard=True"):
+        hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="accepted")
+    hopper_spaars(raw_anchor_coef=0.4).save(tmp_path / "unguarded.zip")
+    with pytest.raises(ValueError, match="set handover_guard=True"):
+        SPAARS.load(tmp_path / "unguarded.zip", raw_anchor_target="accepted")
+    guarded = SPAARS.load(tmp_path / "unguarded.zip", raw_anchor_target="accepted", handover_guard=True)
+    assert guarded.raw_anchor_target == "accepted" and guarded.policy.accepted_actor is not None
+
+
 def test_offline_data_seeds_the_buffer():
     from sb3_spaars.data import OfflineDataset
 

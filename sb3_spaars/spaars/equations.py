@@ -17,7 +17,7 @@ ALPHA_KINDS = ("linear", "cosine")
 LATENT_DIVERGENCES = ("entropy", "prior_kl")
 BC_TARGETS = ("buffer", "latent_actor")
 RAW_CRITIC_INPUTS = ("raw", "blend")
-RAW_ANCHOR_TARGETS = ("latent_actor", "trailing")
+RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------
@@ -238,10 +238,10 @@ def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.T
 def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int, target: str = "latent_actor") -> float:
     """Not in the paper: the anchor's weight. Toward ``"latent_actor"``, ``raw_anchor_coef * (1 - alpha)`` during
     Phase 2's ramp, else 0; toward the ``"trailing"`` target, ``raw_anchor_coef`` from Phase 2 on (the target, not the
-    weight, hands over)."""
+    weight, hands over); the same for the ``"accepted"`` target."""
     if raw_anchor_coef <= 0 or phase < 2:
         return 0.0
-    if target == "trailing":
+    if target in ("trailing", "accepted"):
         return raw_anchor_coef
     return raw_anchor_coef * (1.0 - alpha) if phase == 2 else 0.0
 
@@ -253,7 +253,7 @@ def trailing_rate(env_steps: int, alpha_steps: int) -> float:
 
 
 def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float | th.Tensor) -> th.Tensor:
-    """Not in the paper: the pull of pi_raw toward the latent actor (or the trailing target,
+    """Not in the paper: the pull of pi_raw toward the latent actor (or the trailing / accepted target,
     ``blend_action(Dec(pi_z(s), s), pi_bar(s), alpha)``), ``weight * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``.
 
     Proposition 2 bounds the blend's distance from the manifold by ``alpha ||pi_raw(s) - Dec(pi_z(s), s)||``, which
@@ -261,7 +261,7 @@ def anchor_penalty(a_raw: th.Tensor, a_z: th.Tensor, q: th.Tensor, weight: float
     alone. Scaling by the batch's mean |Q| (TD3+BC's normalisation) makes ``weight`` independent of the reward scale.
 
     :param a_raw: pi_raw's mean action.
-    :param a_z: Dec(pi_z(s), s) or the trailing target, the anchor (no gradient).
+    :param a_z: Dec(pi_z(s), s) or the trailing or accepted target, the anchor (no gradient).
     :param q: the critic's values that the actor ascends in the same loss.
     :param weight: the penalty's weight (:func:`anchor_weight`).
     """

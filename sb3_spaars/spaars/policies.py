@@ -372,6 +372,10 @@ class SPAARSPolicy(BasePolicy):
         """``actor``'s weights in a copy that never trains: no gradients, no optimizer, and the policy's one frozen skill
         model shared, not copied (pi_z holds its prior by reference)."""
         memo = {id(self.skill_model): self.skill_model, id(getattr(actor, "optimizer", None)): None}
+        # SB3's action distribution caches its last forward's tensors, which may still hold a graph: not copied.
+        dist = getattr(actor, "action_dist", None)
+        for name in ("distribution", "gaussian_actions"):
+            memo[id(getattr(dist, name, None))] = None
         frozen = copy.deepcopy(actor, memo)
         frozen.requires_grad_(False)
         return frozen

@@ -170,8 +170,14 @@ def check_settings(**settings: Any) -> None:
         raise ValueError(
             "raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0)."
         )
-    if settings.get("raw_anchor_target", "latent_actor") == "trailing" and "raw_anchor_coef" in settings and anchor <= 0:
-        raise ValueError("raw_anchor_target='trailing' weighs its pull by raw_anchor_coef: set raw_anchor_coef > 0 (0.4).")
+    target = settings.get("raw_anchor_target", "latent_actor")
+    if target != "latent_actor" and "raw_anchor_coef" in settings and anchor <= 0:
+        raise ValueError(f"raw_anchor_target='{target}' weighs its pull by raw_anchor_coef: set raw_anchor_coef > 0 (0.4).")
+    if target == "accepted" and "handover_guard" in settings and not settings["handover_guard"]:
+        raise ValueError(
+            "raw_anchor_target='accepted' pulls pi_raw toward the hand-over guard's accepted copy: set handover_guard=True "
+            "(or use raw_anchor_target='trailing')."
+        )
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -247,7 +253,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         full weight ``raw_anchor_coef`` in Phases 2 and 3, where pi_bar, a Polyak average of pi_raw
         that starts at the pi_raw handed over, follows it with a time constant of ``alpha_steps`` env steps). With
         ``"latent_actor"`` nothing holds pi_raw once alpha is 1; with ``"trailing"`` it keeps moving, at the
-        average's pace.
+        average's pace. ``"accepted"`` (needs ``handover_guard``) is ``"trailing"`` with pi_bar replaced by the guard's
+        accepted pi_raw, which moves only when a window's probes pass: pi_raw is held near the last pi_raw measured no
+        worse than what Phase 1 handed over, with no time constant of its own.
     :param raw_critic_input: where pi_raw's Phase-2 SAC loss evaluates the critic: ``"raw"`` (the paper's: at
         pi_raw's action) or ``"blend"`` (not in the paper: at the executed blend with Dec(pi_z(s), s) held fixed,
         :func:`~sb3_spaars.spaars.equations.raw_actor_critic_input`).
@@ -632,7 +640,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
         model.raw_anchor_target = getattr(model, "raw_anchor_target", "latent_actor")  # saved before the setting
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
-                       latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target)  # fmt: skip
+                       latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target,
+                       handover_guard=model.handover_guard)  # fmt: skip
         if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
             model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
@@ -1079,7 +1088,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                         q_input = raw_actor_critic_input(a_raw, a_z_fixed, alpha, critic_input)
                         q_raw = critic(obs, q_input, sample_members(k, device=self.device))
                         raw_loss = sac_actor_loss(coef, log_prob_raw, actor_q_value(q_raw, k, quantile_critic))
-                        # Not the paper's: the anchor toward Dec(pi_z(s), s), or toward the trailing target.
+                        # Not the paper's: the anchor toward Dec(pi_z(s), s), or toward the trailing or accepted target.
                         if anchor_w > 0:
                             anchor = anchor_penalty(th.tanh(mean), self.anchor_target(obs, prior, alpha), q_raw, anchor_w)
                             raw_loss = raw_loss + anchor
@@ -1110,10 +1119,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def anchor_target(self, obs: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None, alpha: float) -> th.Tensor:
         """Where ``raw_anchor_coef``'s anchor pulls pi_raw's mean: Dec(pi_z(s), s) at pi_z's mode (``"latent_actor"``),
         or (``"trailing"``) the executed blend with pi_raw replaced by pi_bar, its slow average: at alpha = 0 the latent
-        actor, at alpha = 1 pi_raw's own recent past (PROTO's iterative regularisation; Phase 3 reads no pi_z)."""
-        if self.raw_anchor_target == "trailing":
-            assert self.policy.trailing_actor is not None
-            a_bar = self.policy.trailing_actor(obs.float(), deterministic=True)
+        actor, at alpha = 1 pi_raw's own recent past (PROTO's iterative regularisation; Phase 3 reads no pi_z); with
+        ``"accepted"``, pi_bar is the hand-over guard's accepted pi_raw."""
+        if self.raw_anchor_target != "latent_actor":
+            reference = self.policy.trailing_actor if self.raw_anchor_target == "trailing" else self.policy.accepted_actor
+            assert reference is not None
+            a_bar = reference(obs.float(), deterministic=True)
             if alpha >= 1.0:
                 return a_bar
         a_z = self.policy.latent_action(obs, deterministic=True, prior=prior)[2]
