@@ -4,8 +4,9 @@
 
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
-script says) and this project's IQL (``hyperparams/iql.yml``) offline on the dataset ``load_dataset(TASK)`` returns,
-the same number of gradient steps, batch 256, 256x256 networks, one torch thread. Both are evaluated here, by the
+script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine``: the same with d3rlpy's
+cosine actor schedule, IQL's ``offline_actor_schedule="cosine"``) offline on the dataset ``load_dataset(TASK)``
+returns, the same number of gradient steps, batch 256, 256x256 networks, one torch thread. All are evaluated here, by the
 same code: every ``--eval-every`` gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env
 seeded as ``benchmarks.run`` seeds its own (seed + 10000), so both implementations meet the same start states.
 
@@ -50,7 +51,7 @@ DEFAULT_VENV = Path(".venv-d3rlpy")
 D3RLPY = "d3rlpy==2.8.1"
 WORKER = Path(__file__).with_name("peer_d3rlpy.py")
 COLUMNS = ("step", "normalized", "return", "return_std", "wall_s")
-IMPLEMENTATIONS = ("d3rlpy", "sb3_spaars")
+IMPLEMENTATIONS = ("d3rlpy", "sb3_spaars", "sb3_spaars_cosine")  # the last: d3rlpy's cosine actor schedule
 LAST = 5  # evaluations averaged per seed
 
 
@@ -118,12 +119,20 @@ def write_csv(path: Path, rows: Sequence[dict[str, float]]) -> None:
 
 
 def train_project_iql(
-    task: str, seed: int, steps: int, eval_every: int, dataset: OfflineDataset, evaluate_at: Callable[[Any, int], None]
+    task: str,
+    seed: int,
+    steps: int,
+    eval_every: int,
+    dataset: OfflineDataset,
+    evaluate_at: Callable[[Any, int], None],
+    cosine: bool = False,
 ) -> dict[str, Any]:
     """This project's IQL (``hyperparams/iql.yml``) offline on ``dataset`` for ``steps`` gradient steps, evaluated every
-    ``eval_every``."""
+    ``eval_every``; ``cosine``: with d3rlpy's (and IQL's) cosine actor schedule over the ``steps``."""
     kwargs, _ = constructor_kwargs(METHODS["iql"].hyperparams(task))
-    kwargs.update(offline_data=dataset, offline_steps=0)
+    kwargs.update(offline_data=dataset, offline_steps=steps)  # the cosine schedule's horizon; trained a chunk at a time
+    if cosine:
+        kwargs["offline_actor_schedule"] = "cosine"
     model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
     for done in range(eval_every, steps + 1, eval_every):
         model.offline_steps = done
@@ -190,8 +199,8 @@ def run_one(
         write_csv(csv_path, rows)
         print(f"[peer] {csv_path}: step {step} normalized {rows[-1]['normalized']:.1f}", flush=True)
 
-    if impl == "sb3_spaars":
-        details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at)
+    if impl.startswith("sb3_spaars"):
+        details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at, impl.endswith("cosine"))
     else:
         assert python is not None and data is not None
         details = train_d3rlpy_iql(
@@ -241,11 +250,11 @@ def summarize(out: Path) -> dict[str, Any]:
                     "mean": float(mean),
                     "ci95": float(half),
                 }
-    lines = ["| task | d3rlpy IQL | sb3_spaars IQL | seeds |", "|---|---|---|---|"]
+    lines = ["| task | d3rlpy IQL | sb3_spaars IQL | sb3_spaars IQL, cosine actor schedule | seeds |", "|---|---|---|---|---|"]
     for task, impls in summary.items():
         cells = [f"{impls[i]['mean']:.1f} ± {impls[i]['ci95']:.1f}" if i in impls else "-" for i in IMPLEMENTATIONS]
         seeds = sorted({s for i in impls.values() for s in i["seeds"]})
-        lines.append(f"| {task} | {cells[0]} | {cells[1]} | {', '.join(map(str, seeds))} |")
+        lines.append(f"| {task} | {' | '.join(cells)} | {', '.join(map(str, seeds))} |")
     (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary), indent=2))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return summary
@@ -259,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=positive_int, default=100_000, help="offline gradient steps")
     parser.add_argument("--eval-every", type=positive_int, default=10_000)
     parser.add_argument("--eval-episodes", type=positive_int, default=10)
-    parser.add_argument("--impl", choices=[*IMPLEMENTATIONS, "both"], default="both")
+    parser.add_argument("--impl", choices=[*IMPLEMENTATIONS, "all"], default="all")
     parser.add_argument("--venv", type=Path, default=DEFAULT_VENV, help="d3rlpy's venv (made if missing)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     parser.add_argument("--overwrite", action="store_true", help="rerun finished runs and replace their files")
@@ -269,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         if task not in sb3_spaars.TASKS:
             parser.error(f"unknown task {task!r}; known: {', '.join(sorted(sb3_spaars.TASKS))}.")
-    impls = IMPLEMENTATIONS if args.impl == "both" else (args.impl,)
+    impls = IMPLEMENTATIONS if args.impl == "all" else (args.impl,)
     print(f"[peer] {shlex.join(['python', '-m', 'benchmarks.peer', *(argv or sys.argv[1:])])}", flush=True)
     python = ensure_venv(args.venv) if "d3rlpy" in impls else None
     try:

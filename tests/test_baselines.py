@@ -84,6 +84,27 @@ def test_iql_save_load_keeps_the_policy_and_the_offline_progress(tmp_path):
     assert resumed.offline_steps_done == 50  # offline training is not repeated
 
 
+def test_iql_cosine_actor_schedule_decays_over_the_offline_steps_and_not_online():
+    from sb3_spaars.iql.iql import cosine_lr
+
+    assert cosine_lr(3e-4, 0, 100) == pytest.approx(3e-4) and cosine_lr(3e-4, 50, 100) == pytest.approx(1.5e-4)
+    assert cosine_lr(3e-4, 150, 100) == 0.0
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=two_action_dataset(400), offline_steps=40, batch_size=64,
+                policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu", offline_actor_schedule="cosine")  # fmt: skip
+    model.offline_steps = 20  # trained a chunk at a time, as benchmarks.peer does: the horizon stays 40
+    model.learn(0)
+    lr = lambda opt: opt.param_groups[0]["lr"]  # noqa: E731
+    assert lr(model.actor.optimizer) == pytest.approx(cosine_lr(3e-4, 19, 40))
+    assert lr(model.critic.optimizer) == pytest.approx(3e-4) and lr(model.value.optimizer) == pytest.approx(3e-4)
+    model.offline_steps = 40
+    model.learn(0, reset_num_timesteps=False)
+    assert lr(model.actor.optimizer) == pytest.approx(cosine_lr(3e-4, 39, 40)) and lr(model.actor.optimizer) < 1e-6
+    model.learn(5, reset_num_timesteps=False)  # online fine-tuning: IQL's fine-tuning configuration does not decay
+    assert lr(model.actor.optimizer) == pytest.approx(3e-4)
+    with pytest.raises(ValueError, match="Unknown offline_actor_schedule 'linear'"):
+        IQL("MlpPolicy", "hopper-medium", offline_data=None, offline_actor_schedule="linear")
+
+
 def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(tmp_path):
     data = two_action_dataset(500)
     model = RLPD("MlpPolicy", "hopper-medium", offline_data=data, learning_starts=50, batch_size=64,

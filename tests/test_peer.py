@@ -96,6 +96,10 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
         peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path, steps=30), dataset, None, None)
     peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path, steps=30, overwrite=True), dataset, None, None)
     assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [10, 20, 30]
+    cosine = peer.run_one("sb3_spaars_cosine", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    assert cosine.name == "iql_sb3_spaars_cosine_seed0.csv"  # its own files, beside the constant-rate run's
+    details = json.loads(cosine.with_suffix(".json").read_text())["details"]["hyperparams"]
+    assert details["offline_actor_schedule"] == "'cosine'" and details["offline_steps"] == "20"
 
 
 def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path):
@@ -114,7 +118,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
     assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
     assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
-    assert "| hopper-medium | 35.0 ± 63.5 | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+    assert "| hopper-medium | 35.0 ± 63.5 | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
 
 def test_unknown_task_and_steps_off_the_evaluation_grid_are_refused(capsys):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, ClassVar
 
@@ -37,6 +38,14 @@ def return_range_scale(dataset: OfflineDataset, target: float = 1000.0) -> float
     return target / spread if spread > 0 else 1.0
 
 
+def cosine_lr(base: float, step: int, total: int) -> float:
+    """IQL's actor schedule over the offline steps: ``base (1 + cos(pi step / total)) / 2``, 0 from ``total`` on."""
+    return 0.5 * base * (1.0 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+ACTOR_SCHEDULES = ("constant", "cosine")
+
+
 class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     """IQL: expectile value learning, a SARSA-style Q-update and advantage-weighted policy extraction.
 
@@ -53,6 +62,10 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     :param beta: inverse temperature of the AWR weights (IQL locomotion: 3.0).
     :param max_weight: clip of the AWR weights (IQL: 100).
     :param reward_scale: ``"normalize"`` (1000 / the dataset's return range, IQL's locomotion setting) or a number.
+    :param offline_actor_schedule: the actor's learning rate during the offline steps: ``"constant"`` or
+        ``"cosine"`` (IQL's and d3rlpy's offline locomotion setting: :func:`cosine_lr` from ``learning_rate`` to 0
+        over the ``offline_steps`` given here, one step per gradient step). Online fine-tuning uses ``learning_rate``
+        either way, as IQL's fine-tuning configuration does (no decay).
     :param task_id: whose dataset ``offline_data=True`` loads (default: the env's id).
     """
 
@@ -74,6 +87,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         beta: float = 3.0,
         max_weight: float = 100.0,
         reward_scale: str | float = "normalize",
+        offline_actor_schedule: str = "constant",
         task_id: str | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 2_000_000,
@@ -93,6 +107,8 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     ) -> None:
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
+        if offline_actor_schedule not in ACTOR_SCHEDULES:
+            raise ValueError(f"Unknown offline_actor_schedule {offline_actor_schedule!r}; choose one of {ACTOR_SCHEDULES}.")
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
@@ -118,6 +134,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         )
         self.offline_steps, self.offline_steps_done = offline_steps, 0
         self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
+        self.offline_actor_schedule, self.offline_schedule_steps = offline_actor_schedule, offline_steps
         self.reward_scale = 1.0 if reward_scale == "normalize" else float(reward_scale)
         self.dataset_metadata: dict[str, Any] | None = None
         if _init_setup_model:
@@ -166,7 +183,12 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.value.optimizer])
         logs: dict[str, list[float]] = {"value_loss": [], "critic_loss": [], "actor_loss": [], "advantage": []}
-        for _ in range(gradient_steps):
+        cosine = prefix == "offline" and getattr(self, "offline_actor_schedule", "constant") == "cosine"
+        base_lr = self.actor.optimizer.param_groups[0]["lr"]
+        for i in range(gradient_steps):
+            if cosine:
+                for group in self.actor.optimizer.param_groups:
+                    group["lr"] = cosine_lr(base_lr, self.offline_steps_done + i, self.offline_schedule_steps)
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             obs, actions = data.observations.float(), data.actions
             rewards = data.rewards.reshape(-1) * self.reward_scale
@@ -206,4 +228,6 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
                 logs[key].append(float(value.detach()))
         for key, values in logs.items():
             self.logger.record(f"{prefix}/{key}", float(np.mean(values)))
+        if cosine:
+            self.logger.record(f"{prefix}/actor_learning_rate", self.actor.optimizer.param_groups[0]["lr"])
         self.logger.record(f"{prefix}/n_updates", self._n_updates, exclude="tensorboard")
