@@ -11,6 +11,8 @@ them, so they are checked the same way; a name SPAARS does not take is an error.
 checkpoint, the settings and the provenance; ``<label>_train/progress.csv`` holds the training internals (losses,
 entropy coefficients, the anchor's penalty). ``--raw-alone N`` also plays the training pi_raw alone (alpha = 1) for N
 deterministic episodes at every evaluation (``<label>_raw_alone.csv``): whether Phase 2 keeps the actor it hands over to.
+``--checkpoints DIR`` checkpoints the replay after every evaluation (``DIR/<task>_<label>/step_<N>``, the latest kept),
+so a replay cut short, or one to carry further, continues from there as a replay of its own checkpoint.
 """
 
 from __future__ import annotations
@@ -105,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--raw-alone", type=int, default=0, metavar="EPISODES",
                         help="also play the training pi_raw alone, this many episodes per evaluation (<label>_raw_alone.csv)")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument("--checkpoints", type=Path, default=None, metavar="DIR",
+                        help="checkpoint the replay after every evaluation under DIR/<task>_<label> (default: none)")
     parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
     args = parser.parse_args(argv)
     try:
@@ -136,8 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         csv.writer(f).writerow(COLUMNS)
     skill_path = skill_model_path(args.task)
     eval_env = evaluation_env(gym.make(args.task), seed, checkpoint_step(state))
+    folder = args.checkpoints / f"{args.task}_{args.label}" if args.checkpoints is not None else None
     callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
-                                 None, state["counters"], state)
+                                 folder, state["counters"], state)
     start = checkpoint_step(state)
     callbacks: list[BaseCallback] = [callback]
     if args.raw_alone > 0:
@@ -150,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         task=args.task, checkpoint=str(args.checkpoint), from_step=start, steps=callback.env_steps - start, seed=seed,
         settings=settings, eval_every=args.eval_every, eval_episodes=args.eval_episodes, phase_log=model.phase_log,
         checkpoint_segments=state.get("segments"), skill_model=str(skill_path),
+        replay_checkpoints=str(folder) if folder is not None else None,
     )
     csv_path.with_suffix(".json").write_text(json.dumps(record, indent=2, default=str))
     return 0

@@ -444,9 +444,18 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 19 episodes: the replay is not bit-reproducible
     # The trailing anchor on a checkpoint saved without pi_bar: the replay adds it, and it pays the anchor in Phase 2.
     assert handover.main([*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--set", "raw_anchor_coef=0.4",
-                          "raw_anchor_target=trailing"]) == 0
+                          "raw_anchor_target=trailing", "--checkpoints", str(tmp_path / "replays")]) == 0
     train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_train" / "progress.csv").open()))
     assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)
+    # --checkpoints keeps the replay's latest checkpoint, from which it goes on as a replay of its own.
+    kept = sorted((tmp_path / "replays" / "hopper-medium_trailing").glob("step_*"))
+    assert [p.name for p in kept] == ["step_000000400"]
+    assert handover.main(["hopper-medium", str(kept[0]), "--seed", "3", "--steps", "100", "--eval-every", "100",
+                          "--eval-episodes", "1", "--label", "trailing_on", "--out", str(tmp_path / "out")]) == 0
+    rows = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_on.csv").open()))
+    assert [int(r["step"]) for r in rows] == [500] and int(rows[0]["falls"]) >= 7
+    train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_on_train" / "progress.csv").open()))
+    assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)  # the saved model kept its trailing anchor
 
 
 def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):
