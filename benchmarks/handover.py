@@ -141,9 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     skill_path = skill_model_path(args.task)
     eval_env = evaluation_env(gym.make(args.task), seed, checkpoint_step(state))
     folder = args.checkpoints / f"{args.task}_{args.label}" if args.checkpoints is not None else None
-    callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
-                                 folder, state["counters"], state)
     start = checkpoint_step(state)
+    replay = {"source": str(args.checkpoint), "from_step": start, "settings": settings}  # in the replay's checkpoints
+    callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
+                                 folder, state["counters"], {**state, "replay": replay})
     callbacks: list[BaseCallback] = [callback]
     if args.raw_alone > 0:
         raw_path = args.out / f"{args.task}_{args.label}_raw_alone.csv"
