@@ -36,7 +36,7 @@ from stable_baselines3.common.monitor import Monitor
 
 from benchmarks.blend_stats import blend_episodes
 from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
-from benchmarks.run import COLUMNS, BenchmarkCallback, evaluation_env, skill_model_path
+from benchmarks.run import COLUMNS, BenchmarkCallback, RunError, evaluation_env, resumable, skill_model_path
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
 from sb3_spaars.provenance import provenance, result_path
@@ -53,12 +53,14 @@ class RawAloneProbe(BaseCallback):
     states each time): whether Phase 2's SAC keeps the actor it hands control to (Phase 1's BC pi_raw plays the
     behaviour policy's level), before alpha ever reaches it. Rows go to ``path``."""
 
-    def __init__(self, task: str, path: Path, every: int, episodes: int, seed: int) -> None:
+    def __init__(self, task: str, path: Path, every: int, episodes: int, seed: int, keep_until: int | None = None) -> None:
         super().__init__()
         self.task, self.path, self.every, self.episodes, self.seed = task, path, every, episodes, seed + 20_000
         self.next_step: int | None = None
+        # A resumed replay keeps the rows up to its checkpoint (``keep_until``) and redoes the rest.
+        kept = [r for r in csv.reader(path.open())][1:] if keep_until is not None and path.is_file() else []
         with path.open("w", newline="") as f:
-            csv.writer(f).writerow(RAW_COLUMNS)
+            csv.writer(f).writerows([RAW_COLUMNS, *(r for r in kept if keep_until is not None and int(r[0]) <= keep_until)])
 
     def _on_step(self) -> bool:
         if self.next_step is None:
@@ -94,6 +96,20 @@ def accepted_settings() -> set[str]:
                     "policy_kwargs", "seed", "device"}
 
 
+def resume_point(folder: Path, csv_path: Path, settings: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """``--resume``'s checkpoint: the replay's latest under ``folder`` whose step is the CSV's last row kept (rows after
+    it are dropped, to be redone), and its state; ``settings`` must be the replay's own, or empty.
+
+    :raises ValueError: no such checkpoint, or other settings than the replay's."""
+    found = resumable(folder, {}, csv_path)
+    if found is None or "replay" not in found[1]:
+        raise ValueError(f"{folder} holds no replay checkpoint at a row of {csv_path}: nothing to resume (start without --resume)")
+    recorded = found[1]["replay"]["settings"]
+    if settings and settings != recorded:
+        raise ValueError(f"the replay in {folder} was made with --set {recorded}, not {settings}: drop --set, or start anew")
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.handover", description=__doc__.split("\n")[0])
     parser.add_argument("task", help="task id the checkpoint's run trained on, e.g. walker2d-medium")
@@ -105,10 +121,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=positive_int, default=10)
     parser.add_argument("--label", required=True, help="name of the output files")
     parser.add_argument("--raw-alone", type=int, default=0, metavar="EPISODES",
-                        help="also play the training pi_raw alone, this many episodes per evaluation (<label>_raw_alone.csv)")
+                        help="also play the training pi_raw alone for this many episodes at every evaluation")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     parser.add_argument("--checkpoints", type=Path, default=None, metavar="DIR",
                         help="checkpoint the replay after every evaluation under DIR/<task>_<label> (default: none)")
+    parser.add_argument("--resume", action="store_true",
+                        help="go on from the replay's latest checkpoint under --checkpoints, to --steps past CHECKPOINT")
     parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
     args = parser.parse_args(argv)
     try:
@@ -117,46 +135,59 @@ def main(argv: list[str] | None = None) -> int:
         unknown = sorted(set(settings) - accepted_settings())
         if unknown:
             raise ValueError(f"SPAARS takes no setting {unknown} (see `help(sb3_spaars.SPAARS)`)")
-        csv_path = result_path(args.out / f"{args.task}_{args.label}.csv", args.overwrite, "--label or --out")
-        result_path(csv_path.with_suffix(".json"), args.overwrite, "--label or --out")
         if not (args.checkpoint / STATE).is_file() or not (args.checkpoint / "model.zip").is_file():
             raise ValueError(f"{args.checkpoint} is not a complete benchmark checkpoint (no {STATE} or model.zip)")
         seed = args.seed if args.seed is not None else int(args.checkpoint.parent.name.removeprefix("seed"))
-    except (UnknownTaskError, ValueError, FileExistsError) as exc:
+        folder = args.checkpoints / f"{args.task}_{args.label}" if args.checkpoints is not None else None
+        csv_path = args.out / f"{args.task}_{args.label}.csv"
+        if args.resume:
+            if folder is None:
+                raise ValueError("--resume goes on from the replay's own checkpoints: give the --checkpoints DIR it wrote to")
+            load_from, state = resume_point(folder, csv_path, settings)
+            settings = state["replay"]["settings"]
+        else:
+            result_path(csv_path, args.overwrite, "--label or --out")
+            result_path(csv_path.with_suffix(".json"), args.overwrite, "--label or --out")
+            load_from, state = args.checkpoint, json.loads((args.checkpoint / STATE).read_text())
+    except (UnknownTaskError, ValueError, FileExistsError, RunError) as exc:
         hint = "; pass --seed (the checkpoint's folder is not seed<N>)" if "invalid literal" in str(exc) else ""
         print(f"error: {exc}{hint}", file=sys.stderr)
         return 2
-    state = json.loads((args.checkpoint / STATE).read_text())
     th.set_num_threads(1)
     try:  # the saved replay buffer already holds the dataset: nothing to re-attach
-        model = load_checkpoint(args.checkpoint, SPAARS, Monitor(gym.make(args.task)), seed, offline_data=False, **settings)
+        model = load_checkpoint(load_from, SPAARS, Monitor(gym.make(args.task)), seed, offline_data=False, **settings)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    model.set_logger(configure(str(args.out / f"{args.task}_{args.label}_train"), ["csv"]))
+    now = checkpoint_step(state)
+    replay = state.get("replay") if args.resume else {"source": str(args.checkpoint), "from_step": now, "settings": settings}
+    assert replay is not None
+    start = int(replay["from_step"])
+    train_dir = f"{args.task}_{args.label}_train" + (f"/from_{now}" if args.resume else "")  # SB3's CSV would start anew
+    model.set_logger(configure(str(args.out / train_dir), ["csv"]))
 
     args.out.mkdir(parents=True, exist_ok=True)
-    with csv_path.open("w", newline="") as f:
-        csv.writer(f).writerow(COLUMNS)
+    if not args.resume:
+        with csv_path.open("w", newline="") as f:
+            csv.writer(f).writerow(COLUMNS)
     skill_path = skill_model_path(args.task)
-    eval_env = evaluation_env(gym.make(args.task), seed, checkpoint_step(state))
-    folder = args.checkpoints / f"{args.task}_{args.label}" if args.checkpoints is not None else None
-    start = checkpoint_step(state)
-    replay = {"source": str(args.checkpoint), "from_step": start, "settings": settings}  # in the replay's checkpoints
+    eval_env = evaluation_env(gym.make(args.task), seed, now)
     callback = BenchmarkCallback(args.task, eval_env, csv_path, args.eval_every, args.eval_episodes, SkillModel.load(skill_path),
-                                 folder, state["counters"], {**state, "replay": replay})
+                                 folder, state["counters"], {**state, "replay": replay})  # the counters go on from there
     callbacks: list[BaseCallback] = [callback]
     if args.raw_alone > 0:
         raw_path = args.out / f"{args.task}_{args.label}_raw_alone.csv"
-        callbacks.append(RawAloneProbe(args.task, raw_path, args.eval_every, args.raw_alone, seed))
-    model.learn(total_timesteps=args.steps, callback=CallbackList(callbacks), reset_num_timesteps=False)
+        keep_until = now if args.resume else None
+        callbacks.append(RawAloneProbe(args.task, raw_path, args.eval_every, args.raw_alone, seed, keep_until))
+    model.learn(total_timesteps=start + args.steps - now, callback=CallbackList(callbacks), reset_num_timesteps=False)
     callback.finish()
     record = provenance(
         command="python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv),
-        task=args.task, checkpoint=str(args.checkpoint), from_step=start, steps=callback.env_steps - start, seed=seed,
+        task=args.task, checkpoint=replay["source"], from_step=start, steps=callback.env_steps - start, seed=seed,
         settings=settings, eval_every=args.eval_every, eval_episodes=args.eval_episodes, phase_log=model.phase_log,
         checkpoint_segments=state.get("segments"), skill_model=str(skill_path),
         replay_checkpoints=str(folder) if folder is not None else None,
+        resumed_from=str(load_from) if args.resume else None,
     )
     csv_path.with_suffix(".json").write_text(json.dumps(record, indent=2, default=str))
     return 0

@@ -456,6 +456,21 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert [int(r["step"]) for r in rows] == [500] and int(rows[0]["falls"]) >= 7
     train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_on_train" / "progress.csv").open()))
     assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)  # the saved model kept its trailing anchor
+    # --resume goes on in the same files, to --steps past the original checkpoint, with the replay's own settings.
+    resume = [*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--checkpoints", str(tmp_path / "replays"),
+              "--resume", "--raw-alone", "1"]
+    resume[resume.index("--steps") + 1] = "300"
+    assert handover.main([*resume, "--set", "raw_anchor_coef=0.5"]) == 2 and "drop --set" in capsys.readouterr().err
+    assert handover.main(resume) == 0
+    rows = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing.csv").open()))
+    assert [int(r["step"]) for r in rows] == [300, 400, 500]  # the rows up to the checkpoint kept, one more made
+    raw = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_raw_alone.csv").open()))
+    assert [int(r["step"]) for r in raw] == [500]
+    meta = json.loads((tmp_path / "out" / "hopper-medium_trailing.json").read_text())
+    assert (meta["from_step"], meta["steps"], meta["checkpoint"]) == (200, 300, str(checkpoint))
+    assert meta["settings"] == {"raw_anchor_coef": 0.4, "raw_anchor_target": "trailing"} and meta["resumed_from"].endswith("400")
+    assert handover.main([*argv[:-4], "--label", "none", "--out", str(tmp_path / "out"), "--resume"]) == 2
+    assert "give the --checkpoints DIR" in capsys.readouterr().err
 
 
 def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):
