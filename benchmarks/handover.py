@@ -21,6 +21,7 @@ import argparse
 import ast
 import csv
 import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from benchmarks.blend_stats import blend_episodes
-from benchmarks.checkpoints import STATE, checkpoint_step, load_checkpoint
+from benchmarks.checkpoints import STATE, checkpoint_step, latest_checkpoint, load_checkpoint
 from benchmarks.run import COLUMNS, BenchmarkCallback, RunError, evaluation_env, resumable, skill_model_path
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
@@ -96,18 +97,39 @@ def accepted_settings() -> set[str]:
                     "policy_kwargs", "seed", "device"}
 
 
-def resume_point(folder: Path, csv_path: Path, settings: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
-    """``--resume``'s checkpoint: the replay's latest under ``folder`` whose step is the CSV's last row kept (rows after
-    it are dropped, to be redone), and its state; ``settings`` must be the replay's own, or empty.
+OUTPUT_SUFFIXES = (".csv", ".json", "_episodes.csv", "_curriculum.csv", "_raw_alone.csv")  # a replay's files; and _train/
 
-    :raises ValueError: no such checkpoint, or other settings than the replay's."""
-    found = resumable(folder, {}, csv_path)
+
+def resume_point(folder: Path, csv_path: Path, replay: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """``--resume``'s checkpoint: the replay's latest under ``folder``, and its state, if it is the replay ``replay``
+    describes (source checkpoint, settings, evaluation) and the CSV holds a row at its step; the CSV's rows after it
+    are then dropped, to be redone. An empty ``settings`` in ``replay`` takes the recorded ones.
+
+    :raises ValueError: no such checkpoint, or one made by another replay."""
+    found = latest_checkpoint(folder)
     if found is None or "replay" not in found[1]:
-        raise ValueError(f"{folder} holds no replay checkpoint at a row of {csv_path}: nothing to resume (start without --resume)")
-    recorded = found[1]["replay"]["settings"]
-    if settings and settings != recorded:
-        raise ValueError(f"the replay in {folder} was made with --set {recorded}, not {settings}: drop --set, or start anew")
-    return found
+        raise ValueError(f"{folder} holds no replay checkpoint: nothing to resume (start without --resume)")
+    recorded = found[1]["replay"]
+    for key in ("source", "settings", "eval_every", "eval_episodes", "raw_alone"):
+        if (key == "settings" and not replay["settings"]) or key not in recorded:  # older replays did not record it
+            continue
+        if json.loads(json.dumps(replay[key], default=str)) != json.loads(json.dumps(recorded.get(key), default=str)):
+            raise ValueError(f"the replay in {folder} was made with {key} {recorded.get(key)!r}, not {replay[key]!r}: "
+                             "resume it as it was started, or start a new --label")
+    rows = list(csv.reader(csv_path.open())) if csv_path.is_file() else []
+    if len(rows) < 2 or (kept := resumable(folder, {}, csv_path)) is None:
+        raise ValueError(f"{csv_path} has no row at {found[0].name}: nothing to resume (start anew with --overwrite)")
+    return kept
+
+
+def clear_outputs(csv_path: Path, folder: Path | None) -> None:
+    """``--overwrite`` on a fresh replay: its earlier files, train logs and checkpoints go, so none of their rows or
+    checkpoints stand in for the new replay's (the harness's callback keeps rows up to the start step otherwise)."""
+    for suffix in OUTPUT_SUFFIXES:
+        csv_path.with_name(csv_path.stem + suffix).unlink(missing_ok=True)
+    for path in (csv_path.with_name(csv_path.stem + "_train"), folder):
+        if path is not None and path.exists():
+            shutil.rmtree(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="checkpoint the replay after every evaluation under DIR/<task>_<label> (default: none)")
     parser.add_argument("--resume", action="store_true",
                         help="go on from the replay's latest checkpoint under --checkpoints, to --steps past CHECKPOINT")
-    parser.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
+    parser.add_argument("--overwrite", action="store_true", help="replace the output files (and checkpoints) if they exist")
     args = parser.parse_args(argv)
     try:
         get_task(args.task)
@@ -135,20 +157,34 @@ def main(argv: list[str] | None = None) -> int:
         unknown = sorted(set(settings) - accepted_settings())
         if unknown:
             raise ValueError(f"SPAARS takes no setting {unknown} (see `help(sb3_spaars.SPAARS)`)")
-        if not (args.checkpoint / STATE).is_file() or not (args.checkpoint / "model.zip").is_file():
-            raise ValueError(f"{args.checkpoint} is not a complete benchmark checkpoint (no {STATE} or model.zip)")
         seed = args.seed if args.seed is not None else int(args.checkpoint.parent.name.removeprefix("seed"))
         folder = args.checkpoints / f"{args.task}_{args.label}" if args.checkpoints is not None else None
         csv_path = args.out / f"{args.task}_{args.label}.csv"
+        replay: dict[str, Any] = {"source": str(args.checkpoint), "settings": settings, "seed": seed,
+                                  "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+                                  "raw_alone": args.raw_alone}
         if args.resume:
             if folder is None:
                 raise ValueError("--resume goes on from the replay's own checkpoints: give the --checkpoints DIR it wrote to")
-            load_from, state = resume_point(folder, csv_path, settings)
-            settings = state["replay"]["settings"]
+            load_from, state = resume_point(folder, csv_path, replay)
+            replay = {"seed": seed, "resumes": [], **state["replay"]}
+            if args.seed is not None and args.seed != replay["seed"]:
+                raise ValueError(f"the replay in {folder} runs seed {replay['seed']}, not --seed {args.seed}")
+            settings, seed = replay["settings"], int(replay["seed"])
         else:
+            if not (args.checkpoint / STATE).is_file() or not (args.checkpoint / "model.zip").is_file():
+                raise ValueError(f"{args.checkpoint} is not a complete benchmark checkpoint (no {STATE} or model.zip)")
             result_path(csv_path, args.overwrite, "--label or --out")
             result_path(csv_path.with_suffix(".json"), args.overwrite, "--label or --out")
+            if folder is not None and folder.exists() and not args.overwrite:
+                raise FileExistsError(f"{folder} holds another replay's checkpoints: --resume it, pass --overwrite, or "
+                                      "choose another --label")
             load_from, state = args.checkpoint, json.loads((args.checkpoint / STATE).read_text())
+            replay["from_step"], replay["resumes"] = checkpoint_step(state), []
+        now = checkpoint_step(state)
+        start = int(replay["from_step"])
+        if start + args.steps <= now:
+            raise ValueError(f"--steps {args.steps} ends at step {start + args.steps}, and the replay is at {now} already")
     except (UnknownTaskError, ValueError, FileExistsError, RunError) as exc:
         hint = "; pass --seed (the checkpoint's folder is not seed<N>)" if "invalid literal" in str(exc) else ""
         print(f"error: {exc}{hint}", file=sys.stderr)
@@ -159,10 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    now = checkpoint_step(state)
-    replay = state.get("replay") if args.resume else {"source": str(args.checkpoint), "from_step": now, "settings": settings}
-    assert replay is not None
-    start = int(replay["from_step"])
+    command = "python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.resume:
+        replay = {**replay, "resumes": [*replay.get("resumes", []), {"from_step": now, "command": command}]}
+    else:
+        clear_outputs(csv_path, folder)
     train_dir = f"{args.task}_{args.label}_train" + (f"/from_{now}" if args.resume else "")  # SB3's CSV would start anew
     model.set_logger(configure(str(args.out / train_dir), ["csv"]))
 
@@ -182,12 +219,11 @@ def main(argv: list[str] | None = None) -> int:
     model.learn(total_timesteps=start + args.steps - now, callback=CallbackList(callbacks), reset_num_timesteps=False)
     callback.finish()
     record = provenance(
-        command="python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv),
+        command=command,
         task=args.task, checkpoint=replay["source"], from_step=start, steps=callback.env_steps - start, seed=seed,
         settings=settings, eval_every=args.eval_every, eval_episodes=args.eval_episodes, phase_log=model.phase_log,
         checkpoint_segments=state.get("segments"), skill_model=str(skill_path),
-        replay_checkpoints=str(folder) if folder is not None else None,
-        resumed_from=str(load_from) if args.resume else None,
+        replay_checkpoints=str(folder) if folder is not None else None, resumes=replay["resumes"],
     )
     csv_path.with_suffix(".json").write_text(json.dumps(record, indent=2, default=str))
     return 0

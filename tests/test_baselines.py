@@ -101,6 +101,9 @@ def test_iql_cosine_actor_schedule_decays_over_the_offline_steps_and_not_online(
     assert lr(model.actor.optimizer) == pytest.approx(cosine_lr(3e-4, 39, 40)) and lr(model.actor.optimizer) < 1e-6
     model.learn(5, reset_num_timesteps=False)  # online fine-tuning: IQL's fine-tuning configuration does not decay
     assert lr(model.actor.optimizer) == pytest.approx(3e-4)
+    model.offline_steps = 60
+    with pytest.raises(ValueError, match="runs past the cosine actor schedule's horizon 40"):
+        model.learn(0, reset_num_timesteps=False)
     with pytest.raises(ValueError, match="Unknown offline_actor_schedule 'linear'"):
         IQL("MlpPolicy", "hopper-medium", offline_data=None, offline_actor_schedule="linear")
 
@@ -444,7 +447,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 19 episodes: the replay is not bit-reproducible
     # The trailing anchor on a checkpoint saved without pi_bar: the replay adds it, and it pays the anchor in Phase 2.
     assert handover.main([*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--set", "raw_anchor_coef=0.4",
-                          "raw_anchor_target=trailing", "--checkpoints", str(tmp_path / "replays")]) == 0
+                          "raw_anchor_target=trailing", "--checkpoints", str(tmp_path / "replays"), "--raw-alone", "1"]) == 0
     train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_train" / "progress.csv").open()))
     assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)
     # --checkpoints keeps the replay's latest checkpoint, from which it goes on as a replay of its own.
@@ -460,17 +463,37 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     resume = [*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--checkpoints", str(tmp_path / "replays"),
               "--resume", "--raw-alone", "1"]
     resume[resume.index("--steps") + 1] = "300"
-    assert handover.main([*resume, "--set", "raw_anchor_coef=0.5"]) == 2 and "drop --set" in capsys.readouterr().err
+    capsys.readouterr()
+    assert handover.main([*resume, "--set", "raw_anchor_coef=0.5"]) == 2
+    assert "made with settings" in capsys.readouterr().err
+    assert handover.main([*resume[:-2], "--raw-alone", "2"]) == 2 and "raw_alone 1" in capsys.readouterr().err
+    out = tmp_path / "out"
+    with (out / "hopper-medium_trailing.csv").open("a") as f:  # a row past the checkpoint (a replay killed mid-way)
+        f.write("450" + ",0" * (len(bench.COLUMNS) - 1) + "\n")
     assert handover.main(resume) == 0
-    rows = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing.csv").open()))
-    assert [int(r["step"]) for r in rows] == [300, 400, 500]  # the rows up to the checkpoint kept, one more made
-    raw = list(csv.DictReader((tmp_path / "out" / "hopper-medium_trailing_raw_alone.csv").open()))
-    assert [int(r["step"]) for r in raw] == [500]
-    meta = json.loads((tmp_path / "out" / "hopper-medium_trailing.json").read_text())
-    assert (meta["from_step"], meta["steps"], meta["checkpoint"]) == (200, 300, str(checkpoint))
-    assert meta["settings"] == {"raw_anchor_coef": 0.4, "raw_anchor_target": "trailing"} and meta["resumed_from"].endswith("400")
-    assert handover.main([*argv[:-4], "--label", "none", "--out", str(tmp_path / "out"), "--resume"]) == 2
+    rows = list(csv.DictReader((out / "hopper-medium_trailing.csv").open()))
+    assert [int(r["step"]) for r in rows] == [300, 400, 500]  # the rows up to the checkpoint kept, the rest redone
+    raw = list(csv.DictReader((out / "hopper-medium_trailing_raw_alone.csv").open()))
+    assert [int(r["step"]) for r in raw] == [300, 400, 500]
+    meta = json.loads((out / "hopper-medium_trailing.json").read_text())
+    assert (meta["from_step"], meta["steps"], meta["checkpoint"], meta["seed"]) == (200, 300, str(checkpoint), 3)
+    assert meta["settings"] == {"raw_anchor_coef": 0.4, "raw_anchor_target": "trailing"}
+    assert [r["from_step"] for r in meta["resumes"]] == [400]
+    assert [p.name for p in (tmp_path / "replays" / "hopper-medium_trailing").glob("step_*")] == ["step_000000500"]
+    assert handover.main(resume) == 2 and "is at 500 already" in capsys.readouterr().err
+    assert handover.main([*argv[:-4], "--label", "none", "--out", str(out), "--resume"]) == 2
     assert "give the --checkpoints DIR" in capsys.readouterr().err
+    # A fresh replay never takes over another's checkpoints; --overwrite clears them with the old files.
+    fresh = [*argv[:-4], "--label", "trailing", "--out", str(out), "--checkpoints", str(tmp_path / "replays"), "--set",
+             "raw_anchor_coef=0.4"]
+    assert handover.main(fresh) == 2 and "--overwrite" in capsys.readouterr().err  # the CSV is there
+    (out / "hopper-medium_trailing.csv").unlink()
+    (out / "hopper-medium_trailing.json").unlink()
+    assert handover.main(fresh) == 2 and "another replay's checkpoints" in capsys.readouterr().err
+    assert handover.main([*fresh, "--overwrite"]) == 0
+    assert not (out / "hopper-medium_trailing_raw_alone.csv").exists()  # the old replay's probes went with it
+    assert not (out / "hopper-medium_trailing_train" / "from_400").exists()
+    assert [p.name for p in (tmp_path / "replays" / "hopper-medium_trailing").glob("step_*")] == ["step_000000400"]
 
 
 def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path):

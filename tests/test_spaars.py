@@ -334,6 +334,8 @@ def test_accepted_anchor_holds_pi_raw_at_the_guards_accepted_copy(tmp_path):
     model.train(50, batch_size=64)  # the next window's candidate is snapshotted when this one is decided
     model.handover_decided(WindowVerdict(passed=True, mean=0.0, margin=0.0, reference=False))
     candidate = [p.clone() for p in policy.candidate("raw").parameters()]
+    with th.no_grad():  # a snapshot taken right after training steps plays (its cached distribution was not copied)
+        assert policy.candidate("raw")(obs, deterministic=True).shape == (256, 3)
     model.handover_decided(WindowVerdict(passed=True, mean=0.0, margin=0.0, reference=False))
     for cand, new in zip(candidate, policy.accepted_actor.parameters()):
         th.testing.assert_close(cand, new)
@@ -342,6 +344,8 @@ def test_accepted_anchor_holds_pi_raw_at_the_guards_accepted_copy(tmp_path):
         th.testing.assert_close(model.anchor_target(obs, None, 1.0), policy.accepted_actor(obs, deterministic=True))
     with pytest.raises(ValueError, match="set handover_guard=True"):
         hopper_spaars(raw_anchor_coef=0.4, raw_anchor_target="accepted")
+    with pytest.raises(ValueError, match="keeps an accepted copy"):  # refused before Phase 1 runs, not at its end
+        hopper_spaars(handover_guard=True, policy_kwargs={"keep_accepted_raw": False})
     hopper_spaars(raw_anchor_coef=0.4).save(tmp_path / "unguarded.zip")
     with pytest.raises(ValueError, match="set handover_guard=True"):
         SPAARS.load(tmp_path / "unguarded.zip", raw_anchor_target="accepted")

@@ -167,6 +167,15 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         result = super()._setup_learn(*args, **kwargs)
         remaining = self.offline_steps - self.offline_steps_done
+        schedule = getattr(self, "offline_actor_schedule", "constant")
+        if schedule not in ACTOR_SCHEDULES:  # load(offline_actor_schedule=...) skips the constructor's check
+            raise ValueError(f"Unknown offline_actor_schedule {schedule!r}; choose one of {ACTOR_SCHEDULES}.")
+        if schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
+            raise ValueError(
+                f"offline_steps {self.offline_steps} runs past the cosine actor schedule's horizon "
+                f"{self.offline_schedule_steps} (the offline_steps given at construction), where the actor's rate is 0: "
+                "construct the model with the offline steps it will train, or use offline_actor_schedule='constant'."
+            )
         if remaining > 0 and self.replay_buffer is not None and self.replay_buffer.size() >= self.batch_size:
             print(f"[IQL] offline training: {remaining} gradient steps on {self.replay_buffer.size()} transitions", flush=True)
             chunk = 5000
@@ -183,7 +192,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.value.optimizer])
         logs: dict[str, list[float]] = {"value_loss": [], "critic_loss": [], "actor_loss": [], "advantage": []}
-        cosine = prefix == "offline" and getattr(self, "offline_actor_schedule", "constant") == "cosine"
+        cosine = prefix == "offline" and self.offline_actor_schedule == "cosine"
         base_lr = self.actor.optimizer.param_groups[0]["lr"]
         for i in range(gradient_steps):
             if cosine:

@@ -439,6 +439,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
         if raw_anchor_target == "trailing" and not policy_kwargs["keep_trailing_raw"]:
             raise ValueError("raw_anchor_target='trailing' needs pi_bar: drop policy_kwargs['keep_trailing_raw']=False.")
+        if handover_guard and not policy_kwargs["keep_accepted_raw"]:
+            raise ValueError("handover_guard keeps an accepted copy of pi_raw: drop policy_kwargs['keep_accepted_raw']=False.")
         super().__init__(
             policy,  # type: ignore[arg-type]  # SAC names SACPolicy; any BasePolicy subclass works
             env,
