@@ -228,6 +228,13 @@ def last_evaluations(csv_path: Path, last: int = LAST) -> list[float]:
     return [float(r["normalized"]) for r in rows[-last:]]
 
 
+def summary_cell(row: dict[str, Any]) -> str:
+    """``mean ± half-width`` over seeds, or the single seed's mean marked as such."""
+    if row["ci95"] is None:
+        return f"{row['mean']:.1f} (seed {row['seeds'][0]} only)"
+    return f"{row['mean']:.1f} ± {row['ci95']:.1f}"
+
+
 def summarize(out: Path) -> dict[str, Any]:
     """Per task (every folder under ``out``) and implementation, over the finished seeds: each seed's mean of its last
     five evaluations, their mean and 95% Student-t half-width; writes ``summary.json`` and a Markdown table
@@ -248,11 +255,11 @@ def summarize(out: Path) -> dict[str, Any]:
                     "seeds": seeds,
                     "last5_per_seed": means,
                     "mean": float(mean),
-                    "ci95": float(half),
+                    "ci95": float(half) if len(means) > 1 else None,  # one seed has no interval, not a zero-width one
                 }
     lines = ["| task | d3rlpy IQL | sb3_spaars IQL | sb3_spaars IQL, cosine actor schedule | seeds |", "|---|---|---|---|---|"]
     for task, impls in summary.items():
-        cells = [f"{impls[i]['mean']:.1f} ± {impls[i]['ci95']:.1f}" if i in impls else "-" for i in IMPLEMENTATIONS]
+        cells = [summary_cell(impls[i]) if i in impls else "-" for i in IMPLEMENTATIONS]
         seeds = sorted({s for i in impls.values() for s in i["seeds"]})
         lines.append(f"| {task} | {' | '.join(cells)} | {', '.join(map(str, seeds))} |")
     (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary), indent=2))

@@ -120,6 +120,12 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
     assert "| hopper-medium | 35.0 ± 63.5 | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
+    # one finished seed has no interval: the table says so instead of printing a zero-width one
+    peer.write_csv(folder / "iql_sb3_spaars_seed1.csv", [{"step": 10, "normalized": 12.0, "return": 0, "return_std": 0, "wall_s": 0}])
+    (folder / "iql_sb3_spaars_seed1.json").write_text(json.dumps({"status": "finished", "seed": 1}))
+    assert peer.summarize(tmp_path)["hopper-medium"]["sb3_spaars"]["ci95"] is None
+    assert "| hopper-medium | 35.0 ± 63.5 | 12.0 (seed 1 only) | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+
 
 def test_unknown_task_and_steps_off_the_evaluation_grid_are_refused(capsys):
     with pytest.raises(SystemExit):
