@@ -46,6 +46,12 @@ def cosine_lr(base: float, step: int, total: int) -> float:
 ACTOR_SCHEDULES = ("constant", "cosine")
 
 
+def check_actor_schedule(schedule: str) -> None:
+    """Refuse an ``offline_actor_schedule`` IQL does not know (at construction, and at load, which skips it)."""
+    if schedule not in ACTOR_SCHEDULES:
+        raise ValueError(f"Unknown offline_actor_schedule {schedule!r}; choose one of {ACTOR_SCHEDULES}.")
+
+
 class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     """IQL: expectile value learning, a SARSA-style Q-update and advantage-weighted policy extraction.
 
@@ -107,8 +113,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     ) -> None:
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
-        if offline_actor_schedule not in ACTOR_SCHEDULES:
-            raise ValueError(f"Unknown offline_actor_schedule {offline_actor_schedule!r}; choose one of {ACTOR_SCHEDULES}.")
+        check_actor_schedule(offline_actor_schedule)
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
@@ -167,10 +172,11 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         result = super()._setup_learn(*args, **kwargs)
         remaining = self.offline_steps - self.offline_steps_done
-        schedule = getattr(self, "offline_actor_schedule", "constant")
-        if schedule not in ACTOR_SCHEDULES:  # load(offline_actor_schedule=...) skips the constructor's check
-            raise ValueError(f"Unknown offline_actor_schedule {schedule!r}; choose one of {ACTOR_SCHEDULES}.")
-        if schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
+        # A model saved before the setting trains as it did: constant rate (train() reads both attributes).
+        self.offline_actor_schedule = getattr(self, "offline_actor_schedule", "constant")
+        self.offline_schedule_steps = getattr(self, "offline_schedule_steps", self.offline_steps)
+        check_actor_schedule(self.offline_actor_schedule)
+        if self.offline_actor_schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
             raise ValueError(
                 f"offline_steps {self.offline_steps} runs past the cosine actor schedule's horizon "
                 f"{self.offline_schedule_steps} (the offline_steps given at construction), where the actor's rate is 0: "
