@@ -13,7 +13,8 @@ seeded as ``benchmarks.run`` seeds its own (seed + 10000), so both implementatio
 Writes ``<--out>/<task>/iql_<impl>_seed<k>.csv`` (step, normalized, return, return_std, wall_s) with a JSON beside it
 (dataset provenance, settings, versions, commit, command), and ``<--out>/summary.json`` and ``summary.md``: per task
 and implementation the mean of each seed's last five evaluations, with a 95% Student-t interval over seeds. A
-finished run with the same settings is kept (rerun with ``--overwrite``); d3rlpy's saved policies go to
+finished run with the same settings is kept; anything else already there (another setting, a run cut off, whose JSON
+says ``"status": "running"`` and its last step) is refused unless ``--overwrite``; d3rlpy's saved policies go to
 ``logs/peer/``.
 """
 
@@ -168,37 +169,75 @@ def train_d3rlpy_iql(
     return json.loads((folder / "settings.json").read_text())
 
 
+def existing_run(meta_path: Path, csv_path: Path, settings: dict[str, int], overwrite: bool) -> bool:
+    """Whether a finished run with these settings is already on disk (kept). Refuses, unless ``overwrite``, to replace
+    anything else there: a finished run with other settings, an unfinished one (stopped, or still running), or a CSV
+    with no record beside it."""
+    if not meta_path.is_file():
+        if csv_path.is_file() and not overwrite:
+            raise FileExistsError(f"{csv_path} has no record beside it; pass --overwrite to replace it.")
+        return False
+    record = json.loads(meta_path.read_text())
+    theirs = {k: record.get(k) for k in settings}
+    if record.get("status") == "finished" and theirs == settings and not overwrite:
+        print(f"[peer] {csv_path} is finished with these settings; kept (--overwrite reruns it)", flush=True)
+        return True
+    if overwrite:
+        return False
+    if record.get("status") == "finished":
+        raise FileExistsError(
+            f"{meta_path} holds a finished run with other settings ({theirs}); pass --overwrite to replace it."
+        )
+    raise FileExistsError(
+        f"{meta_path} holds an unfinished run (last evaluation at step {record.get('last_step', 0)} of "
+        f"{record.get('steps')}: stopped, or still running); pass --overwrite to rerun it from step 0."
+    )
+
+
 def run_one(
     impl: str, task: str, seed: int, args: argparse.Namespace, dataset: OfflineDataset, python: Path | None, data: Path | None
 ) -> Path:
-    """One implementation on one task and seed: its CSV and JSON (kept if already finished with these settings)."""
+    """One implementation on one task and seed: its CSV and JSON (kept if already finished with these settings). The
+    JSON is written first with ``status: "running"`` and updated at each evaluation, so a run cut off keeps its
+    provenance and is never overwritten by the next call without ``--overwrite``."""
     csv_path = args.out / task / f"iql_{impl}_seed{seed}.csv"
     meta_path = csv_path.with_suffix(".json")
     settings = {"steps": args.steps, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes}
-    if meta_path.is_file():
-        finished = json.loads(meta_path.read_text())
-        if finished.get("status") == "finished" and {k: finished.get(k) for k in settings} == settings and not args.overwrite:
-            print(f"[peer] {csv_path} is finished with these settings; kept (--overwrite reruns it)", flush=True)
-            return csv_path
-        if not args.overwrite:
-            raise FileExistsError(
-                f"{meta_path} holds a finished run with other settings "
-                f"({ {k: finished.get(k) for k in settings} }); pass --overwrite to replace it."
-            )
+    if existing_run(meta_path, csv_path, settings, args.overwrite):
+        return csv_path
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    meta_path.unlink(missing_ok=True)  # an old record must not vouch for the new CSV
     th.set_num_threads(1)
     env = evaluation_env(gym.make(task), seed, 0)
     rows: list[dict[str, float]] = []
     start = time.perf_counter()
+
+    def write_record(status: str, details: dict[str, Any] | None = None) -> None:
+        record = provenance(
+            status=status,
+            implementation=impl,
+            task=task,
+            seed=seed,
+            **settings,
+            last_step=rows[-1]["step"] if rows else 0,
+            wall_s=round(time.perf_counter() - start, 1),
+            command=f"python -m benchmarks.peer iql {task} --seeds {seed} --steps {args.steps} --eval-every "
+            f"{args.eval_every} --eval-episodes {args.eval_episodes} --impl {impl}",
+            dataset_provenance=dataset_provenance(dataset.metadata),
+            n_transitions=dataset.n_transitions,
+            details=details,
+        )
+        meta_path.write_text(json.dumps(record, indent=2, default=str))
 
     def evaluate_at(policy: Any, step: int) -> None:
         rows.append(
             {"step": step, **evaluate(policy, task, env, args.eval_episodes), "wall_s": round(time.perf_counter() - start, 1)}
         )
         write_csv(csv_path, rows)
+        write_record("running")
         print(f"[peer] {csv_path}: step {step} normalized {rows[-1]['normalized']:.1f}", flush=True)
 
+    write_record("running")  # replaces an old record at once: it must not vouch for the new CSV
+    csv_path.unlink(missing_ok=True)
     if impl.startswith("sb3_spaars"):
         details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at, impl.endswith("cosine"))
     else:
@@ -206,20 +245,7 @@ def run_one(
         details = train_d3rlpy_iql(
             python, data, POLICY_DIR / task / f"seed{seed}", seed, args.steps, args.eval_every, evaluate_at
         )
-    record = provenance(
-        status="finished",
-        implementation=impl,
-        task=task,
-        seed=seed,
-        **settings,
-        wall_s=round(time.perf_counter() - start, 1),
-        command=f"python -m benchmarks.peer iql {task} --seeds {seed} --steps {args.steps} --eval-every {args.eval_every} "
-        f"--eval-episodes {args.eval_episodes} --impl {impl}",
-        dataset_provenance=dataset_provenance(dataset.metadata),
-        n_transitions=dataset.n_transitions,
-        details=details,
-    )
-    meta_path.write_text(json.dumps(record, indent=2, default=str))
+    write_record("finished", details)
     return csv_path
 
 

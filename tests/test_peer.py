@@ -102,6 +102,36 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
     assert details["offline_actor_schedule"] == "'cosine'" and details["offline_steps"] == "20"
 
 
+def test_a_run_cut_off_keeps_its_provenance_and_is_not_overwritten_without_asking(tmp_path, monkeypatch):
+    dataset = episodes_dataset(lengths=(300, 200))
+    real_evaluate, calls = peer.evaluate, []
+
+    def interrupted_at_the_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # what a person's Ctrl-C or an environment restart leaves behind
+        return real_evaluate(*a, **k)
+
+    monkeypatch.setattr(peer, "evaluate", interrupted_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    monkeypatch.setattr(peer, "evaluate", real_evaluate)
+    csv_path = tmp_path / "out" / "hopper-medium" / "iql_sb3_spaars_seed0.csv"
+    record = json.loads(csv_path.with_suffix(".json").read_text())
+    assert (record["status"], record["last_step"], record["steps"]) == ("running", 10, 20) and record["commit"]
+    assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [10]
+    with pytest.raises(FileExistsError, match=r"unfinished run .*step 10 of 20.*--overwrite"):
+        peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    assert peer.summarize(tmp_path / "out") == {}  # an unfinished run is not averaged as if it were one
+    csv_path.with_suffix(".json").unlink()
+    with pytest.raises(FileExistsError, match="no record beside it"):
+        peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path, overwrite=True), dataset, None, None)
+    record = json.loads(csv_path.with_suffix(".json").read_text())
+    assert (record["status"], record["last_step"]) == ("finished", 20)
+    assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [10, 20]
+
+
 def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path):
     folder = tmp_path / "hopper-medium"
     folder.mkdir()
@@ -121,7 +151,9 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert "| hopper-medium | 35.0 ± 63.5 | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
     # one finished seed has no interval: the table says so instead of printing a zero-width one
-    peer.write_csv(folder / "iql_sb3_spaars_seed1.csv", [{"step": 10, "normalized": 12.0, "return": 0, "return_std": 0, "wall_s": 0}])
+    peer.write_csv(
+        folder / "iql_sb3_spaars_seed1.csv", [{"step": 10, "normalized": 12.0, "return": 0, "return_std": 0, "wall_s": 0}]
+    )
     (folder / "iql_sb3_spaars_seed1.json").write_text(json.dumps({"status": "finished", "seed": 1}))
     assert peer.summarize(tmp_path)["hopper-medium"]["sb3_spaars"]["ci95"] is None
     assert "| hopper-medium | 35.0 ± 63.5 | 12.0 (seed 1 only) | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
