@@ -23,7 +23,7 @@ import numpy as np
 import torch as th
 
 import sb3_spaars
-from benchmarks.checkpoints import open_saved_model, saved_model_parser, saved_model_record, write_record
+from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
 from sb3_spaars.spaars.equations import blend_action
@@ -78,11 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(not 0.0 <= a <= 1.0 for a in args.alphas):
         print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
         return 2
-    try:
-        path, model = open_saved_model(args)
-    except (ValueError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    if (opened := open_or_report(args)) is None:
         return 2
+    path, model = opened
     if model.policy.variant != "schedule":
         print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
         return 2

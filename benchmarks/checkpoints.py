@@ -113,6 +113,15 @@ def open_saved_model(args: argparse.Namespace) -> tuple[Path, SPAARS]:
     return path, load_saved_spaars(args.task, args.model)
 
 
+def open_or_report(args: argparse.Namespace) -> tuple[Path, SPAARS] | None:
+    """:func:`open_saved_model` for a script's ``main``: on bad input, the error on stderr and ``None``."""
+    try:
+        return open_saved_model(args)
+    except (ValueError, FileExistsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+
+
 def saved_model_record(prog: str, args: argparse.Namespace, model: SPAARS, argv: list[str] | None) -> dict[str, Any]:
     """The head of a saved-model script's result: provenance, the task, the model file and its step, the command."""
     command = f"{prog} " + " ".join(sys.argv[1:] if argv is None else argv)

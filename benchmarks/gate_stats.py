@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from benchmarks.checkpoints import open_saved_model, saved_model_parser, saved_model_record, write_record
+from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
 from sb3_spaars.common.offline_buffer import monte_carlo_returns
@@ -124,11 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.gate_stats", __doc__, OUT_DIR, "walker2d-medium")
     parser.add_argument("--steps", type=positive_int, default=3000, help="env steps to roll out")
     args = parser.parse_args(argv)
-    try:
-        path, model = open_saved_model(args)
-    except (ValueError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    if (opened := open_or_report(args)) is None:
         return 2
+    path, model = opened
     try:
         stats = rollout_stats(model, gym.make(args.task), args.steps, args.seed)
     except ValueError as exc:

@@ -23,7 +23,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_spaars
-from benchmarks.checkpoints import open_saved_model, saved_model_parser, saved_model_record, write_record
+from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
 from benchmarks.gate_stats import discounted_returns
 from sb3_spaars import SPAARS
 from sb3_spaars.cli import positive_int
@@ -90,11 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.mode_vs_sample", __doc__, OUT_DIR)
     parser.add_argument("--episodes", type=positive_int, default=10)
     args = parser.parse_args(argv)
-    try:
-        path, model = open_saved_model(args)
-    except (ValueError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    if (opened := open_or_report(args)) is None:
         return 2
+    path, model = opened
     record = {**saved_model_record(parser.prog, args, model, argv), "episodes": args.episodes, "seed": args.seed,
               "mode": play(model, args.task, True, args.episodes, args.seed),
               "sampled": play(model, args.task, False, args.episodes, args.seed)}  # fmt: skip

@@ -396,6 +396,36 @@ def test_mode_vs_sample_plays_the_same_starts_by_the_mode_and_by_samples(tmp_pat
     assert critic["return_that_followed_on_falls"] > 0  # hopper's alive bonus: every step's reward is positive until it falls
 
 
+def test_eval_noise_replays_the_harness_evaluations_of_one_policy_in_order(tmp_path, capsys):
+    """Its first groups are the evaluations a run of that seed made, in order, while its policy stayed the same."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from benchmarks import eval_noise
+    from sb3_spaars import SPAARS, get_normalized_score
+
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    model = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0)
+    model.save(tmp_path / "m.zip")
+    argv = ["hopper-medium", str(tmp_path / "m.zip"), "--seed", "3", "--from-step", "500", "--label", "n",
+            "--out", str(tmp_path)]
+    assert eval_noise.main([*argv, "--evaluations", "3", "--group", "2"]) == 0
+    record = json.loads((tmp_path / "hopper-medium_n.json").read_text())
+
+    def by_hand(calls, episodes):  # the harness's evaluations: calls in a row on the env it seeds for the run
+        env = bench.evaluation_env(gym.make("hopper-medium"), 3, 500)
+        runs = [evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True)[0]
+                for _ in range(calls)]
+        return [round(float(r), 3) for returns in runs for r in returns]
+
+    assert record["returns"] == by_hand(3, 2) != by_hand(1, 6)  # one long call would meet other start states
+    means = get_normalized_score("hopper-medium", np.asarray(record["returns"])).reshape(3, 2).mean(axis=1)
+    assert record["group_means"] == [round(float(m), 1) for m in means] and record["group_min"] == min(record["group_means"])
+    assert record["falls"] == 6 and record["model_phase"] == 1  # an untrained hopper falls
+    assert eval_noise.main([*argv, "--evaluations", "1"]) == 2 and "--overwrite" in capsys.readouterr().err
+
+
 def test_discounted_returns_restart_at_each_episode():
     from benchmarks.gate_stats import discounted_returns
 
