@@ -9,7 +9,8 @@ Plays ``predict`` (deterministic: what :mod:`benchmarks.run` evaluates) for ``--
 ``--from-step``, the second its second, and so on, so where the run's policy stayed the same they read what the run's
 CSV reads. Reports the normalized mean over all episodes with its 95% Student-t interval, and each evaluation's mean,
 the unit one benchmark row reads: their spread is how far apart two evaluations of one policy can be, which the dip
-and hand-over bounds (10 points, 15 points) must be read against. Writes
+and hand-over bounds (10 points, 15 points) must be read against; ``null_bounds`` says how often this policy, never
+changing, would fail each bound over ten later evaluations by that noise alone (a bootstrap over its episodes). Writes
 ``benchmarks/results/eval_noise/<task>_<label>.json`` with the provenance.
 """
 
@@ -30,6 +31,25 @@ from sb3_spaars.cli import positive_int
 from sb3_spaars.plot import confidence_band
 
 OUT_DIR = Path("benchmarks/results/eval_noise")
+DIP_BOUND, DROP_BOUND = -10.0, -15.0  # issue 17's: the lowest of a run's first 100k against step 0; Phase 2's worst drop
+
+
+def null_bound_failures(
+    normalized: np.ndarray, group: int, later: int = 10, draws: int = 20_000, seed: int = 0
+) -> dict[str, float]:
+    """How often a policy that never changes fails the bounds by evaluation noise alone: ``draws`` bootstrap runs of
+    one first evaluation and ``later`` more, each of ``group`` episodes resampled from this policy's ``normalized``
+    scores; the share whose lowest later evaluation is more than 10 below the first (the dip bound) and more than 15
+    below it (the hand-over's)."""
+    rng = np.random.default_rng(seed)
+    evaluations = rng.choice(normalized, size=(draws, later + 1, group)).mean(axis=2)
+    worst = (evaluations[:, 1:] - evaluations[:, :1]).min(axis=1)
+    return {
+        "later_evaluations": later,
+        "share_failing_dip_bound": round(float((worst < DIP_BOUND).mean()), 3),
+        "share_failing_drop_bound": round(float((worst < DROP_BOUND).mean()), 3),
+        "median_worst_minus_first": round(float(np.median(np.minimum(worst, 0.0))), 1),
+    }
 
 
 def evaluation_spread(model: Any, task: str, seed: int, from_step: int, evaluations: int, group: int) -> dict[str, Any]:
@@ -59,6 +79,7 @@ def evaluation_spread(model: Any, task: str, seed: int, from_step: int, evaluati
         "group_min": min(groups),
         "group_max": max(groups),
         "group_std": round(float(np.std(groups, ddof=1)), 1) if len(groups) > 1 else None,
+        "null_bounds": null_bound_failures(normalized, group),
         "returns": [round(x, 3) for x in returns],
     }
 

@@ -423,7 +423,20 @@ def test_eval_noise_replays_the_harness_evaluations_of_one_policy_in_order(tmp_p
     means = get_normalized_score("hopper-medium", np.asarray(record["returns"])).reshape(3, 2).mean(axis=1)
     assert record["group_means"] == [round(float(m), 1) for m in means] and record["group_min"] == min(record["group_means"])
     assert record["falls"] == 6 and record["model_phase"] == 1  # an untrained hopper falls
+    assert set(record["null_bounds"]) >= {"share_failing_dip_bound", "share_failing_drop_bound"}
     assert eval_noise.main([*argv, "--evaluations", "1"]) == 2 and "--overwrite" in capsys.readouterr().err
+
+
+def test_null_bounds_count_what_noise_alone_fails():
+    from benchmarks.eval_noise import null_bound_failures
+
+    steady = null_bound_failures(np.full(50, 80.0), 10)
+    assert steady["share_failing_dip_bound"] == steady["share_failing_drop_bound"] == 0.0
+    # A policy that falls half-way (score 40) in a third of its episodes and walks (90) otherwise.
+    falling = null_bound_failures(np.array([40.0] * 33 + [90.0] * 67), 10, draws=5000)
+    dip, drop = falling["share_failing_dip_bound"], falling["share_failing_drop_bound"]
+    assert 0.3 < dip < 0.7 and 0 < drop < dip
+    assert falling["median_worst_minus_first"] < -5
 
 
 def test_discounted_returns_restart_at_each_episode():
