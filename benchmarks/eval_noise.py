@@ -26,12 +26,12 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_spaars
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
+from benchmarks.criteria import BOUNDS
 from benchmarks.run import evaluation_env
 from sb3_spaars.cli import positive_int
 from sb3_spaars.plot import confidence_band
 
 OUT_DIR = Path("benchmarks/results/eval_noise")
-DIP_BOUND, DROP_BOUND = -10.0, -15.0  # issue 17's: the lowest of a run's first 100k against step 0; Phase 2's worst drop
 
 
 def null_bound_failures(
@@ -39,15 +39,15 @@ def null_bound_failures(
 ) -> dict[str, float]:
     """How often a policy that never changes fails the bounds by evaluation noise alone: ``draws`` bootstrap runs of
     one first evaluation and ``later`` more, each of ``group`` episodes resampled from this policy's ``normalized``
-    scores; the share whose lowest later evaluation is more than 10 below the first (the dip bound) and more than 15
-    below it (the hand-over's)."""
+    scores; the share whose lowest later evaluation falls below the first by more than :data:`benchmarks.criteria.BOUNDS`
+    allows (the dip's 10 points, the hand-over's 15)."""
     rng = np.random.default_rng(seed)
     evaluations = rng.choice(normalized, size=(draws, later + 1, group)).mean(axis=2)
     worst = (evaluations[:, 1:] - evaluations[:, :1]).min(axis=1)
     return {
         "later_evaluations": later,
-        "share_failing_dip_bound": round(float((worst < DIP_BOUND).mean()), 3),
-        "share_failing_drop_bound": round(float((worst < DROP_BOUND).mean()), 3),
+        "share_failing_dip_bound": round(float((worst < BOUNDS["dip"]).mean()), 3),
+        "share_failing_drop_bound": round(float((worst < BOUNDS["drop"]).mean()), 3),
         "median_worst_minus_first": round(float(np.median(np.minimum(worst, 0.0))), 1),
     }
 

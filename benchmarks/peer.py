@@ -173,25 +173,25 @@ def existing_run(meta_path: Path, csv_path: Path, settings: dict[str, int], over
     """Whether a finished run with these settings is already on disk (kept). Refuses, unless ``overwrite``, to replace
     anything else there: a finished run with other settings, an unfinished one (stopped, or still running), or a CSV
     with no record beside it."""
+    if overwrite:
+        return False
     if not meta_path.is_file():
-        if csv_path.is_file() and not overwrite:
+        if csv_path.is_file():
             raise FileExistsError(f"{csv_path} has no record beside it; pass --overwrite to replace it.")
         return False
     record = json.loads(meta_path.read_text())
     theirs = {k: record.get(k) for k in settings}
-    if record.get("status") == "finished" and theirs == settings and not overwrite:
-        print(f"[peer] {csv_path} is finished with these settings; kept (--overwrite reruns it)", flush=True)
-        return True
-    if overwrite:
-        return False
-    if record.get("status") == "finished":
+    if record.get("status") != "finished":
+        raise FileExistsError(
+            f"{meta_path} holds an unfinished run (last evaluation at step {record.get('last_step', 0)} of "
+            f"{record.get('steps')}: stopped, or still running); pass --overwrite to rerun it from step 0."
+        )
+    if theirs != settings:
         raise FileExistsError(
             f"{meta_path} holds a finished run with other settings ({theirs}); pass --overwrite to replace it."
         )
-    raise FileExistsError(
-        f"{meta_path} holds an unfinished run (last evaluation at step {record.get('last_step', 0)} of "
-        f"{record.get('steps')}: stopped, or still running); pass --overwrite to rerun it from step 0."
-    )
+    print(f"[peer] {csv_path} is finished with these settings; kept (--overwrite reruns it)", flush=True)
+    return True
 
 
 def run_one(

@@ -309,13 +309,18 @@ def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
     assert fill_replay_buffer(fits, data, env.action_space) == 300 and fits.full
 
 
+def tiny_hopper_cvae():
+    """A seeded, untrained 16-unit CVAE for hopper-medium: enough for the saved-model scripts to load a SPAARS model."""
+    space = gym.make("hopper-medium").action_space
+    th.manual_seed(0)
+    return CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+
+
 def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_path, capsys):
     from benchmarks import gate_stats
     from sb3_spaars import SPAARS
 
-    space = gym.make("hopper-medium").action_space
-    th.manual_seed(0)
-    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    cvae = tiny_hopper_cvae()
     model = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, variant="gate", warmup_steps=100, learning_starts=50,
                    gate_margin=0.0, gate_sigma_max=1e6, policy_kwargs={"net_arch": [16], "n_critics": 5}, seed=0)
     model.save(tmp_path / "phase1.zip")
@@ -351,9 +356,7 @@ def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path
     from benchmarks import blend_stats
     from sb3_spaars import SPAARS
 
-    space = gym.make("hopper-medium").action_space
-    th.manual_seed(0)
-    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    cvae = tiny_hopper_cvae()
     schedule = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0)
     schedule.save(tmp_path / "schedule.zip")
     argv = ["hopper-medium", str(tmp_path / "schedule.zip"), "--episodes", "2", "--label", "s", "--out", str(tmp_path)]
@@ -381,9 +384,7 @@ def test_mode_vs_sample_plays_the_same_starts_by_the_mode_and_by_samples(tmp_pat
     from benchmarks import mode_vs_sample
     from sb3_spaars import SPAARS
 
-    space = gym.make("hopper-medium").action_space
-    th.manual_seed(0)
-    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    cvae = tiny_hopper_cvae()
     SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0).save(tmp_path / "m.zip")
     argv = ["hopper-medium", str(tmp_path / "m.zip"), "--episodes", "3", "--out", str(tmp_path)]
     assert mode_vs_sample.main([*argv, "--label", "a"]) == 0 and mode_vs_sample.main([*argv, "--label", "b"]) == 0
@@ -403,9 +404,7 @@ def test_eval_noise_replays_the_harness_evaluations_of_one_policy_in_order(tmp_p
     from benchmarks import eval_noise
     from sb3_spaars import SPAARS, get_normalized_score
 
-    space = gym.make("hopper-medium").action_space
-    th.manual_seed(0)
-    cvae = CVAE(11, 3, 2, space.low, space.high, hidden=(16,))
+    cvae = tiny_hopper_cvae()
     model = SPAARS("MlpPolicy", "hopper-medium", skill_model=cvae, policy_kwargs={"net_arch": [16]}, seed=0)
     model.save(tmp_path / "m.zip")
     argv = ["hopper-medium", str(tmp_path / "m.zip"), "--seed", "3", "--from-step", "500", "--label", "n",
