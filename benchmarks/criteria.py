@@ -13,18 +13,23 @@ For every run (a ``seed<k>.csv`` of :mod:`benchmarks.run`) under the folder, one
   walker2d-medium).
 
 A run still in Phase 2 is read up to its last evaluation; the table says to which step Phase 2 was read.
+
+A hand-over replay (:mod:`benchmarks.handover`) is read with the run its checkpoint came from, as the one run it
+continues: ``--replay REPLAY.csv SOURCE.csv`` takes the source's evaluations and episodes up to the replay's
+checkpoint, then the replay's (its falls column counts on from the source's).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.report import BUDGETS, SAFETY_WINDOW, up_to
-from sb3_spaars.plot import Run, _read_csv, load_runs
+from sb3_spaars.plot import Run, _internals, _read_csv, load_runs
 
 LATE = BUDGETS[-1]  # 300k
 BOUNDS = {"dip": -10.0, "drop": -15.0, "fall_ratio": 1.5}
@@ -80,6 +85,48 @@ def read_episodes(runs_dir: Path, run: Run) -> dict[str, np.ndarray] | None:
     return {"step": table.get("step", np.zeros(0)), "phase": table.get("phase", np.zeros(0))}
 
 
+def replayed_run(replay_csv: Path, source_csv: Path) -> tuple[Run, dict[str, np.ndarray] | None]:
+    """A replay and its source read as one run: the source's rows (and episodes) up to the replay's checkpoint
+    (``from_step`` in its JSON), then the replay's. The source is a :mod:`benchmarks.run` CSV
+    (``<task>/<method>/seed<k>.csv``)."""
+    for path in (replay_csv, source_csv):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: give a replay's CSV, then its source run's seed<k>.csv")
+    task = source_csv.parent.parent.name
+    if not replay_csv.name.startswith(f"{task}_"):
+        raise ValueError(f"{replay_csv.name} is not a {task} replay, but {source_csv} is a {task} run: pair a replay "
+                         "with the run its checkpoint came from")  # fmt: skip
+    replay, source = _read_csv(replay_csv), _read_csv(source_csv)
+    if not replay or not source:
+        raise ValueError(f"{replay_csv if not replay else source_csv} has no evaluation rows yet")
+    record = replay_csv.with_suffix(".json")
+    if record.is_file():  # the checkpoint's step; a replay still running has no record yet
+        cut = float(json.loads(record.read_text())["from_step"])
+    else:  # the checkpoint is the source's evaluation just before the replay's first
+        earlier = source["step"][source["step"] < replay["step"][0]]
+        cut = float(earlier.max()) if len(earlier) else np.nan
+    if cut not in source["step"]:
+        raise ValueError(f"{source_csv} has no evaluation at the replay's checkpoint step: not its source")
+    keep = source["step"] <= cut
+
+    def column(table: dict[str, np.ndarray], name: str) -> np.ndarray:
+        return table.get(name, np.full(len(table["step"]), np.nan))
+
+    columns = {c: np.concatenate([column(source, c)[keep], column(replay, c)]) for c in dict.fromkeys([*source, *replay])}
+    episodes = None
+    source_episodes = source_csv.with_name(f"{source_csv.stem}_episodes.csv")
+    replay_episodes = replay_csv.with_name(f"{replay_csv.stem}_episodes.csv")
+    if source_episodes.is_file() and replay_episodes.is_file():
+        before, after = _read_csv(source_episodes), _read_csv(replay_episodes)
+        kept = before["step"] <= cut if before else np.zeros(0, bool)
+        episodes = {
+            k: np.concatenate([before.get(k, np.zeros(0))[kept] if before else np.zeros(0), after.get(k, np.zeros(0))])
+            for k in ("step", "phase")
+        }  # fmt: skip
+    name = f"replay/{replay_csv.stem.removeprefix(task + '_')}"
+    return Run(task, "replay", name, columns["step"], columns["normalized"], _internals(columns), columns), episodes
+
+
 def verdicts(row: dict) -> dict[str, bool | None]:
     """Each bound: passed, failed, or ``None`` (not measured yet)."""
     out: dict[str, bool | None] = {"dip": row["dip"] >= BOUNDS["dip"]}
@@ -120,14 +167,28 @@ def table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.criteria", description=__doc__.split("\n")[0])
-    parser.add_argument("runs", type=Path, help="a benchmark results folder (<task>/<method>/seed<k>.csv)")
+    parser.add_argument("runs", type=Path, nargs="?", help="a benchmark results folder (<task>/<method>/seed<k>.csv)")
     parser.add_argument("--methods", nargs="*", help="only these methods (default: every one found)")
+    parser.add_argument("--replay", nargs=2, action="append", type=Path, default=[], metavar=("REPLAY_CSV", "SOURCE_CSV"),
+                        help="a benchmarks.handover replay and the benchmarks.run CSV its checkpoint came from (repeatable)")
     args = parser.parse_args(argv)
-    runs = [r for r in load_runs(args.runs) if "falls" in r.columns and (not args.methods or r.method in args.methods)]
-    if not runs:
-        print(f"error: no benchmark run under {args.runs}" + (f" for {args.methods}" if args.methods else ""), file=sys.stderr)
-        return 2
-    print(table([read_criteria(r, read_episodes(args.runs, r)) for r in runs]), end="")
+    if args.runs is None and not args.replay:
+        parser.error("give a results folder, --replay REPLAY_CSV SOURCE_CSV, or both")
+    rows = []
+    if args.runs is not None:
+        runs = [r for r in load_runs(args.runs) if "falls" in r.columns and (not args.methods or r.method in args.methods)]
+        if not runs:
+            print(f"error: no benchmark run under {args.runs}" + (f" for {args.methods}" if args.methods else ""),
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        rows += [read_criteria(r, read_episodes(args.runs, r)) for r in runs]
+    for replay_csv, source_csv in args.replay:
+        try:
+            rows.append(read_criteria(*replayed_run(replay_csv, source_csv)))
+        except (OSError, ValueError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+    print(table(rows), end="")
     return 0
 
 

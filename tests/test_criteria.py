@@ -51,3 +51,38 @@ def test_a_phase_1_that_ends_between_evaluations_is_scored_at_the_evaluation_bef
     row = criteria.read_criteria(run, criteria.read_episodes(tmp_path, run))
     assert (row["phase2_start"], row["phase2_score"], row["phase2_worst_drop"]) == (70_000, 55.0, -25.0)
     assert criteria.main([str(tmp_path), "--methods", "other"]) == 2
+
+
+def write_csv(path, fieldnames, rows):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_a_hand_over_replay_is_read_as_the_run_it_continues(tmp_path, capsys):
+    # The source ran on past its checkpoint (its 110k row is another hand-over's): the replay's rows replace it.
+    source = tmp_path / "runs" / "hopper-medium" / "m"
+    write_run(source, [(0, 50.0, 0, 1), (50_000, 45.0, 10, 1), (100_000, 60.0, 20, 2), (110_000, 0.0, 90, 2)],
+              [(99_000, 1), (105_000, 2)])  # fmt: skip
+    replay = tmp_path / "handover" / "hopper-medium_m_seed0_from100k_anchor.csv"
+    write_csv(replay, COLUMNS, [{"step": s, "normalized": v, "falls": n, "phase": p}
+                                for s, v, n, p in [(110_000, 52.0, 21, 2), (120_000, 58.0, 22, 3)]])  # fmt: skip
+    write_csv(replay.with_name(replay.stem + "_episodes.csv"), EPISODE_COLUMNS,
+              [{"step": 101_000, "phase": 2}, {"step": 121_000, "phase": 3}])  # fmt: skip
+    run, episodes = criteria.replayed_run(replay, source / "seed0.csv")
+    assert list(run.steps) == [0, 50_000, 100_000, 110_000, 120_000] and list(episodes["step"]) == [99_000, 101_000, 121_000]
+    row = criteria.read_criteria(run, episodes)
+    assert (row["dip"], row["phase2_start"], row["phase2_score"], row["phase2_worst_drop"]) == (-5.0, 100_000, 60.0, -8.0)
+    assert row["phase2_falls_per_10k"] == pytest.approx(1.0) and row["fall_ratio"] == pytest.approx(0.5)
+    assert criteria.main(["--replay", str(replay), str(source / "seed0.csv")]) == 0
+    assert "| hopper-medium | replay/m_seed0_from100k_anchor | 120000 | -5.0 ok |" in capsys.readouterr().out
+    # Where the replay has its record, the checkpoint's step is the record's, not the last evaluation before it.
+    replay.with_suffix(".json").write_text('{"from_step": 50000}')
+    assert list(criteria.replayed_run(replay, source / "seed0.csv")[0].steps) == [0, 50_000, 110_000, 120_000]
+    # A replay paired with another task's run is refused, naming both.
+    other = tmp_path / "runs" / "walker2d-medium" / "m"
+    write_run(other, [(0, 50.0, 0, 1)], [])
+    assert criteria.main(["--replay", str(replay), str(other / "seed0.csv")]) == 2
+    assert "is not a walker2d-medium replay" in capsys.readouterr().err
