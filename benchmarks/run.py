@@ -81,6 +81,8 @@ class Method:
 # The trust region on the mode's returns (issue 17), which spaars+kl_rollback builds on.
 _TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
                ("latent_kl_evidence", "mode"))
+# Safe policy improvement in both halves: Phase 1's rollback, then the guarded hand-over (same windows and tolerance).
+_ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard", True))
 
 METHODS = {
     "sac": Method("sac", "sac.yml"),
@@ -107,9 +109,12 @@ METHODS = {
     "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True, _TRUST_MODE),
     "spaars+kl_rollback": Method("spaars_sac", "spaars_sac.yml", True, (*_TRUST_MODE, ("latent_kl_rollback", True))),
     "spaars+handover_guard": Method("spaars_sac", "spaars_sac.yml", True, (("handover_guard", True),)),
-    # Safe policy improvement in both halves: Phase 1's rollback, then the guarded hand-over (same windows and tolerance).
-    "spaars+rollback_guard": Method("spaars_sac", "spaars_sac.yml", True,
-                                    (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard", True))),
+    "spaars+rollback_guard": Method("spaars_sac", "spaars_sac.yml", True, _ROLLBACK_GUARD),
+    # ... with pi_raw anchored during the hand-over: toward Dec(pi_z(s), s), fading with (1 - alpha) ...
+    "spaars+rollback_guard_anchor": Method("spaars_sac", "spaars_sac.yml", True, (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4))),
+    # ... or, at full weight, toward the blend the guard last accepted (the replays in benchmarks/results/handover/).
+    "spaars+rollback_guard_accepted": Method("spaars_sac", "spaars_sac.yml", True,
+                                             (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))),
     "spaars+mc_floor": Method("spaars_sac", "spaars_sac.yml", True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
