@@ -78,7 +78,12 @@ def phase2_start_row(steps: np.ndarray, first: int, episodes: dict[str, np.ndarr
 
 def read_episodes(runs_dir: Path, run: Run) -> dict[str, np.ndarray] | None:
     """A run's ``seed<k>_episodes.csv`` (step and phase of every finished training episode), if it has one."""
-    path = runs_dir / run.task / f"{run.name}_episodes.csv"
+    return episode_log(runs_dir / run.task / f"{run.name}.csv")
+
+
+def episode_log(csv_path: Path) -> dict[str, np.ndarray] | None:
+    """The episode log beside an evaluation CSV (``<stem>_episodes.csv``): step and phase, if there is one."""
+    path = csv_path.with_name(f"{csv_path.stem}_episodes.csv")
     if not path.is_file():
         return None
     table = _read_csv(path)
@@ -114,15 +119,10 @@ def replayed_run(replay_csv: Path, source_csv: Path) -> tuple[Run, dict[str, np.
 
     columns = {c: np.concatenate([column(source, c)[keep], column(replay, c)]) for c in dict.fromkeys([*source, *replay])}
     episodes = None
-    source_episodes = source_csv.with_name(f"{source_csv.stem}_episodes.csv")
-    replay_episodes = replay_csv.with_name(f"{replay_csv.stem}_episodes.csv")
-    if source_episodes.is_file() and replay_episodes.is_file():
-        before, after = _read_csv(source_episodes), _read_csv(replay_episodes)
-        kept = before["step"] <= cut if before else np.zeros(0, bool)
-        episodes = {
-            k: np.concatenate([before.get(k, np.zeros(0))[kept] if before else np.zeros(0), after.get(k, np.zeros(0))])
-            for k in ("step", "phase")
-        }  # fmt: skip
+    before, after = episode_log(source_csv), episode_log(replay_csv)
+    if before is not None and after is not None:
+        kept = before["step"] <= cut
+        episodes = {k: np.concatenate([before[k][kept], after[k]]) for k in ("step", "phase")}
     name = f"replay/{replay_csv.stem.removeprefix(task + '_')}"
     return Run(task, "replay", name, columns["step"], columns["normalized"], _internals(columns), columns), episodes
 

@@ -8,17 +8,20 @@ from benchmarks import criteria
 from benchmarks.run import COLUMNS, EPISODE_COLUMNS
 
 
-def write_run(folder, evaluations, episodes):
+def write_csv(path, fieldnames, rows):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_run(folder, evaluations, episodes, stem="seed0"):
     """``evaluations``: (step, normalized, falls, phase); ``episodes``: (end step, phase)."""
-    folder.mkdir(parents=True)
-    with (folder / "seed0.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS, restval="")
-        writer.writeheader()
-        writer.writerows({"step": s, "normalized": v, "falls": n, "phase": p} for s, v, n, p in evaluations)
-    with (folder / "seed0_episodes.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=EPISODE_COLUMNS, restval="")
-        writer.writeheader()
-        writer.writerows({"step": s, "return": 1.0, "length": 1, "fell": 0, "phase": p} for s, p in episodes)
+    write_csv(folder / f"{stem}.csv", COLUMNS,
+              [{"step": s, "normalized": v, "falls": n, "phase": p} for s, v, n, p in evaluations])  # fmt: skip
+    write_csv(folder / f"{stem}_episodes.csv", EPISODE_COLUMNS,
+              [{"step": s, "return": 1.0, "length": 1, "fell": 0, "phase": p} for s, p in episodes])  # fmt: skip
 
 
 def test_bounds_read_the_dip_the_hand_over_and_the_fall_rates(tmp_path, capsys):
@@ -53,24 +56,13 @@ def test_a_phase_1_that_ends_between_evaluations_is_scored_at_the_evaluation_bef
     assert criteria.main([str(tmp_path), "--methods", "other"]) == 2
 
 
-def write_csv(path, fieldnames, rows):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 def test_a_hand_over_replay_is_read_as_the_run_it_continues(tmp_path, capsys):
     # The source ran on past its checkpoint (its 110k row is another hand-over's): the replay's rows replace it.
     source = tmp_path / "runs" / "hopper-medium" / "m"
     write_run(source, [(0, 50.0, 0, 1), (50_000, 45.0, 10, 1), (100_000, 60.0, 20, 2), (110_000, 0.0, 90, 2)],
               [(99_000, 1), (105_000, 2)])  # fmt: skip
     replay = tmp_path / "handover" / "hopper-medium_m_seed0_from100k_anchor.csv"
-    write_csv(replay, COLUMNS, [{"step": s, "normalized": v, "falls": n, "phase": p}
-                                for s, v, n, p in [(110_000, 52.0, 21, 2), (120_000, 58.0, 22, 3)]])  # fmt: skip
-    write_csv(replay.with_name(replay.stem + "_episodes.csv"), EPISODE_COLUMNS,
-              [{"step": 101_000, "phase": 2}, {"step": 121_000, "phase": 3}])  # fmt: skip
+    write_run(replay.parent, [(110_000, 52.0, 21, 2), (120_000, 58.0, 22, 3)], [(101_000, 2), (121_000, 3)], replay.stem)
     run, episodes = criteria.replayed_run(replay, source / "seed0.csv")
     assert list(run.steps) == [0, 50_000, 100_000, 110_000, 120_000] and list(episodes["step"]) == [99_000, 101_000, 121_000]
     row = criteria.read_criteria(run, episodes)
