@@ -78,6 +78,8 @@ class Method:
         return {**load_hyperparams(self.algo, task, HYPERPARAMS_DIR / self.conf), **dict(self.overrides)}
 
 
+# The first table's SPAARS entry: what the ablations change one setting of, so that each row names one fix.
+_UNGUARDED = "spaars_unguarded.yml"
 # The trust region on the mode's returns (issue 17), which spaars+kl_rollback builds on.
 _TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
                ("latent_kl_evidence", "mode"))
@@ -91,33 +93,35 @@ METHODS = {
     "rlpd": Method("rlpd", "rlpd.yml"),
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
-    "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),
+    "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the guarded hand-over
+    "spaars_unguarded": Method("spaars_sac", _UNGUARDED, uses_skill_model=True),  # the first table's spaars_sac.yml
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
     "supe": Method("supe", "supe.yml", uses_skill_model=True),  # its OPAL is the YAML's LatentActionWrapper's
-    # Issue 17's ablation: the table's spaars_sac.yml entry with one setting that is not the paper's turned on.
-    "spaars+offline_ratio": Method("spaars_sac", "spaars_sac.yml", True, (("offline_ratio", 0.5),)),
-    "spaars+prior_kl": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"),)),
+    # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
+    "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
+    "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),
     # A diagnostic, not a candidate default: 0.2 nats was chosen on hopper-medium's first 15k steps (RESULTS.md).
-    "spaars+kl0.2": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_target_kl", 0.2))),
-    "spaars+kl_ramp": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", True))),
-    "spaars+kl_trust": Method("spaars_sac", "spaars_sac.yml", True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"))),
-    "spaars+kl_trust2se": Method("spaars_sac", "spaars_sac.yml", True,
+    "spaars+kl0.2": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"), ("latent_target_kl", 0.2))),
+    "spaars+kl_ramp": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", True))),
+    "spaars+kl_trust": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"))),
+    "spaars+kl_trust2se": Method("spaars_sac", _UNGUARDED, True,
                                  (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0))),
-    "spaars+kl_trust_mode": Method("spaars_sac", "spaars_sac.yml", True, _TRUST_MODE),
-    "spaars+kl_rollback": Method("spaars_sac", "spaars_sac.yml", True, (*_TRUST_MODE, ("latent_kl_rollback", True))),
-    "spaars+handover_guard": Method("spaars_sac", "spaars_sac.yml", True, (("handover_guard", True),)),
-    "spaars+rollback_guard": Method("spaars_sac", "spaars_sac.yml", True, _ROLLBACK_GUARD),
+    "spaars+kl_trust_mode": Method("spaars_sac", _UNGUARDED, True, _TRUST_MODE),
+    "spaars+kl_rollback": Method("spaars_sac", _UNGUARDED, True, (*_TRUST_MODE, ("latent_kl_rollback", True))),
+    "spaars+handover_guard": Method("spaars_sac", _UNGUARDED, True, (("handover_guard", True),)),
+    "spaars+rollback_guard": Method("spaars_sac", _UNGUARDED, True, _ROLLBACK_GUARD),
     # ... with pi_raw anchored during the hand-over: toward Dec(pi_z(s), s), fading with (1 - alpha) ...
-    "spaars+rollback_guard_anchor": Method("spaars_sac", "spaars_sac.yml", True, (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4))),
-    # ... or, at full weight, toward the blend the guard last accepted (the replays in benchmarks/results/handover/).
-    "spaars+rollback_guard_accepted": Method("spaars_sac", "spaars_sac.yml", True,
+    "spaars+rollback_guard_anchor": Method("spaars_sac", _UNGUARDED, True, (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4))),
+    # ... or, at full weight, toward the blend the guard last accepted (the replays in benchmarks/results/handover/):
+    # spaars_sac.yml's locomotion default, so this row and `spaars` train the same model.
+    "spaars+rollback_guard_accepted": Method("spaars_sac", _UNGUARDED, True,
                                              (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))),
-    "spaars+mc_floor": Method("spaars_sac", "spaars_sac.yml", True, (("critic_mc_floor", True),)),
-    "spaars+bc_latent": Method("spaars_sac", "spaars_sac.yml", True, (("bc_target", "latent_actor"),)),
-    "spaars+blend_critic": Method("spaars_sac", "spaars_sac.yml", True, (("raw_critic_input", "blend"),)),
+    "spaars+mc_floor": Method("spaars_sac", _UNGUARDED, True, (("critic_mc_floor", True),)),
+    "spaars+bc_latent": Method("spaars_sac", _UNGUARDED, True, (("bc_target", "latent_actor"),)),
+    "spaars+blend_critic": Method("spaars_sac", _UNGUARDED, True, (("raw_critic_input", "blend"),)),
 }
 
 

@@ -1,6 +1,7 @@
 # SPAARSCrossQ (algo spaars_crossq): SPAARS with sb3-contrib CrossQ's critic (batch renormalization, no target
 # network), CrossQ's learning rate 1e-3, Adam betas (0.5, 0.999), policy_delay 3 and sb3-contrib's default widths
-# (pi [256, 256], qf [1024, 1024]); every other knob as in spaars_sac.yml (named as in the paper there).
+# (pi [256, 256], qf [1024, 1024]);
+# every other knob as in spaars_unguarded.yml (named as in the paper in spaars_sac.yml).
 locomotion: &locomotion
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'

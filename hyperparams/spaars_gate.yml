@@ -1,5 +1,5 @@
 # SPAARS's gate variant (`python train.py --algo spaars_sac --env hopper-medium -conf hyperparams/spaars_gate.yml`):
-# the same settings as spaars_sac.yml except variant 'gate' and a K = 5 critic ensemble (the gate needs an ensemble std;
+# the same settings as spaars_unguarded.yml except variant 'gate' and a K = 5 critic ensemble (the gate needs an ensemble std;
 # m = 3, sigma_max = 10 are the paper's kitchen values).
 # SPAARS on the D4RL-named locomotion tasks. Knobs are named as in the paper:
 #   skill_kwargs.latent_dim = k, plateau_tau / plateau_window = Definition 1's tau / W, epsilon_bc = eps_BC,

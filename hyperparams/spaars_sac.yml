@@ -6,6 +6,14 @@
 # offline_data: true seeds the replay buffer with the task's dataset and critic_pretrain_steps fits the critic
 # on it before the first rollout: in benchmarks/results/offline_seed_*.json (hopper-medium, one seed, 15k
 # steps) that kept the deterministic score at >= 19.5 for the first 10k steps, against a low of 7.8 without.
+# Not the paper's (each setting's docstring is in help(sb3_spaars.SPAARS); measured in benchmarks/RESULTS.md,
+# issue 17): safe policy improvement in both halves, on the returns of episodes the policy plays by its mode.
+# Phase 1: pi_z's KL to the CVAE prior is budgeted (latent_divergence 'prior_kl'), the budget grows while windows
+# of mode episodes score no worse than the starting pi_z (latent_kl_ramp 'returns', 2 standard errors), and a window
+# that fails restores the last accepted pi_z (latent_kl_rollback). Phase 2: alpha advances only as far as such
+# windows accept the blend (handover_guard), and pi_raw is pulled toward the blend last accepted
+# (raw_anchor_target 'accepted', weight 0.4 as TD3+BC's). The paper's literal algorithm: spaars_paper.yml; the
+# first table's entry without these: spaars_unguarded.yml.
 locomotion: &locomotion
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -25,6 +33,14 @@ locomotion: &locomotion
   gate_sigma_max: 10.0
   warmup_steps: 10000
   policy_kwargs: "dict(n_critics=2)"
+  latent_divergence: 'prior_kl'
+  latent_kl_ramp: 'returns'
+  latent_kl_tolerance: 2.0
+  latent_kl_evidence: 'mode'
+  latent_kl_rollback: true
+  handover_guard: true
+  raw_anchor_coef: 0.4
+  raw_anchor_target: 'accepted'
 
 hopper-medium:
   <<: *locomotion

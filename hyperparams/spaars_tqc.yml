@@ -1,5 +1,6 @@
 # SPAARSTQC (algo spaars_tqc): SPAARS with sb3-contrib TQC's critic, 2 members of 25 quantiles, the top 2 of each
-# dropped from the soft target (TQC's defaults); every other knob as in spaars_sac.yml (named as in the paper there).
+# dropped from the soft target (TQC's defaults);
+# every other knob as in spaars_unguarded.yml (named as in the paper in spaars_sac.yml).
 locomotion: &locomotion
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'

@@ -561,22 +561,32 @@ def test_ab_summary_reads_offline_seed_files_and_computes_each_arms_dip(tmp_path
     assert ab_summary.main(["--what", "t", "--arm", "x", str(tmp_path / "none*.json"), "--out", str(tmp_path / "o.json")]) == 2
 
 
-def test_ablation_methods_are_the_tables_spaars_entry_with_one_setting_changed():
-    """Each ablation changes one setting of the table's entry, or adds one to another ablation (a fix that builds on
-    an earlier one, e.g. the trust region's refinements on top of prior_kl)."""
-    base = bench.METHODS["spaars"].hyperparams("hopper-medium")
+def test_ablation_methods_are_the_first_tables_spaars_entry_with_one_setting_changed():
+    """Each ablation changes one setting of the first table's entry (spaars_unguarded.yml), or adds one to another
+    ablation (a fix that builds on an earlier one, e.g. the trust region's refinements on top of prior_kl)."""
+    base = bench.METHODS["spaars_unguarded"].hyperparams("hopper-medium")
     ablations = {name: set(m.overrides) for name, m in bench.METHODS.items() if name.startswith("spaars+")}
     for name, method in bench.METHODS.items():
         if not name.startswith("spaars+"):
             continue
         changed = method.hyperparams("hopper-medium")
         own = ablations[name]
-        assert method.conf == "spaars_sac.yml" and len(own) == len(method.overrides) >= 1
+        assert method.conf == "spaars_unguarded.yml" and len(own) == len(method.overrides) >= 1
         assert len(own) == 1 or any(own - {setting} in ablations.values() for setting in own), name
         keys = {key for key, _ in method.overrides}
         assert all(changed[key] == value and base.get(key) != value for key, value in method.overrides)
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
 
+
+
+def test_the_default_spaars_entry_is_the_measured_guarded_arm():
+    """spaars_sac.yml's locomotion entries are the first table's with the guarded hand-over's settings on, exactly the
+    harness row they were measured as, so `train.py --algo spaars_sac` trains what RESULTS.md reports for it."""
+    for task in ("hopper-medium", "walker2d-medium"):
+        default = bench.METHODS["spaars"].hyperparams(task)
+        assert default == bench.METHODS["spaars+rollback_guard_accepted"].hyperparams(task)
+        assert default != bench.METHODS["spaars_unguarded"].hyperparams(task)
+        assert default["handover_guard"] is True and default["raw_anchor_target"] == "accepted"
 
 def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
     from sb3_spaars import SPAARS
