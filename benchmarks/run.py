@@ -96,6 +96,9 @@ METHODS = {
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the guarded hand-over
     "spaars_unguarded": Method("spaars_sac", _UNGUARDED, uses_skill_model=True),  # the first table's spaars_sac.yml
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
+    # The gate with the hand-over guard (its windows and tolerance as the default schedule's): where the gate fires it
+    # executes the blend at the guarded alpha, from pi_z alone after the lockout up to the paper's gate at alpha 1.
+    "spaars_gate+guard": Method("spaars_sac", "spaars_gate.yml", True, (("handover_guard", True), ("latent_kl_tolerance", 2.0))),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),

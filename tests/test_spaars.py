@@ -896,6 +896,37 @@ def test_handover_guard_ramps_alpha_on_evidence_and_predict_plays_the_accepted_b
         SPAARS.load(tmp_path / "guard.zip", handover_guard=False)
 
 
+
+@pytest.mark.parametrize("reference, passes", [(1e9, False), (-1e9, True)])
+def test_guarded_gate_ramps_the_fired_states_blend_on_evidence(tmp_path, reference, passes):
+    """handover_guard in the gate variant: after the lockout the reference window plays pi_z alone (alpha 0) with
+    pi_raw held still; where the gate fires it executes the blend at the guarded alpha, which windows accept up to 1
+    (the paper's gate) or take back; there is no Phase 3. predict plays the gate over the accepted pi_raw and alpha."""
+    model = hopper_spaars(variant="gate", handover_guard=True, gate_margin=0.0, gate_sigma_max=1e9, latent_kl_window=2,
+                          learning_starts=0, warmup_steps=300, alpha_steps=400)  # fmt: skip
+    log = GuardLog(reference)
+    model.learn(3000, callback=log)
+    windows, policy = model.handover_windows, model.policy
+    held = [unchanged for measuring, unchanged in log.steps if measuring]
+    assert len(held) > 20 and all(held)
+    assert windows.decisions >= 3 and windows.failures == (0 if passes else windows.decisions)
+    assert len(log.matched) == windows.decisions and all(log.matched)
+    assert model.phase == 2 and float(policy.accepted_alpha) == (1.0 if passes else 0.0)
+    assert max(log.alphas) > 0.0 and model.gate_tally[0] > 0  # alpha moved, and the gate fired
+    obs_t = observations(64)
+    with th.no_grad():
+        a_z = policy.latent_action(obs_t, True)[2]
+        a_raw = policy.accepted_actor(obs_t, deterministic=True)
+        fired = gate_fires(*exploitation_advantage(policy.critic(obs_t, a_raw), policy.critic(obs_t, a_z)), 0.0, 1e9)
+        expected = th.where(fired.unsqueeze(-1), blend_action(a_z, a_raw, policy.accepted_alpha), a_z)
+    action, _ = model.predict(obs_t.numpy(), deterministic=True)
+    np.testing.assert_allclose(action, policy.to_env_scale(expected).numpy(), atol=1e-5)
+    if not passes:  # nothing accepted: the deployed policy is pi_z alone wherever the gate fires
+        np.testing.assert_allclose(action, policy.to_env_scale(a_z).numpy(), atol=1e-5)
+    model.save(tmp_path / "gate.zip")
+    np.testing.assert_allclose(SPAARS.load(tmp_path / "gate.zip").predict(obs_t.numpy(), deterministic=True)[0], action,
+                               atol=1e-6)  # fmt: skip
+
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):
     """A hand-over replayed from a Phase-1 checkpoint with the guard on: the loaded policy gains pi_raw's accepted copy,
     the guard starts with Phase 2, and a save of the result reloads with the copy."""

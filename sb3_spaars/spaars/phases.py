@@ -11,6 +11,9 @@ gate       1      Dec(pi_z)    SAC through the decoder   BC           pi_z's den
 gate       2      gate's pick  SAC through the decoder   SAC          the chosen actor's no
 =========  =====  ===========  ========================  ===========  =================  ================
 
+With ``handover_guard`` (not in the paper) the gate's pick where it fires is the blend at the guard's alpha, which
+the guard raises from 0 to 1 as the blend it accepted does.
+
 In every phase the target bootstraps from the min over a random pair of target members
 (:func:`~sb3_spaars.spaars.equations.ensemble_target`) and each actor ascends
 :func:`~sb3_spaars.spaars.equations.actor_q_value` of a fresh random pair (min for K <= 2, mean above).

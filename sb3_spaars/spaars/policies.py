@@ -139,7 +139,7 @@ class SPAARSPolicy(BasePolicy):
     :param keep_accepted_raw: not in the paper (``SPAARS(handover_guard=True)`` sets it): also hold
         ``accepted_actor``, a frozen copy of pi_raw's weights, and ``accepted_alpha``, both at the hand-over guard's
         last passed window; ``predict`` plays them once pi_raw acts (Phases 2 and 3), and :meth:`rollback_raw`
-        restores pi_raw to them.
+        restores pi_raw to them. In the gate variant it also makes the gate's pick, where it fires, the blend at alpha.
     :param keep_trailing_raw: not in the paper (``SPAARS(raw_anchor_target="trailing")`` sets it): also hold
         ``trailing_actor``, pi_bar, a slow Polyak average of pi_raw's weights from the hand-over on (the trailing
         anchor's target, ``SPAARS.anchor_target``); it never acts.
@@ -327,7 +327,7 @@ class SPAARSPolicy(BasePolicy):
             return False
         if role.acts == "latent":
             return self.accepted_latent_actor is not None
-        return role.acts in ("blend", "raw") and self.accepted_actor is not None
+        return role.acts in ("blend", "raw", "gate") and self.accepted_actor is not None
 
     def add_accepted_raw(self) -> None:
         """Start holding pi_raw's accepted copy (its current weights) and ``accepted_alpha`` (the current alpha): at
@@ -481,9 +481,12 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
-            q_chosen = th.where(fired.unsqueeze(0), q_raw, q_z)
-            action = self.executed_action(a_z, a_raw, fired, role)
-            return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen)
+            action = self.executed_action(a_z, a_raw, fired, role, accepted, probe_alpha)
+            # The guarded gate executes a blend where it fires, which neither actor's Q was read at.
+            q_chosen = critic(obs, action) if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)
+            return BehaviourAction(
+                action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen, alpha=probe_alpha
+            )
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
         action = self.executed_action(a_z, a_raw, role=role, accepted=accepted, alpha=probe_alpha)
         return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw, alpha=probe_alpha)
@@ -498,8 +501,9 @@ class SPAARSPolicy(BasePolicy):
         alpha: th.Tensor | None = None,
     ) -> th.Tensor:
         """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
-        (``fired``: per state, pi_raw's). The blend mixes at ``alpha`` when given (per row: the probes' candidate
-        alpha), else at ``accepted_alpha`` with ``accepted`` (``keep_accepted_raw``), else at the curriculum's."""
+        (``fired``: per state, pi_raw's; with ``keep_accepted_raw``, the guarded gate's, the blend). The blend mixes at
+        ``alpha`` when given (per row: the probes' candidate alpha), else at ``accepted_alpha`` with ``accepted``
+        (``keep_accepted_raw``), else at the curriculum's."""
         acts = (role if role is not None else self.role).acts
         if acts == "latent":
             assert a_z is not None
@@ -508,11 +512,12 @@ class SPAARSPolicy(BasePolicy):
         if acts == "raw":
             return a_raw
         assert a_z is not None
-        if acts == "gate":
-            assert fired is not None
-            return th.where(fired.unsqueeze(-1), a_raw, a_z)
         if alpha is None:
             alpha = self.accepted_alpha if accepted else self.alpha
+        if acts == "gate":
+            assert fired is not None
+            picked = blend_action(a_z, a_raw, alpha) if self.keep_accepted_raw else a_raw  # the guarded gate ramps it in
+            return th.where(fired.unsqueeze(-1), picked, a_z)
         return blend_action(a_z, a_raw, alpha)
 
     def predict(

@@ -146,8 +146,6 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(
             "latent_kl_rollback keeps the pi_z whose mode passed the trust region's test: set latent_kl_evidence='mode' too."
         )
-    if settings.get("handover_guard") and settings.get("variant", "schedule") == "gate":
-        raise ValueError("handover_guard guards the schedule variant's alpha ramp; the gate variant has none.")
     if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
@@ -314,7 +312,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         candidate; a failure restores the training pi_raw and alpha (and its ramp) to the accepted ones and clears
         pi_raw's optimizer moments. alpha is accepted only as far as the probes show the blend no worse than what
         Phase 1 handed over; Phase 3 starts when a candidate at alpha = 1 passes, and its windows keep accepting or
-        restoring pi_raw. ``predict`` plays the accepted pi_raw at the accepted alpha from Phase 2 on.
+        restoring pi_raw. ``predict`` plays the accepted pi_raw at the accepted alpha from Phase 2 on. In the gate
+        variant the guard ramps the gate's pick instead: where the gate fires, the executed action is the blend
+        ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_raw(s)`` at the guarded alpha (alpha = 1 is the paper's gate), the
+        reference window plays pi_z alone after the lockout, and with no Phase 3 the windows keep testing.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -782,8 +783,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.handover_candidate_position = self.handover_position()
         self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
         self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
-        if self.phase == 2 and self.handover_accepted_position >= 1.0:
-            self.start_phase(3, "alpha reached 1 and passed the hand-over guard")
+        if self.variant == "schedule" and self.phase == 2 and self.handover_accepted_position >= 1.0:
+            self.start_phase(3, "alpha reached 1 and passed the hand-over guard")  # the gate has no Phase 3
 
     def start_phase(self, phase: int, reason: str) -> None:
         """Enter ``phase`` now; printed with the step, and kept in ``phase_log``."""
@@ -878,8 +879,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     ) -> SPAARS:
         if self.variant == "schedule":
             curriculum: list[BaseCallback] = [RNDPlateauCallback(), AlphaScheduleCallback()]
-        else:
-            curriculum = [GateLockoutCallback()]
+        else:  # the guarded gate's alpha follows the guard's ramp as the schedule's does
+            curriculum = [GateLockoutCallback(), *([AlphaScheduleCallback()] if self.handover_guard else [])]
         if self.latent_kl_ramp:
             curriculum.append(LatentKLBudgetCallback())
         if callback is None:
