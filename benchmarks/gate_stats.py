@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
     summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max, model.policy.variant, int(model.policy.phase))
-    record = {**saved_model_record(parser.prog, args, model, argv), "rollout_steps": args.steps, "seed": args.seed, **summary}
+    record = {**saved_model_record(parser.prog, args, model, argv), "rollout_steps": args.steps, "seed": args.seed,
+              "alpha": round(float(model.policy.alpha), 4), **summary}  # the guarded gate blends its pick at alpha
     write_record(path, record)
     print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
                                               "q_minus_mc_return_on_falling_episodes", f"q_minus_mc_return_{TAIL}_steps_before_a_cut")}, indent=1))

@@ -346,6 +346,7 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     rates = list(record["fire_rate_absolute_margin"].values())
     assert rates == sorted(rates, reverse=True)  # a bigger margin never fires more
     assert record["states"] == 200 and record["model_num_timesteps"] == 300 and "commit" in record
+    assert record["alpha"] == 0.0  # the paper's gate never moves alpha (the guarded gate's blends its pick at it)
     falling = record["q_minus_mc_return_on_falling_episodes"]
     assert 0 < falling["states"] <= 200 and record["falls"] > 0  # an untrained hopper falls within 200 steps
     assert np.isfinite(falling["median"]) and falling["mean_mc_return"] > 0
