@@ -579,7 +579,6 @@ def test_ablation_methods_are_the_first_tables_spaars_entry_with_one_setting_cha
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
 
 
-
 def test_the_default_spaars_entry_is_the_measured_guarded_arm():
     """spaars_sac.yml's locomotion entries are the first table's with the guarded hand-over's settings on, exactly the
     harness row they were measured as, so `train.py --algo spaars_sac` trains what RESULTS.md reports for it."""
@@ -588,6 +587,7 @@ def test_the_default_spaars_entry_is_the_measured_guarded_arm():
         assert default == bench.METHODS["spaars+rollback_guard_accepted"].hyperparams(task)
         assert default != bench.METHODS["spaars_unguarded"].hyperparams(task)
         assert default["handover_guard"] is True and default["raw_anchor_target"] == "accepted"
+
 
 def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
     from sb3_spaars import SPAARS

@@ -48,9 +48,9 @@ def zoo(script, *args, cwd, check=True):
 
 def test_every_shipped_yaml_entry_passes_the_key_check():
     checked = set()
+    algo_of = {"latent_sac": "sac", "spaars_gate": "spaars_sac", "spaars_paper": "spaars_sac", "spaars_unguarded": "spaars_sac"}
     for conf in HYPERPARAMS_DIR.glob("*.yml"):
-        other_files = {"latent_sac": "sac", "spaars_gate": "spaars_sac", "spaars_paper": "spaars_sac", "spaars_unguarded": "spaars_sac"}
-        algo = other_files.get(conf.stem, conf.stem)
+        algo = algo_of.get(conf.stem, conf.stem)
         for task in yaml.safe_load(conf.read_text()):
             if task in sb3_spaars.TASKS:
                 hyperparams = load_hyperparams(algo, task, conf)  # raises HyperparameterError on a wrong key

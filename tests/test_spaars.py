@@ -896,7 +896,6 @@ def test_handover_guard_ramps_alpha_on_evidence_and_predict_plays_the_accepted_b
         SPAARS.load(tmp_path / "guard.zip", handover_guard=False)
 
 
-
 @pytest.mark.parametrize("reference, passes", [(1e9, False), (-1e9, True)])
 def test_guarded_gate_ramps_the_fired_states_blend_on_evidence(tmp_path, reference, passes):
     """handover_guard in the gate variant: after the lockout the reference window plays pi_z alone (alpha 0) with
@@ -926,6 +925,7 @@ def test_guarded_gate_ramps_the_fired_states_blend_on_evidence(tmp_path, referen
     model.save(tmp_path / "gate.zip")
     np.testing.assert_allclose(SPAARS.load(tmp_path / "gate.zip").predict(obs_t.numpy(), deterministic=True)[0], action,
                                atol=1e-6)  # fmt: skip
+
 
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):
     """A hand-over replayed from a Phase-1 checkpoint with the guard on: the loaded policy gains pi_raw's accepted copy,

@@ -482,8 +482,8 @@ class SPAARSPolicy(BasePolicy):
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
             action = self.executed_action(a_z, a_raw, fired, role, accepted, probe_alpha)
-            # The guarded gate executes a blend where it fires, which neither actor's Q was read at.
-            q_chosen = critic(obs, action) if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)
+            # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
+            q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)
             return BehaviourAction(
                 action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen, alpha=probe_alpha
             )

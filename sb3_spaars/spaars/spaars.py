@@ -66,7 +66,7 @@ from sb3_spaars.spaars.equations import (
     trailing_rate,
 )
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
-from sb3_spaars.spaars.phases import VARIANTS, PhaseRole
+from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 
 CHECKED_SETTINGS = (
@@ -783,8 +783,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.handover_candidate_position = self.handover_position()
         self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
         self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
-        if self.variant == "schedule" and self.phase == 2 and self.handover_accepted_position >= 1.0:
-            self.start_phase(3, "alpha reached 1 and passed the hand-over guard")  # the gate has no Phase 3
+        if (self.variant, 3) in PHASE_TABLE and self.phase == 2 and self.handover_accepted_position >= 1.0:
+            self.start_phase(3, "alpha reached 1 and passed the hand-over guard")
 
     def start_phase(self, phase: int, reason: str) -> None:
         """Enter ``phase`` now; printed with the step, and kept in ``phase_log``."""
