@@ -85,6 +85,8 @@ _TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"),
                ("latent_kl_evidence", "mode"))
 # Safe policy improvement in both halves: Phase 1's rollback, then the guarded hand-over (same windows and tolerance).
 _ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard", True))
+# ... with pi_raw anchored toward the blend the guard last accepted: spaars_sac.yml's locomotion default.
+_GUARD_ACCEPTED = (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))
 
 METHODS = {
     "sac": Method("sac", "sac.yml"),
@@ -120,8 +122,9 @@ METHODS = {
     "spaars+rollback_guard_anchor": Method("spaars_sac", _UNGUARDED, True, (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4))),
     # ... or, at full weight, toward the blend the guard last accepted (the replays in benchmarks/results/handover/):
     # spaars_sac.yml's locomotion default, so this row and `spaars` train the same model.
-    "spaars+rollback_guard_accepted": Method("spaars_sac", _UNGUARDED, True,
-                                             (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))),
+    "spaars+rollback_guard_accepted": Method("spaars_sac", _UNGUARDED, True, _GUARD_ACCEPTED),
+    # ... and that default with the guard's windows tested against the last accepted candidate's return.
+    "spaars+accepted_reference": Method("spaars_sac", _UNGUARDED, True, (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))),
     "spaars+mc_floor": Method("spaars_sac", _UNGUARDED, True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", _UNGUARDED, True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", _UNGUARDED, True, (("raw_critic_input", "blend"),)),

@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_spaars import SPAARS
-from sb3_spaars.spaars.curriculum import RNDPlateauDetector
+from sb3_spaars.spaars.curriculum import ReturnWindows, RNDPlateauDetector
 from sb3_spaars.spaars.equations import alpha_schedule, rnd_plateau
 from sb3_spaars.skills import CVAE
 
@@ -20,6 +20,19 @@ def test_rnd_plateau_is_definition_1():
     assert not rnd_plateau(0.98, 1.0, tau=0.01)
     assert rnd_plateau(-0.995, -1.0, tau=0.01)  # relative to |r(T - W)|
     assert rnd_plateau(0.0, 0.0, tau=0.01) and not rnd_plateau(0.1, 0.0, tau=0.01)
+
+
+@pytest.mark.parametrize("ratchet", [False, True])
+def test_return_windows_test_the_first_window_or_the_last_accepted(ratchet):
+    """Without the ratchet every window is tested against the first; with it a passed window becomes the reference
+    (the accepted candidate's own return) and a failed one leaves it where it was."""
+    windows = ReturnWindows(window=2, ratchet=ratchet)
+    verdicts = [windows.add_return(r) for r in (10.0, 10.0, 30.0, 30.0, 20.0, 20.0)]
+    first, better, between = [v for v in verdicts if v is not None]
+    assert first.reference and better.passed and not better.reference
+    assert between.passed is (not ratchet)  # above the first window, below the last accepted
+    assert windows.reference == (30.0 if ratchet else 10.0)
+    assert (windows.decisions, windows.failures) == (2, int(ratchet))
 
 
 def test_detector_plateaus_only_after_a_flat_window():

@@ -194,6 +194,8 @@ def test_bad_input_fails_at_construction():
     ({"latent_ent_coef": "prio"}, "latent_ent_coef 'prio'"),
     ({"latent_ent_coef": -0.1}, "latent_ent_coef -0.1"),
     ({"latent_target_entropy": "maybe"}, "latent_target_entropy 'maybe'"),
+    ({"handover_reference": "best"}, "Unknown handover_reference 'best'"),
+    ({"handover_reference": "accepted"}, "handover_reference sets what the hand-over guard tests against"),
     ({"policy_kwargs": {"n_critic": 5}}, r"policy_kwargs \['n_critic'\] are not arguments of SPAARSPolicy"),
 ])
 def test_bad_settings_fail_before_phase_0_pretrains(isolated_data_dirs, setting, message):
@@ -925,6 +927,25 @@ def test_guarded_gate_ramps_the_fired_states_blend_on_evidence(tmp_path, referen
     model.save(tmp_path / "gate.zip")
     np.testing.assert_allclose(SPAARS.load(tmp_path / "gate.zip").predict(obs_t.numpy(), deterministic=True)[0], action,
                                atol=1e-6)  # fmt: skip
+
+
+def test_handover_reference_sets_the_guards_ratchet_and_survives_save_load(tmp_path):
+    """handover_reference="accepted" makes the guard's windows ratchet (a passed window becomes the reference); it is
+    saved, and a guarded model saved without it (the default "handover") takes it at load."""
+    ratcheting = hopper_spaars(handover_guard=True, handover_reference="accepted")
+    plain = hopper_spaars(handover_guard=True)
+    assert ratcheting.handover_windows.ratchet and not plain.handover_windows.ratchet
+    ratcheting.save(tmp_path / "ratchet.zip")
+    plain.save(tmp_path / "plain.zip")
+    assert SPAARS.load(tmp_path / "ratchet.zip").handover_windows.ratchet
+    assert not SPAARS.load(tmp_path / "plain.zip").handover_windows.ratchet
+    switched = SPAARS.load(tmp_path / "plain.zip", handover_reference="accepted")
+    assert switched.handover_windows.ratchet and switched.handover_reference == "accepted"
+    hopper_spaars().save(tmp_path / "unguarded.zip")
+    with pytest.raises(ValueError, match="set handover_guard=True"):
+        SPAARS.load(tmp_path / "unguarded.zip", handover_reference="accepted")
+    guarded_at_load = SPAARS.load(tmp_path / "unguarded.zip", handover_guard=True, handover_reference="accepted")
+    assert guarded_at_load.handover_windows.ratchet
 
 
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):

@@ -89,11 +89,14 @@ class ReturnWindows:
     :param window: episodes per decision (probe episodes with ``evidence="mode"``).
     :param tolerance: in standard errors; 0 passes only a mean at least the reference's.
     :param evidence: whose returns decide: ``"training"`` (every episode) or ``"mode"`` (the probes).
+    :param ratchet: a window that passes becomes the reference (its mean and standard error): each candidate is then
+        tested against the last accepted one's own return, not against the first window's.
     """
 
     window: int = 10
     tolerance: float = 0.0
     evidence: str = "training"
+    ratchet: bool = False
     probing: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # per env: this episode is a probe
     reference_se: float = 0.0
     reference: float | None = None
@@ -135,6 +138,8 @@ class ReturnWindows:
             return WindowVerdict(True, mean, 0.0, True)
         margin = self.tolerance * float(np.hypot(se, self.reference_se))
         passed = trust_region_passes(mean, self.reference, margin)
+        if passed and self.ratchet:
+            self.reference, self.reference_se = mean, se
         self.decisions += 1
         self.failures += int(not passed)
         return WindowVerdict(passed, mean, margin, False)

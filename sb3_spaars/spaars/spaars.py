@@ -86,12 +86,14 @@ CHECKED_SETTINGS = (
     "latent_kl_evidence",
     "latent_kl_rollback",
     "handover_guard",
+    "handover_reference",
     "policy_delay",
     "bc_target",
     "offline_ratio",
     "raw_critic_input",
 )
 
+HANDOVER_REFERENCES = ("handover", "accepted")
 
 # The settings that name one of a few choices: each setting's default and its choices.
 CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -101,6 +103,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
+    "handover_reference": ("handover", HANDOVER_REFERENCES),
 }
 
 
@@ -176,6 +179,8 @@ def check_settings(**settings: Any) -> None:
             "raw_anchor_target='accepted' pulls pi_raw toward the hand-over guard's accepted copy: set handover_guard=True "
             "(or use raw_anchor_target='trailing')."
         )
+    if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
+        raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -316,6 +321,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         variant the guard ramps the gate's pick instead: where the gate fires, the executed action is the blend
         ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_raw(s)`` at the guarded alpha (alpha = 1 is the paper's gate), the
         reference window plays pi_z alone after the lockout, and with no Phase 3 the windows keep testing.
+    :param handover_reference: not in the paper (the guard is not): what ``handover_guard``'s windows are tested
+        against. ``"handover"``: the first window's return, what Phase 1 handed over, throughout; a candidate in Phase
+        3 may then fall back to that level however far the accepted ones rose above it. ``"accepted"``: each passed
+        window becomes the reference, so a candidate must be no worse than the last accepted candidate's own return.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -389,6 +398,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_evidence: str = "training",
         latent_kl_rollback: bool = False,
         handover_guard: bool = False,
+        handover_reference: str = "handover",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -420,6 +430,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_evidence=latent_kl_evidence,
             latent_kl_rollback=latent_kl_rollback,
             handover_guard=handover_guard,
+            handover_reference=handover_reference,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -472,10 +483,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.kl_trust_region = LatentKLTrustRegion(
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
-        self.handover_guard = bool(handover_guard)
-        self.handover_windows = ReturnWindows(
-            window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence="mode"
-        )
+        self.handover_guard, self.handover_reference = bool(handover_guard), handover_reference
+        self.handover_windows = self.new_handover_windows(int(latent_kl_window), float(latent_kl_tolerance))
         # The guarded alpha ramp's positions (0..1): where the training actors' ramp last (re)started, what the open
         # window's candidate and the last accepted candidate played; and the env step the ramp (re)started at.
         self.handover_base = self.handover_candidate_position = self.handover_accepted_position = 0.0
@@ -610,6 +619,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rollback = kwargs.pop("latent_kl_rollback", None)
         guard = kwargs.pop("handover_guard", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        model.handover_reference = getattr(model, "handover_reference", "handover")  # saved before the setting
+        model.handover_windows.ratchet = model.handover_reference == "accepted"
         if guard is not None and bool(guard) != model.handover_guard:
             if not guard:
                 raise ValueError(
@@ -644,7 +655,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         model.raw_anchor_target = getattr(model, "raw_anchor_target", "latent_actor")  # saved before the setting
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
                        latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target,
-                       handover_guard=model.handover_guard)  # fmt: skip
+                       handover_guard=model.handover_guard, handover_reference=model.handover_reference)  # fmt: skip
         if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
             model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
@@ -718,14 +729,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Phase 1 handed over."""
         return self.handover_guard and self.phase >= 2 and self.handover_windows.reference is None
 
+    def new_handover_windows(self, window: int, tolerance: float) -> ReturnWindows:
+        """``handover_guard``'s windows: the probes' returns only, ratcheting with ``handover_reference="accepted"``."""
+        ratchet = self.handover_reference == "accepted"
+        return ReturnWindows(window=window, tolerance=tolerance, evidence="mode", ratchet=ratchet)
+
     def enable_handover_guard(self) -> None:
         """Turn ``handover_guard`` on for a model trained without it (``load(handover_guard=True)``: a hand-over replayed
         from a Phase-1 checkpoint); its windows take the KL trust region's size and tolerance. A model already past
         Phase 1 starts the guard now, from its current pi_raw and alpha."""
         self.handover_guard = True
-        self.handover_windows = ReturnWindows(
-            window=self.kl_trust_region.window, tolerance=self.kl_trust_region.tolerance, evidence="mode"
-        )
+        self.handover_windows = self.new_handover_windows(self.kl_trust_region.window, self.kl_trust_region.tolerance)
         self.policy.add_accepted_raw()
         self.policy_kwargs["keep_accepted_raw"] = True  # the next save rebuilds the policy with the copy
         if self.phase >= 2:
