@@ -101,6 +101,9 @@ METHODS = {
     # The gate with the hand-over guard (its windows and tolerance as the default schedule's): where the gate fires it
     # executes the blend at the guarded alpha, from pi_z alone after the lockout up to the paper's gate at alpha 1.
     "spaars_gate+guard": Method("spaars_sac", "spaars_gate.yml", True, (("handover_guard", True), ("latent_kl_tolerance", 2.0))),
+    # ... and with Phase 1's safe pieces too: the trust region and rollback through the lockout (pi_z holds still
+    # until its probes measured it), the guard after it, as the default schedule has them.
+    "spaars_gate+rollback_guard": Method("spaars_sac", "spaars_gate.yml", True, _ROLLBACK_GUARD),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),

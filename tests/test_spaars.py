@@ -948,6 +948,49 @@ def test_handover_reference_sets_the_guards_ratchet_and_survives_save_load(tmp_p
     assert guarded_at_load.handover_windows.ratchet
 
 
+class LockoutLog(BaseCallback):
+    """Records pi_z's weights and the KL trust region's decisions when the gate's lockout ends, and at every step
+    whether pi_z still has its starting weights."""
+
+    def _init_callback(self) -> None:
+        self.start, self.at_lockout_end, self.decisions_at_end, self.unchanged_in_lockout = None, None, None, []
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if self.start is None:
+            self.start = weights(model.policy.latent_actor)
+        if model.phase == 1:
+            self.unchanged_in_lockout.append(same_weights(weights(model.policy.latent_actor), self.start))
+        elif self.at_lockout_end is None:
+            self.at_lockout_end = weights(model.policy.latent_actor)
+            self.decisions_at_end = model.kl_trust_region.decisions
+        return True
+
+
+@pytest.mark.parametrize("warmup_steps", [30, 1500])
+def test_the_gate_lockout_runs_the_kl_trust_region_and_its_rollback(warmup_steps):
+    """The gate's lockout is its Phase 1: pi_z holds still until its probes measured it, the trust region then decides
+    on windows of probes, and the gate starts from the accepted pi_z. After the lockout the region decides no more
+    (the gate's episodes are not pi_z's alone) and pi_z trains at the budget it reached; a lockout shorter than one
+    window hands the gate the starting pi_z, which then trains."""
+    model = hopper_spaars(variant="gate", warmup_steps=warmup_steps, learning_starts=0, latent_divergence="prior_kl",
+                          latent_target_kl=1.0, latent_kl_ramp="returns", latent_kl_evidence="mode",
+                          latent_kl_tolerance=2.0, latent_kl_rollback=True, latent_kl_window=2)  # fmt: skip
+    log = LockoutLog()
+    model.learn(warmup_steps + 800, callback=log)
+    region, policy = model.kl_trust_region, model.policy
+    assert model.phase == 2 and log.at_lockout_end is not None
+    assert same_weights(log.at_lockout_end, weights(policy.accepted_latent_actor))  # the gate starts from the accepted
+    assert region.decisions == log.decisions_at_end  # no decision after the lockout
+    assert not same_weights(weights(policy.latent_actor), log.at_lockout_end)  # pi_z trains under the gate
+    if warmup_steps == 30:  # the lockout ended inside the reference window: nothing measured, nothing moved
+        assert region.reference is None and all(log.unchanged_in_lockout)
+        assert same_weights(log.at_lockout_end, log.start) and region.budget == region.floor
+    else:
+        assert region.reference is not None and region.decisions >= 1
+        assert not all(log.unchanged_in_lockout) and log.unchanged_in_lockout[0]  # held, then trained
+
+
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):
     """A hand-over replayed from a Phase-1 checkpoint with the guard on: the loaded policy gains pi_raw's accepted copy,
     the guard starts with Phase 2, and a save of the result reloads with the copy."""
@@ -983,8 +1026,6 @@ def test_latent_kl_ramp_returns_refuses_an_env_without_episode_returns():
     ({"latent_kl_evidence": "mode", "latent_divergence": "prior_kl", "latent_kl_ramp": "linear"},
      "latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns'"),
     ({"latent_kl_rollback": True, "latent_kl_evidence": "training"}, "set latent_kl_evidence='mode' too"),
-    ({"latent_kl_ramp": "returns", "latent_divergence": "prior_kl", "latent_target_kl": 1.0, "variant": "gate"},
-     "which the gate variant has only during its warm-up lockout"),
     ({"latent_divergence": "prior_kl", "latent_target_kl": 1.0, "latent_kl_window": 0}, "latent_kl_window must be at least"),
     ({"latent_divergence": "kl"}, "Unknown latent_divergence 'kl'"),
     ({"latent_target_kl": 0}, "latent_target_kl 0: give 'posterior' or a positive number"),

@@ -133,11 +133,6 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(f"Unknown latent_kl_ramp {ramp!r}; choose one of {LATENT_KL_RAMPS}.")
     if ramp and settings.get("latent_divergence", "prior_kl") != "prior_kl":
         raise ValueError("latent_kl_ramp ramps the KL target of latent_divergence='prior_kl': set that too, or drop it.")
-    if ramp == "returns" and settings.get("variant", "schedule") == "gate":
-        raise ValueError(
-            "latent_kl_ramp='returns' reads the returns of episodes pi_z drives alone, which the gate variant has only "
-            "during its warm-up lockout: use latent_kl_ramp='linear' (or False) with variant='gate'."
-        )
     if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
         raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
     evidence = settings.get("latent_kl_evidence", "training")
@@ -285,8 +280,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Gaussian whose KL never reaches 0, sees its temperature rise while the budget is below that floor.
         ``"returns"``: a trust region on Phase 1's own training returns (:class:`~sb3_spaars.spaars.curriculum.
         LatentKLTrustRegion`): the target starts at the KL pi_z starts with, and after each ``latent_kl_window``
-        episodes grows 1.5x if their mean return is at least the first window's, else shrinks 1.5x (schedule
-        variant only: the gate's pi_z drives alone only during the lockout). A later ``learn()`` keeps the region's
+        episodes grows 1.5x if their mean return is at least the first window's, else shrinks 1.5x. The gate
+        variant's pi_z drives alone only during the warm-up lockout (its Phase 1): the region decides there, and its
+        budget then holds for pi_z's SAC steps under the gate. A later ``learn()`` keeps the region's
         reference and budget, also with ``reset_num_timesteps=True``: they are evidence about pi_z, not a clock.
     :param latent_kl_window: episodes per trust-region decision with ``latent_kl_ramp="returns"``.
     :param latent_kl_tolerance: with ``"returns"``, how many standard errors (of the difference between the window's
@@ -297,8 +293,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         episodes pi_z plays by its mode, the policy evaluation scores, and only those are the evidence; every episode
         is stored and trained on as usual).
     :param latent_kl_rollback: not in the paper (``False``): with ``latent_kl_evidence="mode"``, safe policy
-        improvement on top of the trust region. pi_z takes no step until the reference window is over, so the
-        reference is the starting pi_z's own return (the critic and pi_raw's BC train meanwhile, as in WSRL's
+        improvement on top of the trust region. pi_z takes no step until the reference window is over (or Phase 1
+        is: a gate lockout shorter than one window hands the gate the starting pi_z), so the reference is the
+        starting pi_z's own return (the critic and pi_raw's BC train meanwhile, as in WSRL's
         warm-up). Each window tests one fixed *candidate*: its probes play a frozen snapshot of pi_z taken when the
         window opened, while the sampled episodes train pi_z on. A window that passes the region's test makes its
         candidate the *accepted* pi_z; one that fails restores the training pi_z to the accepted one (and clears its
@@ -708,7 +705,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def latent_holds_still(self) -> bool:
         """``latent_kl_rollback``'s reference window: pi_z takes no step until the trust region has measured the
         starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one)."""
-        return self.latent_kl_rollback and self.kl_trust_region.reference is None
+        return self.latent_kl_rollback and self.phase == 1 and self.kl_trust_region.reference is None
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
