@@ -480,8 +480,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.kl_trust_region = LatentKLTrustRegion(
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
-        self.handover_guard, self.handover_reference = bool(handover_guard), handover_reference
-        self.handover_windows = self.new_handover_windows(int(latent_kl_window), float(latent_kl_tolerance))
+        self.handover_guard = bool(handover_guard)
+        self.handover_windows = self.new_handover_windows(
+            int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
+        )
         # The guarded alpha ramp's positions (0..1): where the training actors' ramp last (re)started, what the open
         # window's candidate and the last accepted candidate played; and the env step the ramp (re)started at.
         self.handover_base = self.handover_candidate_position = self.handover_accepted_position = 0.0
@@ -615,9 +617,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
         rollback = kwargs.pop("latent_kl_rollback", None)
         guard = kwargs.pop("handover_guard", None)
+        reference = kwargs.pop("handover_reference", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        model.handover_reference = getattr(model, "handover_reference", "handover")  # saved before the setting
-        model.handover_windows.ratchet = model.handover_reference == "accepted"
+        if reference is not None:
+            model.handover_windows.ratchet = reference == "accepted"
         if guard is not None and bool(guard) != model.handover_guard:
             if not guard:
                 raise ValueError(
@@ -705,7 +708,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def latent_holds_still(self) -> bool:
         """``latent_kl_rollback``'s reference window: pi_z takes no step until the trust region has measured the
         starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one)."""
-        return self.latent_kl_rollback and self.phase == 1 and self.kl_trust_region.reference is None
+        return self.latent_kl_rollback and self.kl_trust_region.reference is None and self.phase == 1
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
@@ -726,9 +729,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         Phase 1 handed over."""
         return self.handover_guard and self.phase >= 2 and self.handover_windows.reference is None
 
-    def new_handover_windows(self, window: int, tolerance: float) -> ReturnWindows:
-        """``handover_guard``'s windows: the probes' returns only, ratcheting with ``handover_reference="accepted"``."""
-        ratchet = self.handover_reference == "accepted"
+    @property
+    def handover_reference(self) -> str:
+        """``handover_reference``, as the guard's windows hold it (their ``ratchet``)."""
+        return "accepted" if self.handover_windows.ratchet else "handover"
+
+    @staticmethod
+    def new_handover_windows(window: int, tolerance: float, ratchet: bool) -> ReturnWindows:
+        """``handover_guard``'s windows: the probes' returns only."""
         return ReturnWindows(window=window, tolerance=tolerance, evidence="mode", ratchet=ratchet)
 
     def enable_handover_guard(self) -> None:
@@ -736,7 +744,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         from a Phase-1 checkpoint); its windows take the KL trust region's size and tolerance. A model already past
         Phase 1 starts the guard now, from its current pi_raw and alpha."""
         self.handover_guard = True
-        self.handover_windows = self.new_handover_windows(self.kl_trust_region.window, self.kl_trust_region.tolerance)
+        self.handover_windows = self.new_handover_windows(
+            self.kl_trust_region.window, self.kl_trust_region.tolerance, self.handover_windows.ratchet
+        )
         self.policy.add_accepted_raw()
         self.policy_kwargs["keep_accepted_raw"] = True  # the next save rebuilds the policy with the copy
         if self.phase >= 2:
