@@ -104,6 +104,8 @@ METHODS = {
     # ... and with Phase 1's safe pieces too: the trust region and rollback through the lockout (pi_z holds still
     # until its probes measured it), the guard after it, as the default schedule has them.
     "spaars_gate+rollback_guard": Method("spaars_sac", "spaars_gate.yml", True, _ROLLBACK_GUARD),
+    # ... with pi_z frozen after the lockout (gate_latent="frozen"): the gate picks between it and pi_raw, PEX-style.
+    "spaars_gate+frozen_latent": Method("spaars_sac", "spaars_gate.yml", True, (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),

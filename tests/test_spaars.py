@@ -964,6 +964,7 @@ class LockoutLog(BaseCallback):
         elif self.at_lockout_end is None:
             self.at_lockout_end = weights(model.policy.latent_actor)
             self.decisions_at_end = model.kl_trust_region.decisions
+            self.raw_at_end, self.temperature_at_end = weights(model.actor), float(model.log_latent_ent_coef.detach())
         return True
 
 
@@ -989,6 +990,28 @@ def test_the_gate_lockout_runs_the_kl_trust_region_and_its_rollback(warmup_steps
     else:
         assert region.reference is not None and region.decisions >= 1
         assert not all(log.unchanged_in_lockout) and log.unchanged_in_lockout[0]  # held, then trained
+
+
+def test_gate_latent_frozen_keeps_the_lockouts_pi_z_and_its_temperature(tmp_path):
+    """gate_latent="frozen": after the lockout pi_z and its temperature stay what the lockout handed over while
+    pi_raw trains by SAC; the setting is saved, and a schedule model refuses it (its pi_z is frozen already)."""
+    model = hopper_spaars(variant="gate", warmup_steps=300, learning_starts=0, gate_latent="frozen")
+    log = LockoutLog()
+    model.learn(900, callback=log)
+    assert model.phase == 2 and log.at_lockout_end is not None
+    assert not all(log.unchanged_in_lockout)  # pi_z trained during the lockout ...
+    assert same_weights(weights(model.policy.latent_actor), log.at_lockout_end)  # ... and not after it
+    assert float(model.log_latent_ent_coef) == log.temperature_at_end
+    assert not same_weights(weights(model.actor), log.raw_at_end)  # pi_raw's SAC ran
+    model.save(tmp_path / "frozen.zip")
+    assert SPAARS.load(tmp_path / "frozen.zip").gate_latent == "frozen"
+    with pytest.raises(ValueError, match="gate_latent acts on the gate variant"):
+        hopper_spaars(gate_latent="frozen")
+    hopper_spaars().save(tmp_path / "schedule.zip")
+    with pytest.raises(ValueError, match="gate_latent acts on the gate variant"):
+        SPAARS.load(tmp_path / "schedule.zip", gate_latent="frozen")
+    with pytest.raises(ValueError, match="Unknown gate_latent 'fixed'"):
+        hopper_spaars(variant="gate", gate_latent="fixed")
 
 
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):

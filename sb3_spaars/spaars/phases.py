@@ -11,6 +11,8 @@ gate       1      Dec(pi_z)    SAC through the decoder   BC           pi_z's den
 gate       2      gate's pick  SAC through the decoder   SAC          the chosen actor's no
 =========  =====  ===========  ========================  ===========  =================  ================
 
+With ``gate_latent="frozen"`` (not in the paper) the gate's Phase-2 pi_z takes no step (``SPAARS.latent_holds_still``).
+
 With ``handover_guard`` (not in the paper) the gate's pick where it fires is the blend at the guard's alpha, which
 the guard raises from 0 to 1 as the blend it accepted does.
 

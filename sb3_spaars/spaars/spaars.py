@@ -87,6 +87,7 @@ CHECKED_SETTINGS = (
     "latent_kl_rollback",
     "handover_guard",
     "handover_reference",
+    "gate_latent",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -94,6 +95,7 @@ CHECKED_SETTINGS = (
 )
 
 HANDOVER_REFERENCES = ("handover", "accepted")
+GATE_LATENTS = ("train", "frozen")
 
 # The settings that name one of a few choices: each setting's default and its choices.
 CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -104,6 +106,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
     "handover_reference": ("handover", HANDOVER_REFERENCES),
+    "gate_latent": ("train", GATE_LATENTS),
 }
 
 
@@ -173,6 +176,11 @@ def check_settings(**settings: Any) -> None:
         raise ValueError(
             "raw_anchor_target='accepted' pulls pi_raw toward the hand-over guard's accepted copy: set handover_guard=True "
             "(or use raw_anchor_target='trailing')."
+        )
+    if settings.get("gate_latent", "train") != "train" and settings.get("variant", "gate") != "gate":
+        raise ValueError(
+            "gate_latent acts on the gate variant's Phase 2; the schedule variant's pi_z is frozen after Phase 1 "
+            "already (drop gate_latent, or set variant='gate')."
         )
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
@@ -322,6 +330,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         against. ``"handover"``: the first window's return, what Phase 1 handed over, throughout; a candidate in Phase
         3 may then fall back to that level however far the accepted ones rose above it. ``"accepted"``: each passed
         window becomes the reference, so a candidate must be no worse than the last accepted candidate's own return.
+    :param gate_latent: the gate variant's pi_z after the lockout. ``"train"`` (the paper's): it keeps its SAC step
+        through the decoder beside pi_raw's. ``"frozen"`` (not in the paper; PEX's frozen offline policy): it stays
+        the pi_z the lockout handed over (the accepted one with ``latent_kl_rollback``), as the schedule variant's
+        does after Phase 1, and the gate chooses between that fixed policy and pi_raw. Under a KL budget the lockout
+        left undecided, a training pi_z only pushes at the budget while its temperature climbs, and the soft target
+        charges that temperature on every state where pi_z is picked (RESULTS.md, hopper: 1.4 -> 387 over 10k-50k,
+        Q below zero by 50k).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -396,6 +411,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_rollback: bool = False,
         handover_guard: bool = False,
         handover_reference: str = "handover",
+        gate_latent: str = "train",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -428,6 +444,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_rollback=latent_kl_rollback,
             handover_guard=handover_guard,
             handover_reference=handover_reference,
+            gate_latent=gate_latent,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -481,6 +498,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
         self.handover_guard = bool(handover_guard)
+        self.gate_latent = gate_latent
         self.handover_windows = self.new_handover_windows(
             int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
         )
@@ -653,9 +671,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             )
         # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
         model.raw_anchor_target = getattr(model, "raw_anchor_target", "latent_actor")  # saved before the setting
+        model.gate_latent = getattr(model, "gate_latent", "train")
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
                        latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target,
-                       handover_guard=model.handover_guard, handover_reference=model.handover_reference)  # fmt: skip
+                       handover_guard=model.handover_guard, handover_reference=model.handover_reference,
+                       gate_latent=model.gate_latent)  # fmt: skip
         if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
             model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
@@ -706,9 +726,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     @property
     def latent_holds_still(self) -> bool:
-        """``latent_kl_rollback``'s reference window: pi_z takes no step until the trust region has measured the
-        starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one)."""
-        return self.latent_kl_rollback and self.kl_trust_region.reference is None and self.phase == 1
+        """pi_z takes no step: in ``latent_kl_rollback``'s reference window, until the trust region has measured the
+        starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one); and after
+        the gate's lockout with ``gate_latent="frozen"``."""
+        window = self.latent_kl_rollback and self.kl_trust_region.reference is None
+        frozen = self.gate_latent == "frozen"
+        if window == frozen:  # both: held in either phase; neither: never (the phase tensor is read only if needed)
+            return window
+        return bool(self.phase == 1) == window
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
