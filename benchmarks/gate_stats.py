@@ -3,7 +3,7 @@
     python -m benchmarks.gate_stats walker2d-medium \
         logs/benchmarks/checkpoints/walker2d-medium/spaars_gate/seed0/step_30000/model.zip
 
-Rolls the model out (stochastic actions, as in training) for ``--steps`` env steps and records, at every state,
+Rolls the model out (stochastic actions, as in training; `--deterministic` plays the modes, `--acts accepted|raw` what predict plays or pi_raw alone) for ``--steps`` env steps and records, at every state,
 mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired (a schedule-variant model has no
 gate: its statistics say what a gate would have seen with its critic and its pi_raw). Then it counts how often the gate
 would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),
@@ -38,8 +38,16 @@ QUANTILES = (5, 25, 50, 75, 95)
 TAIL = 500  # 0.99^500 < 0.7%
 
 
-def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[str, np.ndarray]:
-    """Per-state Q of the latent action (ensemble mean), A_exploit, sigma_raw and the gate's choice along ``steps`` env steps."""
+def rollout_stats(
+    model: SPAARS, env: gym.Env, steps: int, seed: int, acts: str = "behaviour", deterministic: bool = False
+) -> dict[str, np.ndarray]:
+    """Per-state Q of the latent action (ensemble mean), A_exploit, sigma_raw and the gate's choice along ``steps`` env steps.
+
+    :param acts: who acts: ``"behaviour"`` (the phase's executed action, as in training), ``"accepted"`` (the same
+        from the guard's accepted copies, what ``predict`` plays) or ``"raw"`` (the training pi_raw alone, what Phase 3
+        would play); Q of the executed action and its Monte Carlo return are then that policy's own.
+    :param deterministic: play the modes (as evaluation does) instead of samples.
+    """
     policy = model.policy
     if policy.variant == "gate" and int(policy.phase) < 2:
         raise ValueError("the gate model is still in its warm-up lockout (phase 1): the gate has not decided anything yet; "
@@ -50,17 +58,18 @@ def rollout_stats(model: SPAARS, env: gym.Env, steps: int, seed: int) -> dict[st
     for _ in range(steps):
         obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
         with th.no_grad():
-            out = policy.behaviour_action(obs_t, deterministic=False)
-            a_raw = out.a_raw if out.a_raw is not None else policy.raw_action(obs_t)[0]
+            out = policy.behaviour_action(obs_t, deterministic=deterministic, accepted=acts == "accepted")
+            a_raw = out.a_raw if out.a_raw is not None else policy.raw_action(obs_t, deterministic)[0]
             q_z = policy.critic(obs_t, out.a_z)
             advantage, sigma = exploitation_advantage(policy.critic(obs_t, a_raw), q_z)
-            q_executed = out.q_values if out.q_values is not None else policy.critic(obs_t, out.action)
+            action = a_raw if acts == "raw" else out.action
+            q_executed = out.q_values if out.q_values is not None and acts != "raw" else policy.critic(obs_t, action)
         rows["q_z"].append(float(q_z.mean()))
         rows["advantage"].append(float(advantage[0]))
         rows["sigma_raw"].append(float(sigma[0]))
         rows["fired"].append(float(out.gate[0]) if out.gate is not None else np.nan)
         rows["q_executed"].append(float(q_executed.mean()))
-        obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
+        obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action.numpy())[0])
         rows["reward"].append(float(reward))
         rows["episode"].append(episode)
         if terminated or truncated:
@@ -123,17 +132,22 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, var
 def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.gate_stats", __doc__, OUT_DIR, "walker2d-medium")
     parser.add_argument("--steps", type=positive_int, default=3000, help="env steps to roll out")
+    parser.add_argument("--acts", choices=("behaviour", "accepted", "raw"), default="behaviour",
+                        help="who acts: the phase's executed action (as in training), the guard's accepted one (as "
+                             "predict plays) or pi_raw alone (Phase 3's policy)")
+    parser.add_argument("--deterministic", action="store_true", help="play the modes, as evaluation does")
     args = parser.parse_args(argv)
     if (opened := open_or_report(args)) is None:
         return 2
     path, model = opened
     try:
-        stats = rollout_stats(model, gym.make(args.task), args.steps, args.seed)
+        stats = rollout_stats(model, gym.make(args.task), args.steps, args.seed, args.acts, args.deterministic)
     except ValueError as exc:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
     summary = summarize(stats, model.policy.gate_margin, model.policy.gate_sigma_max, model.policy.variant, int(model.policy.phase))
     record = {**saved_model_record(parser.prog, args, model, argv), "rollout_steps": args.steps, "seed": args.seed,
+              "acts": args.acts, "deterministic": args.deterministic,
               "alpha": round(float(model.policy.alpha), 4), **summary}  # the guarded gate blends its pick at alpha
     write_record(path, record)
     print(json.dumps({k: record[k] for k in ("fire_rate", "quantiles", "fire_rate_absolute_margin", "fire_rate_relative_margin",
