@@ -351,6 +351,16 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     assert 0 < falling["states"] <= 200 and record["falls"] > 0  # an untrained hopper falls within 200 steps
     assert np.isfinite(falling["median"]) and falling["mean_mc_return"] > 0
     assert record["q_minus_mc_return_500_steps_before_a_cut"] == {"states": 0}  # 200 steps leave no state that far from a cut
+    # pi_raw alone, by its mode (what Phase 3 would play): its own states and Q, the same on a rerun.
+    raw = []
+    for label in ("r1", "r2"):
+        argv = ["hopper-medium", str(tmp_path / "gate.zip"), "--steps", "200", "--acts", "raw", "--deterministic"]
+        assert gate_stats.main([*argv, "--label", label, "--out", str(tmp_path)]) == 0
+        raw.append(json.loads((tmp_path / f"hopper-medium_{label}.json").read_text()))
+    assert raw[0]["acts"] == "raw" and raw[0]["deterministic"] and record["acts"] == "behaviour"
+    keys = ("falls", "quantiles", "q_minus_mc_return_on_falling_episodes")
+    assert all(raw[0][key] == raw[1][key] for key in keys)
+    assert any(raw[0][key] != record[key] for key in keys)  # the gate's sampled picks are another policy
 
 
 def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path, capsys):
