@@ -80,6 +80,8 @@ class Method:
 
 # The first table's SPAARS entry: what the ablations change one setting of, so that each row names one fix.
 _UNGUARDED = "spaars_unguarded.yml"
+# ... and its gate variant, which the gate's rows change settings of.
+_GATE_UNGUARDED = "spaars_gate_unguarded.yml"
 # The trust region on the mode's returns (issue 17), which spaars+kl_rollback builds on.
 _TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
                ("latent_kl_evidence", "mode"))
@@ -97,15 +99,17 @@ METHODS = {
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the guarded hand-over
     "spaars_unguarded": Method("spaars_sac", _UNGUARDED, uses_skill_model=True),  # the first table's spaars_sac.yml
-    "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
+    "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),  # the gate measured best
+    "spaars_gate_unguarded": Method("spaars_sac", _GATE_UNGUARDED, uses_skill_model=True),  # the first table's gate
     # The gate with the hand-over guard (its windows and tolerance as the default schedule's): where the gate fires it
     # executes the blend at the guarded alpha, from pi_z alone after the lockout up to the paper's gate at alpha 1.
-    "spaars_gate+guard": Method("spaars_sac", "spaars_gate.yml", True, (("handover_guard", True), ("latent_kl_tolerance", 2.0))),
+    "spaars_gate+guard": Method("spaars_sac", _GATE_UNGUARDED, True, (("handover_guard", True), ("latent_kl_tolerance", 2.0))),
     # ... and with Phase 1's safe pieces too: the trust region and rollback through the lockout (pi_z holds still
     # until its probes measured it), the guard after it, as the default schedule has them.
-    "spaars_gate+rollback_guard": Method("spaars_sac", "spaars_gate.yml", True, _ROLLBACK_GUARD),
-    # ... with pi_z frozen after the lockout (gate_latent="frozen"): the gate picks between it and pi_raw, PEX-style.
-    "spaars_gate+frozen_latent": Method("spaars_sac", "spaars_gate.yml", True, (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))),
+    "spaars_gate+rollback_guard": Method("spaars_sac", _GATE_UNGUARDED, True, _ROLLBACK_GUARD),
+    # ... with pi_z frozen after the lockout (gate_latent="frozen"): the gate picks between it and pi_raw, PEX-style;
+    # spaars_gate.yml's locomotion entries, so this row and `spaars_gate` train the same model.
+    "spaars_gate+frozen_latent": Method("spaars_sac", _GATE_UNGUARDED, True, (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),

@@ -1,6 +1,11 @@
 # SPAARS's gate variant (`python train.py --algo spaars_sac --env hopper-medium -conf hyperparams/spaars_gate.yml`):
-# the same settings as spaars_unguarded.yml except variant 'gate' and a K = 5 critic ensemble (the gate needs an ensemble std;
-# m = 3, sigma_max = 10 are the paper's kitchen values).
+# spaars_gate_unguarded.yml (variant 'gate', K = 5, m = 3, sigma_max = 10: the paper's kitchen values) with the settings
+# measured as the harness row spaars_gate+frozen_latent (benchmarks/RESULTS.md, issue 17). Not the paper's (each
+# setting's docstring is in help(sb3_spaars.SPAARS)): the warm-up lockout is the gate's Phase 1 and runs the default
+# schedule's KL trust region on mode episodes and its rollback (latent_divergence 'prior_kl', latent_kl_ramp 'returns',
+# 2 standard errors, latent_kl_rollback); where the gate fires it executes the blend at the alpha the hand-over guard's
+# windows accepted (handover_guard); and pi_z stays the policy the lockout accepted afterwards (gate_latent 'frozen',
+# PEX's frozen offline policy), so its temperature stops climbing into the critic's target.
 # SPAARS on the D4RL-named locomotion tasks. Knobs are named as in the paper:
 #   skill_kwargs.latent_dim = k, plateau_tau / plateau_window = Definition 1's tau / W, epsilon_bc = eps_BC,
 #   alpha_steps = Phase 2's schedule length, policy_kwargs.n_critics = K, gate_margin = m,
@@ -28,6 +33,13 @@ locomotion: &locomotion
   gate_sigma_max: 10.0
   warmup_steps: 10000
   policy_kwargs: "dict(n_critics=5)"
+  latent_divergence: 'prior_kl'
+  latent_kl_ramp: 'returns'
+  latent_kl_tolerance: 2.0
+  latent_kl_evidence: 'mode'
+  latent_kl_rollback: true
+  handover_guard: true
+  gate_latent: 'frozen'
 
 hopper-medium:
   <<: *locomotion

@@ -599,6 +599,16 @@ def test_the_default_spaars_entry_is_the_measured_guarded_arm():
         assert default["handover_guard"] is True and default["raw_anchor_target"] == "accepted"
 
 
+def test_the_default_gate_entry_is_the_measured_frozen_latent_arm():
+    """spaars_gate.yml's locomotion entries are the first table's gate with the safe pieces and pi_z frozen after the
+    lockout, exactly the harness row they were measured as (spaars_gate+frozen_latent)."""
+    for task in ("hopper-medium", "walker2d-medium"):
+        default = bench.METHODS["spaars_gate"].hyperparams(task)
+        assert default == bench.METHODS["spaars_gate+frozen_latent"].hyperparams(task)
+        assert default != bench.METHODS["spaars_gate_unguarded"].hyperparams(task)
+        assert default["variant"] == "gate" and default["gate_latent"] == "frozen" and default["handover_guard"] is True
+
+
 def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
     from sb3_spaars import SPAARS
 

@@ -48,7 +48,8 @@ def zoo(script, *args, cwd, check=True):
 
 def test_every_shipped_yaml_entry_passes_the_key_check():
     checked = set()
-    algo_of = {"latent_sac": "sac", "spaars_gate": "spaars_sac", "spaars_paper": "spaars_sac", "spaars_unguarded": "spaars_sac"}
+    algo_of = {"latent_sac": "sac", "spaars_gate": "spaars_sac", "spaars_gate_unguarded": "spaars_sac", "spaars_paper": "spaars_sac",
+               "spaars_unguarded": "spaars_sac"}
     for conf in HYPERPARAMS_DIR.glob("*.yml"):
         algo = algo_of.get(conf.stem, conf.stem)
         for task in yaml.safe_load(conf.read_text()):
@@ -57,7 +58,8 @@ def test_every_shipped_yaml_entry_passes_the_key_check():
                 assert hyperparams["policy"] == "MlpPolicy" and hyperparams["n_timesteps"] > 0
                 checked.add((conf.stem, task))
     # Every file the benchmark harness uses has its two tasks, and SPAARS has the OPAL tasks too.
-    for stem in ("sac", "latent_sac", "rlpd", "iql", "spaars_sac", "spaars_unguarded", "spaars_gate", "spaars_paper"):
+    for stem in ("sac", "latent_sac", "rlpd", "iql", "spaars_sac", "spaars_unguarded", "spaars_gate", "spaars_gate_unguarded",
+                 "spaars_paper"):
         assert {(stem, "hopper-medium"), (stem, "walker2d-medium")} <= checked
     assert {("spaars_sac", t) for t in ("kitchen-mixed", "antmaze-medium-play", "antmaze-large-play")} <= checked
 
