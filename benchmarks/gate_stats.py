@@ -3,7 +3,8 @@
     python -m benchmarks.gate_stats walker2d-medium \
         logs/benchmarks/checkpoints/walker2d-medium/spaars_gate/seed0/step_30000/model.zip
 
-Rolls the model out (stochastic actions, as in training; `--deterministic` plays the modes, `--acts accepted|raw` what predict plays or pi_raw alone) for ``--steps`` env steps and records, at every state,
+Rolls the model out for ``--steps`` env steps (stochastic actions, as in training; ``--deterministic`` plays the
+modes, ``--acts accepted`` what ``predict`` plays, ``--acts raw`` pi_raw alone) and records, at every state,
 mean_k Q_k(s, Dec(pi_z(s), s)), A_exploit, sigma_raw and whether the gate fired (a schedule-variant model has no
 gate: its statistics say what a gate would have seen with its critic and its pi_raw). Then it counts how often the gate
 would fire under other margins: absolute ones, and ones relative to the Q scale (m = r |mean_k Q_k(s, a_z)|),

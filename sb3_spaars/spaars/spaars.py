@@ -729,11 +729,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """pi_z takes no step: in ``latent_kl_rollback``'s reference window, until the trust region has measured the
         starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one); and after
         the gate's lockout with ``gate_latent="frozen"``."""
-        window = self.latent_kl_rollback and self.kl_trust_region.reference is None
-        frozen = self.gate_latent == "frozen"
-        if window == frozen:  # both: held in either phase; neither: never (the phase tensor is read only if needed)
-            return window
-        return bool(self.phase == 1) == window
+        if self.phase >= 2:
+            return self.gate_latent == "frozen"
+        return self.latent_kl_rollback and self.kl_trust_region.reference is None
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
@@ -1058,7 +1056,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         alpha = self.alpha
         anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase, self.raw_anchor_target)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
-        raw_holds = self.raw_holds_still
+        # Both holds move only in the callbacks between train() calls (a window's end, a phase change): read once.
+        raw_holds, latent_holds = self.raw_holds_still, self.latent_holds_still
         with_features = role.needs_latent or role.intrinsic_reward  # Phase 3 reads neither pi_z nor RND
         logs: dict[str, list[float]] = {}
 
@@ -1096,12 +1095,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
                 # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
                 trains_z = role.trains_latent and sac_step
-                holds = self.latent_holds_still
-                if trains_z and (self.target_latent_entropy is None or not holds):
+                if trains_z and (self.target_latent_entropy is None or not latent_holds):
                     _, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())
-                if trains_z and not holds:
+                if trains_z and not latent_holds:
                     assert self.target_latent_entropy is not None
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
