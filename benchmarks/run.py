@@ -90,6 +90,9 @@ _ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard"
 # ... with pi_raw anchored toward the blend the guard last accepted: spaars_sac.yml's locomotion default.
 _GUARD_ACCEPTED = (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))
 
+# The gate with those, and pi_z frozen after the lockout: spaars_gate.yml's locomotion default.
+_GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
+
 METHODS = {
     "sac": Method("sac", "sac.yml"),
     "tqc": Method("tqc", "tqc.yml"),
@@ -109,7 +112,9 @@ METHODS = {
     "spaars_gate+rollback_guard": Method("spaars_sac", _GATE_UNGUARDED, True, _ROLLBACK_GUARD),
     # ... with pi_z frozen after the lockout (gate_latent="frozen"): the gate picks between it and pi_raw, PEX-style;
     # spaars_gate.yml's locomotion entries, so this row and `spaars_gate` train the same model.
-    "spaars_gate+frozen_latent": Method("spaars_sac", _GATE_UNGUARDED, True, (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))),
+    "spaars_gate+frozen_latent": Method("spaars_sac", _GATE_UNGUARDED, True, _GATE_FROZEN),
+    # ... with pi_raw's SAC anchored toward Dec(pi_z(s), s) at full weight (TD3+BC's 0.4; the gate's anchor never fades).
+    "spaars_gate+raw_anchor": Method("spaars_sac", _GATE_UNGUARDED, True, (*_GATE_FROZEN, ("raw_anchor_coef", 0.4))),
     "spaars_paper": Method("spaars_sac", "spaars_paper.yml", uses_skill_model=True),
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),

@@ -15,6 +15,7 @@ from sb3_spaars.skills import CVAE, SkillShapeError
 from sb3_spaars.spaars import EnsembleCritic
 from sb3_spaars.common.ensemble import sample_members
 from sb3_spaars.spaars.equations import (
+    anchor_weight,
     blend_action,
     ensemble_target,
     exploitation_advantage,
@@ -229,8 +230,34 @@ def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_pat
     assert free > 1.5 * before and anchored < before  # SAC alone drifts off the latent actor; the anchor pulls back
     with pytest.raises(ValueError, match="raw_anchor_coef must be >= 0"):
         hopper_spaars(raw_anchor_coef=-1.0)
-    with pytest.raises(ValueError, match="the gate variant has none"):
-        hopper_spaars(raw_anchor_coef=0.4, variant="gate")
+
+
+def test_gate_anchor_holds_pi_raw_near_the_latent_actor_at_full_weight_through_its_phase_2(tmp_path):
+    # The schedule's anchor fades with (1 - alpha); the gate's keeps its weight (alpha is 1 here, the paper's gate).
+    assert anchor_weight(0.4, 1.0, 2, "latent_actor", "schedule") == 0.0
+    assert anchor_weight(0.4, 1.0, 2, "latent_actor", "gate") == 0.4 and anchor_weight(0.4, 1.0, 1, "latent_actor", "gate") == 0.0
+    gaps = {}
+    for coef in (0.0, 10.0):
+        model = hopper_spaars(raw_anchor_coef=coef, variant="gate", warmup_steps=10_000, gate_latent="frozen")
+        model.set_logger(configure(str(tmp_path / str(coef)), ["csv"]))
+        model.learn(300)  # the lockout: pi_raw cloned onto the decoded actions
+        model.start_phase(2, "test")
+        model.set_alpha(1.0)
+        obs = model.replay_buffer.sample(256).observations.float()
+
+        def gap() -> float:
+            with th.no_grad():
+                _, _, a_z = model.policy.latent_action(obs, deterministic=True)
+                return float((model.actor(obs, deterministic=True) - a_z).norm(dim=-1).mean())
+
+        before = gap()
+        model.train(300, batch_size=64)
+        gaps[coef] = (before, gap())
+        model.logger.dump(model.num_timesteps)
+        logged = list(csv.DictReader(open(tmp_path / str(coef) / "progress.csv")))[-1]
+        assert ("train/anchor_penalty" in logged) == (coef > 0)
+    (before, free), (_, anchored) = gaps[0.0], gaps[10.0]
+    assert free > 1.5 * before and anchored < before
 
 
 def test_trailing_anchor_keeps_pulling_pi_raw_after_alpha_reaches_1(tmp_path):

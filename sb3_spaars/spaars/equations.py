@@ -235,13 +235,17 @@ def bc_std_nll(mean: th.Tensor, log_std: th.Tensor, a_buffer: th.Tensor) -> th.T
     return (0.5 * ((u - mean.detach()) / log_std.exp()) ** 2 + log_std).sum(-1).mean()
 
 
-def anchor_weight(raw_anchor_coef: float, alpha: float, phase: int, target: str = "latent_actor") -> float:
+def anchor_weight(
+    raw_anchor_coef: float, alpha: float, phase: int, target: str = "latent_actor", variant: str = "schedule"
+) -> float:
     """Not in the paper: the anchor's weight. Toward ``"latent_actor"``, ``raw_anchor_coef * (1 - alpha)`` during
     Phase 2's ramp, else 0; toward the ``"trailing"`` target, ``raw_anchor_coef`` from Phase 2 on (the target, not the
-    weight, hands over); the same for the ``"accepted"`` target."""
+    weight, hands over); the same for the ``"accepted"`` target. The gate variant's anchor never fades: pi_raw acts
+    only where the gate fires, so the critic's data stays around Dec(pi_z(s), s) for as long as the gate runs, and
+    there is no ramp after which pi_raw's own actions fill the buffer."""
     if raw_anchor_coef <= 0 or phase < 2:
         return 0.0
-    if target in ("trailing", "accepted"):
+    if target in ("trailing", "accepted") or variant == "gate":
         return raw_anchor_coef
     return raw_anchor_coef * (1.0 - alpha) if phase == 2 else 0.0
 

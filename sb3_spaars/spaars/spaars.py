@@ -154,7 +154,7 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
 def check_settings(**settings: Any) -> None:
     """Fail on a bad value among the SPAARS settings given (construction and ``load`` both check before any work).
 
-    Checks the choices of :data:`CHOICES`, ``raw_anchor_coef`` (>= 0, schedule variant only), ``gate_margin`` /
+    Checks the choices of :data:`CHOICES`, ``raw_anchor_coef`` (>= 0), ``gate_margin`` /
     ``gate_sigma_max`` (>= 0), ``latent_ent_coef`` (``"auto"``, ``"auto_<init>"`` or a positive number),
     ``latent_target_entropy`` (``"prior"``, ``"auto"`` or a number), ``latent_target_kl`` (``"posterior"`` or a
     positive number) and ``offline_ratio`` (``None`` or in [0, 1)).
@@ -165,10 +165,6 @@ def check_settings(**settings: Any) -> None:
     anchor = float(settings.get("raw_anchor_coef", 0.0))
     if anchor < 0:
         raise ValueError(f"raw_anchor_coef must be >= 0 (0 turns the anchor off), got {anchor}.")
-    if anchor > 0 and settings.get("variant", "schedule") == "gate":
-        raise ValueError(
-            "raw_anchor_coef acts on the schedule variant's Phase-2 ramp; the gate variant has none (set it to 0)."
-        )
     target = settings.get("raw_anchor_target", "latent_actor")
     if target != "latent_actor" and "raw_anchor_coef" in settings and anchor <= 0:
         raise ValueError(f"raw_anchor_target='{target}' weighs its pull by raw_anchor_coef: set raw_anchor_coef > 0 (0.4).")
@@ -252,7 +248,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param raw_anchor_coef: not in the paper (0 = the paper): during Phase 2, pi_raw's SAC loss also pays
         ``raw_anchor_coef * (1 - alpha) * mean|Q| * ||pi_raw(s) - Dec(pi_z(s), s)||^2``
         (:func:`~sb3_spaars.spaars.equations.anchor_penalty`), which keeps the blend near the decoder's manifold
-        while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4.
+        while alpha ramps and fades with it. TD3+BC's weighting corresponds to 0.4. In the gate variant the weight
+        stays ``raw_anchor_coef`` through its Phase 2 (:func:`~sb3_spaars.spaars.equations.anchor_weight`): pi_raw acts
+        only where the gate fires, so the critic keeps seeing Dec(pi_z(s), s) and almost never pi_raw's own actions,
+        which an unanchored pi_raw ascends into the critic's errors (RESULTS.md, issue 17: 10k steps after the
+        lockout, pi_raw alone falls every ~8 steps where the critic values its actions at ~130).
     :param raw_anchor_target: not in the paper unless the anchor is off. What the anchor pulls pi_raw toward:
         ``"latent_actor"`` (Dec(pi_z(s), s), its weight fading with ``1 - alpha`` to 0 at Phase 3) or ``"trailing"``
         (the executed blend with pi_raw replaced by pi_bar, ``(1 - alpha) Dec(pi_z(s), s) + alpha pi_bar(s)``, at the
@@ -1054,7 +1054,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         phase, role, k, quantile_critic = self.phase, policy.role, critic.n_critics, critic.n_quantiles > 1
         # alpha only moves between train() calls (the curriculum's callbacks): read it, and what follows from it, once.
         alpha = self.alpha
-        anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase, self.raw_anchor_target)
+        anchor_w = anchor_weight(self.raw_anchor_coef, alpha, phase, self.raw_anchor_target, self.variant)
         critic_input = self.raw_critic_input if role.acts == "blend" else "raw"
         # Both holds move only in the callbacks between train() calls (a window's end, a phase change): read once.
         raw_holds, latent_holds = self.raw_holds_still, self.latent_holds_still
