@@ -206,13 +206,17 @@ def test_bad_settings_fail_before_phase_0_pretrains(isolated_data_dirs, setting,
         SPAARS("MlpPolicy", "hopper-medium", skill_model=None, **setting)
 
 
-def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_path):
+def anchored_gaps(tmp_path, alpha=None, **settings):
+    """pi_raw's distance from Dec(pi_z(s), s) when Phase 2 starts and after 300 of its updates, unanchored and
+    anchored (``raw_anchor_coef`` 0 and 10); each run logs the anchor's penalty exactly when it is on."""
     gaps = {}
     for coef in (0.0, 10.0):
-        model = hopper_spaars(raw_anchor_coef=coef)
+        model = hopper_spaars(raw_anchor_coef=coef, **settings)
         model.set_logger(configure(str(tmp_path / str(coef)), ["csv"]))
-        model.learn(300)  # Phase 1: pi_raw cloned onto the decoded actions
+        model.learn(300)  # Phase 1 (the gate's lockout): pi_raw cloned onto the decoded actions
         model.start_phase(2, "test")
+        if alpha is not None:
+            model.set_alpha(alpha)
         obs = model.replay_buffer.sample(256).observations.float()
 
         def gap() -> float:
@@ -227,6 +231,11 @@ def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_pat
         logged = list(csv.DictReader(open(tmp_path / str(coef) / "progress.csv")))[-1]
         assert ("train/anchor_penalty" in logged) == (coef > 0)
     (before, free), (_, anchored) = gaps[0.0], gaps[10.0]
+    return before, free, anchored
+
+
+def test_raw_anchor_holds_pi_raw_near_the_latent_actor_while_alpha_ramps(tmp_path):
+    before, free, anchored = anchored_gaps(tmp_path)
     assert free > 1.5 * before and anchored < before  # SAC alone drifts off the latent actor; the anchor pulls back
     with pytest.raises(ValueError, match="raw_anchor_coef must be >= 0"):
         hopper_spaars(raw_anchor_coef=-1.0)
@@ -236,27 +245,7 @@ def test_gate_anchor_holds_pi_raw_near_the_latent_actor_at_full_weight_through_i
     # The schedule's anchor fades with (1 - alpha); the gate's keeps its weight (alpha is 1 here, the paper's gate).
     assert anchor_weight(0.4, 1.0, 2, "latent_actor", "schedule") == 0.0
     assert anchor_weight(0.4, 1.0, 2, "latent_actor", "gate") == 0.4 and anchor_weight(0.4, 1.0, 1, "latent_actor", "gate") == 0.0
-    gaps = {}
-    for coef in (0.0, 10.0):
-        model = hopper_spaars(raw_anchor_coef=coef, variant="gate", warmup_steps=10_000, gate_latent="frozen")
-        model.set_logger(configure(str(tmp_path / str(coef)), ["csv"]))
-        model.learn(300)  # the lockout: pi_raw cloned onto the decoded actions
-        model.start_phase(2, "test")
-        model.set_alpha(1.0)
-        obs = model.replay_buffer.sample(256).observations.float()
-
-        def gap() -> float:
-            with th.no_grad():
-                _, _, a_z = model.policy.latent_action(obs, deterministic=True)
-                return float((model.actor(obs, deterministic=True) - a_z).norm(dim=-1).mean())
-
-        before = gap()
-        model.train(300, batch_size=64)
-        gaps[coef] = (before, gap())
-        model.logger.dump(model.num_timesteps)
-        logged = list(csv.DictReader(open(tmp_path / str(coef) / "progress.csv")))[-1]
-        assert ("train/anchor_penalty" in logged) == (coef > 0)
-    (before, free), (_, anchored) = gaps[0.0], gaps[10.0]
+    before, free, anchored = anchored_gaps(tmp_path, alpha=1.0, variant="gate", warmup_steps=10_000, gate_latent="frozen")
     assert free > 1.5 * before and anchored < before
 
 
