@@ -90,7 +90,7 @@ _ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard"
 # ... with pi_raw anchored toward the blend the guard last accepted: spaars_sac.yml's locomotion default.
 _GUARD_ACCEPTED = (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))
 
-# The gate with those, and pi_z frozen after the lockout: spaars_gate.yml's locomotion default.
+# _ROLLBACK_GUARD with the gate's pi_z frozen after its lockout: spaars_gate.yml's locomotion default.
 _GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
 
 METHODS = {
