@@ -291,6 +291,31 @@ def test_report_reads_safety_over_the_first_100k_when_a_run_goes_on(tmp_path):
     assert cells[5].startswith("-15.0 ") and cells[6].startswith("100 ") and cells[7].startswith("50.0 ")
 
 
+def test_report_ablation_reads_the_first_100k_and_says_which_runs_stayed_in_phase_1(tmp_path):
+    curves = {"spaars_paper": [(0, 40.0, 1), (50_000, 20.0, 1), (100_000, 60.0, 2), (200_000, 5.0, 3)],
+              "spaars": [(0, 40.0, 1), (50_000, 45.0, 2), (100_000, 50.0, 2)],  # left Phase 1 early
+              "spaars+kl0.2": [(0, 40.0, 1), (50_000, 41.0, 1), (100_000, 42.0, 1)]}
+    for method, curve in curves.items():
+        folder = tmp_path / "runs" / "hopper-medium" / method
+        folder.mkdir(parents=True)
+        with (folder / "seed0.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=bench.COLUMNS, restval="nan")
+            writer.writeheader()
+            for step, score, phase in curve:
+                writer.writerow({"step": step, "normalized": score, "return": score, "falls": step // 1000,
+                                 "steps_per_s": 50.0, "phase": phase})
+        (folder / "seed0.json").write_text(json.dumps({"status": "finished", "steps": curve[-1][0], "commit": "abc"}))
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    section = report[report.index("### Ablation on hopper-medium"):]
+    rows = {line.split(" | ")[0].strip("| "): [c.strip() for c in line.strip("|").split("|")]
+            for line in section.splitlines() if line.startswith("| spaars")}
+    assert rows["spaars_paper"][2:] == ["40.0 (n=1)", "20.0 (n=1)", "60.0 (n=1)", "-20.0 (n=1)", "100 (n=1)", "1 of 1", "1"]
+    assert rows["spaars"][-2] == "0 of 1"  # its Phase 2 began before 100k: not Phase 1's fixes alone
+    assert rows["spaars+kl_trust_mode"][2] == "not run" and rows["spaars+kl_trust_mode"][-1] == "0"
+    assert "`latent_target_kl=0.2` (not in the default)" in rows["spaars+kl0.2"][1]
+    assert "spaars+mc_floor" not in rows  # a fix off the chain is listed only where it has runs
+
+
 def test_offline_data_that_does_not_fit_the_buffer_fails_clearly():
     from stable_baselines3.common.buffers import ReplayBuffer
 
