@@ -255,10 +255,11 @@ def last_evaluations(csv_path: Path, last: int = LAST) -> list[float]:
 
 
 def summary_cell(row: dict[str, Any]) -> str:
-    """``mean ± half-width`` over seeds, or the single seed's mean marked as such."""
+    """``mean ± half-width (n=k)`` over seeds (the row's seed column is the union, so each cell says its own n), or the
+    single seed's mean marked as such."""
     if row["ci95"] is None:
         return f"{row['mean']:.1f} (seed {row['seeds'][0]} only)"
-    return f"{row['mean']:.1f} ± {row['ci95']:.1f}"
+    return f"{row['mean']:.1f} ± {row['ci95']:.1f} (n={len(row['seeds'])})"
 
 
 def summarize(out: Path) -> dict[str, Any]:
