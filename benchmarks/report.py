@@ -172,37 +172,36 @@ def first_window(members: list) -> tuple[list[float], list[float], list[float]]:
 # Issue 17's ablation: from the paper's Algorithm 1 to spaars_sac.yml, one fix per row, each row the one above it
 # with that fix on. Read over the first SAFETY_WINDOW steps, which Phase 1 fills on every run so far (checked per
 # run below), so the hand-over's fixes (the guard, the anchor: they act from Phase 2 on) are not in these rows.
-ABLATION = (
-    ("spaars_paper", "Algorithm 1 as written (`spaars_paper.yml`)"),
-    ("spaars_unguarded", "+ the dataset in the buffer, 5k critic pretraining steps, pi_z's target entropy at the "
-                         "prior's, pi_raw's std fitted by BC (`spaars_unguarded.yml`, the `spaars+<fix>` rows' base)"),
-    ("spaars+kl_trust_mode", "+ pi_z's KL to the prior budgeted, the budget grown or shrunk on windows of mode probes' "
-                             "returns (`latent_divergence='prior_kl'`, `latent_kl_ramp='returns'`, `latent_kl_tolerance=2.0`, "
-                             "`latent_kl_evidence='mode'`)"),
-    ("spaars", "+ a failed window restores the last accepted pi_z (`latent_kl_rollback`); = `spaars_sac.yml`, whose "
-               "guard and anchor leave Phase 1 bit for bit as it was "
-               "(`test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was`)"),
-)
+ABLATION = {
+    "spaars_paper": "Algorithm 1 as written (`spaars_paper.yml`)",
+    "spaars_unguarded": "+ the dataset in the buffer, 5k critic pretraining steps, pi_z's target entropy at the "
+                        "prior's, pi_raw's std fitted by BC (`spaars_unguarded.yml`, the `spaars+<fix>` rows' base)",
+    "spaars+kl_trust_mode": "+ pi_z's KL to the prior budgeted, the budget grown or shrunk on windows of mode probes' "
+                            "returns (`latent_divergence='prior_kl'`, `latent_kl_ramp='returns'`, `latent_kl_tolerance=2.0`, "
+                            "`latent_kl_evidence='mode'`)",
+    "spaars": "+ a failed window restores the last accepted pi_z (`latent_kl_rollback`); = `spaars_sac.yml`, whose "
+              "guard and anchor leave Phase 1 bit for bit as it was "
+              "(`test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was`)",
+}
 
 
 def ablation_section(task: str, runs: list) -> list[str]:
     """The ablation rows with runs on ``task`` at the first SAFETY_WINDOW steps, then every other ``spaars+<fix>``
     row with runs there (fixes tried and not adopted), each named by the settings it changes."""
-    chain = dict(ABLATION)
     default = METHODS["spaars"].hyperparams(task)
-    rows = [(m, chain[m]) for m in chain]
-    for m in (m for m in METHODS if m.startswith("spaars+") and m not in chain):
+    rows = list(ABLATION.items())
+    for m in (m for m in METHODS if m.startswith("spaars+") and m not in ABLATION):
         changed = METHODS[m].overrides
         kept = "its settings are the default's" if all(default.get(k) == v for k, v in changed) else "not in the default"
         rows.append((m, "+ " + ", ".join(f"`{k}={v!r}`" for k, v in changed) + f" ({kept})"))
-    window = f"first {SAFETY_WINDOW // 1000}k"
-    lines = [f"### Ablation on {task}, {window} (issue 17)", "",
-             f"| row | what it adds | step 0 | 50k | {window.split()[1]} | dip, {window} | falls, {window} | "
+    end = f"{SAFETY_WINDOW // 1000}k"
+    lines = [f"### Ablation on {task}, first {end} (issue 17)", "",
+             f"| row | what it adds | step 0 | 50k | {end} | dip, first {end} | falls, first {end} | "
              "in Phase 1 throughout | runs |", "|---|---|---|---|---|---|---|---|---|"]
     for method, adds in rows:
         members = [up_to(r, SAFETY_WINDOW) for r in runs if r.method == method]
         members = [r for r in members if r.steps.max() >= SAFETY_WINDOW]
-        if not members and method not in chain:
+        if not members and method not in ABLATION:
             continue
         dips, falls, _ = first_window(members)
         # A run read here as Phase 1's fixes alone must not have reached Phase 2 before the last evaluation read.
@@ -256,7 +255,7 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
                                       colors=colors, ylabel="evaluation success rate (%)")
         lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix(),
                               success_png.relative_to(out.parent).as_posix() if success_png else None)
-        if any(r.method in dict(ABLATION) for r in task_runs):
+        if any(r.method in ABLATION for r in task_runs):
             lines += ablation_section(task, task_runs)
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)
