@@ -210,9 +210,11 @@ def run_one(
     env = evaluation_env(gym.make(task), seed, 0)
     rows: list[dict[str, float]] = []
     start = time.perf_counter()
+    origin = provenance()  # the code the run starts from: HEAD may move before its last record is written
 
     def write_record(status: str, details: dict[str, Any] | None = None) -> None:
-        record = provenance(
+        record = dict(
+            **origin,
             status=status,
             implementation=impl,
             task=task,

@@ -102,6 +102,16 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
     assert details["offline_actor_schedule"] == "'cosine'" and details["offline_steps"] == "20"
 
 
+def test_a_runs_record_names_the_commit_it_started_from_when_head_moves_during_it(tmp_path, monkeypatch):
+    import sb3_spaars.provenance as prov
+
+    heads = iter(["started-here", "moved-on", "moved-on", "moved-on", "moved-on"])  # a commit lands while it trains
+    monkeypatch.setattr(prov, "git_commit", lambda: next(heads))
+    csv_path = peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), episodes_dataset(lengths=(300, 200)), None, None)
+    record = json.loads(csv_path.with_suffix(".json").read_text())
+    assert record["status"] == "finished" and record["commit"] == "started-here"
+
+
 def test_a_run_cut_off_keeps_its_provenance_and_is_not_overwritten_without_asking(tmp_path, monkeypatch):
     dataset = episodes_dataset(lengths=(300, 200))
     real_evaluate, calls = peer.evaluate, []
