@@ -196,9 +196,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     command = "python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv)
+    started = provenance()  # the code this segment runs: HEAD may move before the record is written at its end
+    started = {key: started[key] for key in ("commit", "versions", "created_utc")}
     if args.resume:
-        replay = {**replay, "resumes": [*replay.get("resumes", []), {"from_step": now, "command": command}]}
+        replay = {**replay, "resumes": [*replay.get("resumes", []), {"from_step": now, "command": command, **started}]}
     else:
+        replay["origin"], replay["command"] = started, command  # kept in its checkpoints: a resumed record names its start
         clear_outputs(csv_path, folder)
     train_dir = f"{args.task}_{args.label}_train" + (f"/from_{now}" if args.resume else "")  # SB3's CSV would start anew
     model.set_logger(configure(str(args.out / train_dir), ["csv"]))
@@ -219,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     model.learn(total_timesteps=start + args.steps - now, callback=CallbackList(callbacks), reset_num_timesteps=False)
     callback.finish()
     record = provenance(
-        command=command,
+        **replay.get("origin", started),  # a replay checkpointed before origins were kept: this segment's
+        command=replay.get("command", command),
         task=args.task, checkpoint=replay["source"], from_step=start, steps=callback.env_steps - start, seed=seed,
         settings=settings, eval_every=args.eval_every, eval_episodes=args.eval_episodes, phase_log=model.phase_log,
         checkpoint_segments=state.get("segments"), skill_model=str(skill_path),

@@ -523,6 +523,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     episodes = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard_episodes.csv").open()))
     kinds = [int(r["probe"]) for r in episodes if r["phase"] == "2"]
     assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 19 episodes: the replay is not bit-reproducible
+    monkeypatch.setattr("sb3_spaars.provenance.git_commit", lambda: "c0-start")
     # The trailing anchor on a checkpoint saved without pi_bar: the replay adds it, and it pays the anchor in Phase 2.
     assert handover.main([*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--set", "raw_anchor_coef=0.4",
                           "raw_anchor_target=trailing", "--checkpoints", str(tmp_path / "replays"), "--raw-alone", "1"]) == 0
@@ -548,6 +549,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     out = tmp_path / "out"
     with (out / "hopper-medium_trailing.csv").open("a") as f:  # a row past the checkpoint (a replay killed mid-way)
         f.write("450" + ",0" * (len(bench.COLUMNS) - 1) + "\n")
+    monkeypatch.setattr("sb3_spaars.provenance.git_commit", lambda: "c1-resume")
     assert handover.main(resume) == 0
     rows = list(csv.DictReader((out / "hopper-medium_trailing.csv").open()))
     assert [int(r["step"]) for r in rows] == [300, 400, 500]  # the rows up to the checkpoint kept, the rest redone
@@ -557,6 +559,9 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert (meta["from_step"], meta["steps"], meta["checkpoint"], meta["seed"]) == (200, 300, str(checkpoint), 3)
     assert meta["settings"] == {"raw_anchor_coef": 0.4, "raw_anchor_target": "trailing"}
     assert [r["from_step"] for r in meta["resumes"]] == [400]
+    # The record names the commit its replay started from, each resume its own (HEAD moved between them).
+    assert meta["commit"] == "c0-start" and [r["commit"] for r in meta["resumes"]] == ["c1-resume"]
+    assert "--resume" not in meta["command"] and "--resume" in meta["resumes"][0]["command"]
     assert [p.name for p in (tmp_path / "replays" / "hopper-medium_trailing").glob("step_*")] == ["step_000000500"]
     assert handover.main(resume) == 2 and "is at 500 already" in capsys.readouterr().err
     assert handover.main([*argv[:-4], "--label", "none", "--out", str(out), "--resume"]) == 2
