@@ -4,8 +4,8 @@
 
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
-script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine``: the same with d3rlpy's
-cosine actor schedule, IQL's ``offline_actor_schedule="cosine"``) offline on the dataset ``load_dataset(TASK)``
+script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` / ``sb3_spaars_sigmoid_std``: the same with
+d3rlpy's cosine actor schedule / its log sigma parametrisation, :data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)``
 returns, the same number of gradient steps, batch 256, 256x256 networks, one torch thread. All are evaluated here, by the
 same code: every ``--eval-every`` gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env
 seeded as ``benchmarks.run`` seeds its own (seed + 10000), so both implementations meet the same start states.
@@ -52,7 +52,14 @@ DEFAULT_VENV = Path(".venv-d3rlpy")
 D3RLPY = "d3rlpy==2.8.1"
 WORKER = Path(__file__).with_name("peer_d3rlpy.py")
 COLUMNS = ("step", "normalized", "return", "return_std", "wall_s")
-IMPLEMENTATIONS = ("d3rlpy", "sb3_spaars", "sb3_spaars_cosine")  # the last: d3rlpy's cosine actor schedule
+# This project's IQL arms: iql.yml, or iql.yml with one of d3rlpy's choices (each its own files and summary column).
+PROJECT_ARMS: dict[str, dict[str, Any]] = {
+    "sb3_spaars": {},
+    "sb3_spaars_cosine": {"offline_actor_schedule": "cosine"},  # d3rlpy's (and IQL's) cosine actor schedule
+    "sb3_spaars_sigmoid_std": {"policy_kwargs": {"log_std_form": "sigmoid"}},  # d3rlpy's log sigma, starting at -1.5
+}
+IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", "sb3_spaars": "sb3_spaars IQL", "sb3_spaars_cosine": "sb3_spaars IQL, cosine actor schedule",
+                   "sb3_spaars_sigmoid_std": "sb3_spaars IQL, d3rlpy's log sigma"}  # fmt: skip
 LAST = 5  # evaluations averaged per seed
 
 
@@ -126,14 +133,14 @@ def train_project_iql(
     eval_every: int,
     dataset: OfflineDataset,
     evaluate_at: Callable[[Any, int], None],
-    cosine: bool = False,
+    arm: str = "sb3_spaars",
 ) -> dict[str, Any]:
     """This project's IQL (``hyperparams/iql.yml``) offline on ``dataset`` for ``steps`` gradient steps, evaluated every
-    ``eval_every``; ``cosine``: with d3rlpy's (and IQL's) cosine actor schedule over the ``steps``."""
+    ``eval_every``, with the settings of :data:`PROJECT_ARMS` ``[arm]`` on top."""
     kwargs, _ = constructor_kwargs(METHODS["iql"].hyperparams(task))
     kwargs.update(offline_data=dataset, offline_steps=steps)  # the cosine schedule's horizon; trained a chunk at a time
-    if cosine:
-        kwargs["offline_actor_schedule"] = "cosine"
+    for key, value in PROJECT_ARMS[arm].items():
+        kwargs[key] = {**kwargs.get(key, {}), **value} if key == "policy_kwargs" else value
     model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
     for done in range(eval_every, steps + 1, eval_every):
         model.offline_steps = done
@@ -241,7 +248,7 @@ def run_one(
     write_record("running")  # replaces an old record at once: it must not vouch for the new CSV
     csv_path.unlink(missing_ok=True)
     if impl.startswith("sb3_spaars"):
-        details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at, impl.endswith("cosine"))
+        details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at, impl)
     else:
         assert python is not None and data is not None
         details = train_d3rlpy_iql(
@@ -286,7 +293,7 @@ def summarize(out: Path) -> dict[str, Any]:
                     "mean": float(mean),
                     "ci95": float(half) if len(means) > 1 else None,  # one seed has no interval, not a zero-width one
                 }
-    lines = ["| task | d3rlpy IQL | sb3_spaars IQL | sb3_spaars IQL, cosine actor schedule | seeds |", "|---|---|---|---|---|"]
+    lines = [f"| task | {' | '.join(IMPLEMENTATIONS.values())} | seeds |", "|---" * (len(IMPLEMENTATIONS) + 2) + "|"]
     for task, impls in summary.items():
         cells = [summary_cell(impls[i]) if i in impls else "-" for i in IMPLEMENTATIONS]
         seeds = sorted({s for i in impls.values() for s in i["seeds"]})
@@ -314,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         if task not in sb3_spaars.TASKS:
             parser.error(f"unknown task {task!r}; known: {', '.join(sorted(sb3_spaars.TASKS))}.")
-    impls = IMPLEMENTATIONS if args.impl == "all" else (args.impl,)
+    impls = tuple(IMPLEMENTATIONS) if args.impl == "all" else (args.impl,)
     print(f"[peer] {shlex.join(['python', '-m', 'benchmarks.peer', *(argv or sys.argv[1:])])}", flush=True)
     python = ensure_venv(args.venv) if "d3rlpy" in impls else None
     try:

@@ -108,6 +108,37 @@ def test_iql_cosine_actor_schedule_decays_over_the_offline_steps_and_not_online(
         IQL("MlpPolicy", "hopper-medium", offline_data=None, offline_actor_schedule="linear")
 
 
+def test_iql_sigmoid_log_std_starts_at_d3rlpys_sigma_stays_in_bounds_and_survives_save_load(tmp_path):
+    from sb3_spaars.iql.policies import IQLActor
+
+    obs = th.randn(4, 11)
+    clamp, sigmoid = IQLActor(11, 3, [8]), IQLActor(11, 3, [8], log_std_form="sigmoid")
+    assert th.allclose(clamp.distribution(obs).stddev, th.ones(4, 3))  # IQL's: sigma 1 at the start
+    assert th.allclose(sigmoid.distribution(obs).stddev, th.full((4, 3), float(np.exp(-1.5))))  # d3rlpy's: -5 + 7 / 2
+    with th.no_grad():
+        sigmoid.log_std.fill_(50.0)
+        clamp.log_std.fill_(50.0)
+    assert float(sigmoid.distribution(obs).stddev.detach().max()) <= float(np.exp(2.0)) + 1e-4
+    sigmoid.log_prob(obs, th.zeros(4, 3)).sum().backward()
+    clamp.log_prob(obs, th.zeros(4, 3)).sum().backward()
+    assert sigmoid.log_std.grad is not None and clamp.log_std.grad is not None
+    assert float(clamp.log_std.grad.abs().max()) == 0.0  # the hard clamp stops the gradient at its bound ...
+    with th.no_grad():
+        sigmoid.log_std.fill_(0.0)
+        sigmoid.log_std.grad = None
+    sigmoid.log_prob(obs, th.zeros(4, 3)).sum().backward()
+    assert float(sigmoid.log_std.grad.abs().min()) > 0.0  # ... the sigmoid's has one everywhere
+    with pytest.raises(ValueError, match="log_std_form 'exp'"):
+        IQLActor(11, 3, [8], log_std_form="exp")
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=two_action_dataset(200), offline_steps=10, batch_size=32,
+                policy_kwargs=dict(net_arch=[16], log_std_form="sigmoid"), seed=0, device="cpu")  # fmt: skip
+    model.learn(0)
+    model.save(tmp_path / "iql")
+    loaded = IQL.load(tmp_path / "iql", device="cpu", offline_data=None)
+    assert loaded.policy.actor.log_std_form == "sigmoid"
+    th.testing.assert_close(loaded.policy.actor.distribution(obs).stddev, model.policy.actor.distribution(obs).stddev)
+
+
 def test_rlpd_batches_are_half_offline_and_the_critic_is_a_layer_norm_ensemble(tmp_path):
     data = two_action_dataset(500)
     model = RLPD("MlpPolicy", "hopper-medium", offline_data=data, learning_starts=50, batch_size=64,

@@ -21,23 +21,36 @@ class ValueMLP(nn.Sequential):
     optimizer: th.optim.Optimizer
 
 
+LOG_STD_FORMS = ("clamp", "sigmoid")
+
+
 class IQLActor(nn.Module):
     """pi(a | s) = N(tanh(mu(s)), sigma), sigma state-independent (IQL's locomotion actor); samples are clipped to [-1, 1].
 
     :param obs_dim: observation size.
     :param action_dim: action size.
     :param net_arch: hidden sizes.
+    :param log_std_form: how the parameter p gives log sigma within (-5, 2): ``"clamp"`` (IQL's: log sigma = p clamped,
+        p = 0 at the start, so sigma = 1) or ``"sigmoid"`` (d3rlpy's: log sigma = -5 + 7 sigmoid(p), starting at -1.5,
+        sigma 0.22, with a gradient at the bounds).
     """
 
     optimizer: th.optim.Optimizer
 
-    def __init__(self, obs_dim: int, action_dim: int, net_arch: list[int]) -> None:
+    def __init__(self, obs_dim: int, action_dim: int, net_arch: list[int], log_std_form: str = "clamp") -> None:
         super().__init__()
+        if log_std_form not in LOG_STD_FORMS:
+            raise ValueError(f"log_std_form {log_std_form!r}: choose one of {LOG_STD_FORMS}")
         self.mean_net = mlp(obs_dim, action_dim, tuple(net_arch))
         self.log_std = nn.Parameter(th.zeros(action_dim))
+        self.log_std_form = log_std_form
 
     def distribution(self, obs: th.Tensor) -> th.distributions.Normal:
-        log_std = self.log_std.clamp(*GAUSSIAN_LOG_STD_BOUNDS)
+        low, high = GAUSSIAN_LOG_STD_BOUNDS
+        if self.log_std_form == "sigmoid":
+            log_std = low + (high - low) * th.sigmoid(self.log_std)
+        else:
+            log_std = self.log_std.clamp(low, high)
         return th.distributions.Normal(th.tanh(self.mean_net(obs)), log_std.exp())
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
@@ -56,6 +69,7 @@ class IQLPolicy(BasePolicy):
     :param lr_schedule: learning rate schedule (all three optimizers).
     :param net_arch: hidden sizes of every network.
     :param n_critics: K.
+    :param log_std_form: the actor's log sigma parametrisation (:class:`IQLActor`); ``"clamp"`` is IQL's.
     """
 
     def __init__(
@@ -65,6 +79,7 @@ class IQLPolicy(BasePolicy):
         lr_schedule: Schedule,
         net_arch: list[int] | None = None,
         n_critics: int = 2,
+        log_std_form: str = "clamp",
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = False,
@@ -77,9 +92,9 @@ class IQLPolicy(BasePolicy):
             squash_output=True,
             normalize_images=normalize_images,
         )
-        self.net_arch, self.n_critics = list(net_arch or [256, 256]), n_critics
+        self.net_arch, self.n_critics, self.log_std_form = list(net_arch or [256, 256]), n_critics, log_std_form
         obs_dim, action_dim = get_flattened_obs_dim(observation_space), action_space.shape[0]
-        self.actor = IQLActor(obs_dim, action_dim, self.net_arch)
+        self.actor = IQLActor(obs_dim, action_dim, self.net_arch, log_std_form)
         self.critic = EnsembleCritic(obs_dim, action_dim, n_critics, self.net_arch)
         self.critic_target = EnsembleCritic(obs_dim, action_dim, n_critics, self.net_arch)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -102,6 +117,7 @@ class IQLPolicy(BasePolicy):
         data.update(
             net_arch=self.net_arch,
             n_critics=self.n_critics,
+            log_std_form=self.log_std_form,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             lr_schedule=self._dummy_schedule,
