@@ -197,7 +197,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     command = "python -m benchmarks.handover " + " ".join(sys.argv[1:] if argv is None else argv)
     started = provenance()  # the code this segment runs: HEAD may move before the record is written at its end
-    started = {key: started[key] for key in ("commit", "versions", "created_utc")}
     if args.resume:
         replay = {**replay, "resumes": [*replay.get("resumes", []), {"from_step": now, "command": command, **started}]}
     else:

@@ -52,14 +52,13 @@ DEFAULT_VENV = Path(".venv-d3rlpy")
 D3RLPY = "d3rlpy==2.8.1"
 WORKER = Path(__file__).with_name("peer_d3rlpy.py")
 COLUMNS = ("step", "normalized", "return", "return_std", "wall_s")
-# This project's IQL arms: iql.yml, or iql.yml with one of d3rlpy's choices (each its own files and summary column).
-PROJECT_ARMS: dict[str, dict[str, Any]] = {
-    "sb3_spaars": {},
-    "sb3_spaars_cosine": {"offline_actor_schedule": "cosine"},  # d3rlpy's (and IQL's) cosine actor schedule
-    "sb3_spaars_sigmoid_std": {"policy_kwargs": {"log_std_form": "sigmoid"}},  # d3rlpy's log sigma, starting at -1.5
+# This project's IQL arms, each its summary column's label and its settings on top of iql.yml (its own files).
+PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
+    "sb3_spaars": ("sb3_spaars IQL", {}),
+    "sb3_spaars_cosine": ("sb3_spaars IQL, cosine actor schedule", {"offline_actor_schedule": "cosine"}),  # d3rlpy's, IQL's
+    "sb3_spaars_sigmoid_std": ("sb3_spaars IQL, d3rlpy's log sigma", {"policy_kwargs": {"log_std_form": "sigmoid"}}),
 }
-IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", "sb3_spaars": "sb3_spaars IQL", "sb3_spaars_cosine": "sb3_spaars IQL, cosine actor schedule",
-                   "sb3_spaars_sigmoid_std": "sb3_spaars IQL, d3rlpy's log sigma"}  # fmt: skip
+IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", **{arm: label for arm, (label, _) in PROJECT_ARMS.items()}}
 LAST = 5  # evaluations averaged per seed
 
 
@@ -139,7 +138,7 @@ def train_project_iql(
     ``eval_every``, with the settings of :data:`PROJECT_ARMS` ``[arm]`` on top."""
     kwargs, _ = constructor_kwargs(METHODS["iql"].hyperparams(task))
     kwargs.update(offline_data=dataset, offline_steps=steps)  # the cosine schedule's horizon; trained a chunk at a time
-    for key, value in PROJECT_ARMS[arm].items():
+    for key, value in PROJECT_ARMS[arm][1].items():
         kwargs[key] = {**kwargs.get(key, {}), **value} if key == "policy_kwargs" else value
     model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
     for done in range(eval_every, steps + 1, eval_every):
@@ -247,7 +246,7 @@ def run_one(
 
     write_record("running")  # replaces an old record at once: it must not vouch for the new CSV
     csv_path.unlink(missing_ok=True)
-    if impl.startswith("sb3_spaars"):
+    if impl in PROJECT_ARMS:
         details = train_project_iql(task, seed, args.steps, args.eval_every, dataset, evaluate_at, impl)
     else:
         assert python is not None and data is not None
