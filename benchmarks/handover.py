@@ -219,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         keep_until = now if args.resume else None
         callbacks.append(RawAloneProbe(args.task, raw_path, args.eval_every, args.raw_alone, seed, keep_until))
     model.learn(total_timesteps=start + args.steps - now, callback=CallbackList(callbacks), reset_num_timesteps=False)
+    if model.logger.name_to_value:  # SB3 dumps every few episodes only: the last train calls' internals would be lost
+        model._dump_logs()
     callback.finish()
     record = provenance(
         **replay.get("origin", started),  # a replay checkpointed before origins were kept: this segment's

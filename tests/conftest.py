@@ -1,5 +1,7 @@
 import os
+import random
 
+import numpy as np
 import pytest
 import torch as th
 
@@ -19,6 +21,15 @@ def isolated_data_dirs(tmp_path, monkeypatch):
     monkeypatch.setenv("SB3_SPAARS_NO_GENERATE", "1")
     os.makedirs(tmp_path / "home", exist_ok=True)
     return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def seeded_global_rngs():
+    """Every test starts from the same global RNG state, whichever tests ran before it: a network a test builds without
+    a seed of its own (a tiny CVAE, say) is then the same on every run, and so is the test's outcome."""
+    random.seed(0)
+    np.random.seed(0)
+    th.manual_seed(0)
 
 
 @pytest.fixture

@@ -537,6 +537,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     assert meta["settings"] == {"raw_anchor_coef": 0.4} and (meta["from_step"], meta["steps"], meta["seed"]) == (200, 200, 3)
     train = list(csv.DictReader((tmp_path / "out" / "hopper-medium_a_train" / "progress.csv").open()))
     assert any(float(r["train/anchor_penalty"] or 0) > 0 for r in train)  # the setting reached pi_raw's Phase-2 loss
+    assert int(train[-1]["time/total_timesteps"]) == 400  # the internals up to the replay's last step, not its last dump
     assert handover.main([*argv, "--set", "raw_anchor_coef=0.4"]) == 2 and "--overwrite" in capsys.readouterr().err
     assert handover.main([*argv, "--set", "raw_anchr_coef=0.4", "--overwrite"]) == 2
     assert "takes no setting ['raw_anchr_coef']" in capsys.readouterr().err
@@ -553,7 +554,7 @@ def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypat
     # Each Phase-2 episode is logged as the guard's probe or not: they alternate, the first one sampled.
     episodes = list(csv.DictReader((tmp_path / "out" / "hopper-medium_guard_episodes.csv").open()))
     kinds = [int(r["probe"]) for r in episodes if r["phase"] == "2"]
-    assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # 2 to 19 episodes: the replay is not bit-reproducible
+    assert len(kinds) >= 2 and kinds == [i % 2 for i in range(len(kinds))]  # at least one of each
     monkeypatch.setattr("sb3_spaars.provenance.git_commit", lambda: "c0-start")
     # The trailing anchor on a checkpoint saved without pi_bar: the replay adds it, and it pays the anchor in Phase 2.
     assert handover.main([*argv[:-4], "--label", "trailing", "--out", str(tmp_path / "out"), "--set", "raw_anchor_coef=0.4",
