@@ -180,7 +180,7 @@ ABLATION = {
                             "returns (`latent_divergence='prior_kl'`, `latent_kl_ramp='returns'`, `latent_kl_tolerance=2.0`, "
                             "`latent_kl_evidence='mode'`)",
     "spaars": "+ a failed window restores the last accepted pi_z (`latent_kl_rollback`); = `spaars_sac.yml`, whose "
-              "guard and anchor leave Phase 1 bit for bit as it was "
+              "guard, its ratchet and the anchor leave Phase 1 bit for bit as it was "
               "(`test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was`)",
 }
 

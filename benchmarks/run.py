@@ -87,8 +87,10 @@ _TRUST_MODE = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"),
                ("latent_kl_evidence", "mode"))
 # Safe policy improvement in both halves: Phase 1's rollback, then the guarded hand-over (same windows and tolerance).
 _ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard", True))
-# ... with pi_raw anchored toward the blend the guard last accepted: spaars_sac.yml's locomotion default.
+# ... with pi_raw anchored toward the blend the guard last accepted.
 _GUARD_ACCEPTED = (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))
+# ... with the guard's windows tested against the last accepted one (a ratchet): spaars_sac.yml's locomotion default.
+_RATCHET = (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))
 
 # _ROLLBACK_GUARD with the gate's pi_z frozen after its lockout: spaars_gate.yml's locomotion default.
 _GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
@@ -100,7 +102,7 @@ METHODS = {
     "rlpd": Method("rlpd", "rlpd.yml"),
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
-    "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the guarded hand-over
+    "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the ratcheted hand-over
     "spaars_unguarded": Method("spaars_sac", _UNGUARDED, uses_skill_model=True),  # the first table's spaars_sac.yml
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),  # the gate measured best
     "spaars_gate_unguarded": Method("spaars_sac", _GATE_UNGUARDED, uses_skill_model=True),  # the first table's gate
@@ -135,10 +137,11 @@ METHODS = {
     # ... with pi_raw anchored during the hand-over: toward Dec(pi_z(s), s), fading with (1 - alpha) ...
     "spaars+rollback_guard_anchor": Method("spaars_sac", _UNGUARDED, True, (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4))),
     # ... or, at full weight, toward the blend the guard last accepted (the replays in benchmarks/results/handover/):
-    # spaars_sac.yml's locomotion default, so this row and `spaars` train the same model.
+    # the default until the ratchet, which the `spaars` rows up to ec5e7ac were run with.
     "spaars+rollback_guard_accepted": Method("spaars_sac", _UNGUARDED, True, _GUARD_ACCEPTED),
-    # ... and that default with the guard's windows tested against the last accepted candidate's return.
-    "spaars+accepted_reference": Method("spaars_sac", _UNGUARDED, True, (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))),
+    # ... with the guard's windows tested against the last accepted candidate's return: spaars_sac.yml's locomotion
+    # default, so this row and `spaars` train the same model.
+    "spaars+accepted_reference": Method("spaars_sac", _UNGUARDED, True, _RATCHET),
     "spaars+mc_floor": Method("spaars_sac", _UNGUARDED, True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", _UNGUARDED, True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", _UNGUARDED, True, (("raw_critic_input", "blend"),)),

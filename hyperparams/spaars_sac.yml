@@ -11,8 +11,9 @@
 # Phase 1: pi_z's KL to the CVAE prior is budgeted (latent_divergence 'prior_kl'), the budget grows while windows
 # of mode episodes score no worse than the starting pi_z (latent_kl_ramp 'returns', 2 standard errors), and a window
 # that fails restores the last accepted pi_z (latent_kl_rollback). Phase 2: alpha advances only as far as such
-# windows accept the blend (handover_guard), and pi_raw is pulled toward the blend last accepted
-# (raw_anchor_target 'accepted', weight 0.4 as TD3+BC's). The paper's literal algorithm: spaars_paper.yml; the
+# windows accept the blend (handover_guard), each window tested against the last one accepted (handover_reference
+# 'accepted': a ratchet), and pi_raw is pulled toward the blend last accepted (raw_anchor_target 'accepted', weight
+# 0.4 as TD3+BC's). The paper's literal algorithm: spaars_paper.yml; the
 # first table's entry without these: spaars_unguarded.yml.
 locomotion: &locomotion
   n_timesteps: !!float 3e5
@@ -39,6 +40,7 @@ locomotion: &locomotion
   latent_kl_evidence: 'mode'
   latent_kl_rollback: true
   handover_guard: true
+  handover_reference: 'accepted'
   raw_anchor_coef: 0.4
   raw_anchor_target: 'accepted'
 

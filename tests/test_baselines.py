@@ -651,14 +651,16 @@ def test_ablation_methods_are_the_first_tables_spaars_entry_with_one_setting_cha
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
 
 
-def test_the_default_spaars_entry_is_the_measured_guarded_arm():
-    """spaars_sac.yml's locomotion entries are the first table's with the guarded hand-over's settings on, exactly the
+def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():
+    """spaars_sac.yml's locomotion entries are the first table's with the ratcheted hand-over's settings on, exactly the
     harness row they were measured as, so `train.py --algo spaars_sac` trains what RESULTS.md reports for it."""
     for task in ("hopper-medium", "walker2d-medium"):
         default = bench.METHODS["spaars"].hyperparams(task)
-        assert default == bench.METHODS["spaars+rollback_guard_accepted"].hyperparams(task)
+        assert default == bench.METHODS["spaars+accepted_reference"].hyperparams(task)
+        assert default != bench.METHODS["spaars+rollback_guard_accepted"].hyperparams(task)  # the default before it
         assert default != bench.METHODS["spaars_unguarded"].hyperparams(task)
         assert default["handover_guard"] is True and default["raw_anchor_target"] == "accepted"
+        assert default["handover_reference"] == "accepted"
 
 
 def test_the_default_gate_entry_is_the_measured_frozen_latent_arm():

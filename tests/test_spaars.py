@@ -1192,12 +1192,13 @@ def test_critic_mc_floor_holds_dataset_targets_at_their_returns_and_leaves_onlin
 
 
 def test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was():
-    """The guard and the accepted anchor act from Phase 2 on: with them on, Phase 1 trains the same weights from the
-    same seed. So a run's first max_phase1_steps read as the Phase-1 fixes' alone (RESULTS.md's ablation table)."""
+    """The guard, its ratchet and the accepted anchor act from Phase 2 on: with them on, Phase 1 trains the same weights
+    from the same seed. So a run's first max_phase1_steps read as the Phase-1 fixes' alone (RESULTS.md's ablation table)."""
     phase1 = dict(latent_divergence="prior_kl", latent_target_kl=5.0, latent_kl_ramp="returns", latent_kl_window=2,
                   latent_kl_evidence="mode", latent_kl_rollback=True, learning_starts=0, max_phase1_steps=10**6)  # fmt: skip
     plain = hopper_spaars(**phase1).learn(700)  # each model seeds the global RNGs when built: build, then learn
-    fixed = hopper_spaars(**phase1, handover_guard=True, raw_anchor_coef=0.4, raw_anchor_target="accepted").learn(700)
+    fixed = hopper_spaars(**phase1, handover_guard=True, handover_reference="accepted", raw_anchor_coef=0.4,
+                          raw_anchor_target="accepted").learn(700)
     assert plain.phase == fixed.phase == 1 and plain.kl_trust_region.decisions >= 1
     for part in ("latent_actor", "actor", "critic", "rnd"):
         assert same_weights(weights(getattr(plain.policy, part)), weights(getattr(fixed.policy, part))), part
