@@ -138,8 +138,8 @@ def train_project_iql(
     ``eval_every``, with the settings of :data:`PROJECT_ARMS` ``[arm]`` on top."""
     kwargs, _ = constructor_kwargs(METHODS["iql"].hyperparams(task))
     kwargs.update(offline_data=dataset, offline_steps=steps)  # the cosine schedule's horizon; trained a chunk at a time
-    for key, value in PROJECT_ARMS[arm][1].items():
-        kwargs[key] = {**kwargs.get(key, {}), **value} if key == "policy_kwargs" else value
+    for key, value in PROJECT_ARMS[arm][1].items():  # a dict setting (policy_kwargs) adds to iql.yml's, not replaces it
+        kwargs[key] = {**kwargs.get(key, {}), **value} if isinstance(value, dict) else value
     model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
     for done in range(eval_every, steps + 1, eval_every):
         model.offline_steps = done
