@@ -4,11 +4,12 @@
 
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
-script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` / ``sb3_spaars_sigmoid_std``: the same with
-d3rlpy's cosine actor schedule / its log sigma parametrisation, :data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)``
-returns, the same number of gradient steps, batch 256, 256x256 networks, one torch thread. All are evaluated here, by the
-same code: every ``--eval-every`` gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env
-seeded as ``benchmarks.run`` seeds its own (seed + 10000), so both implementations meet the same start states.
+script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` /
+``sb3_spaars_sigmoid_std``: the same with d3rlpy's cosine actor schedule / its log sigma parametrisation,
+:data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same number of gradient steps,
+batch 256, 256x256 networks, one torch thread. All are evaluated here, by the same code: every ``--eval-every``
+gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as ``benchmarks.run`` seeds
+its own (seed + 10000), so both implementations meet the same start states.
 
 Writes ``<--out>/<task>/iql_<impl>_seed<k>.csv`` (step, normalized, return, return_std, wall_s) with a JSON beside it
 (dataset provenance, settings, versions, commit, command), and ``<--out>/summary.json`` and ``summary.md``: per task
@@ -80,8 +81,10 @@ class TorchScriptPolicy:
 
 def export_dataset(dataset: OfflineDataset, path: Path) -> Path:
     """The dataset's ``(s, a, r, terminal, timeout)`` as an ``.npz`` d3rlpy's ``MDPDataset`` reads; an episode the
-    data leaves open at its end is closed by a timeout (d3rlpy needs every episode ended)."""
-    timeouts = dataset["timeouts"].copy()
+    data leaves open at its end is closed by a timeout (d3rlpy needs every episode ended), and one that fell on its
+    time limit's last step (gymnasium reports both flags) keeps only the terminal: d3rlpy wants the two exclusive,
+    and the state is terminal, so its value must not be bootstrapped."""
+    timeouts = dataset["timeouts"] & ~dataset["terminals"]
     if len(timeouts) and not (timeouts[-1] or dataset["terminals"][-1]):
         timeouts[-1] = True
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,15 @@ def test_export_keeps_the_transitions_and_closes_an_open_last_episode(tmp_path):
     np.testing.assert_array_equal(np.load(peer.export_dataset(closed, tmp_path / "c.npz"))["timeouts"], closed["timeouts"])
 
 
+def test_export_keeps_a_fall_on_the_time_limits_last_step_terminal_only(tmp_path):
+    dataset = episodes_dataset(close_last=True)
+    both = dataset.episode_ends[0] - 1  # the first episode falls on its last step, which is also its time limit
+    dataset["timeouts"][both] = True
+    data = np.load(peer.export_dataset(dataset, tmp_path / "d.npz"))
+    assert data["terminals"][both] and not data["timeouts"][both]  # d3rlpy refuses both at once
+    assert not np.any(data["terminals"] & data["timeouts"]) and data["timeouts"].sum() == dataset["timeouts"].sum() - 1
+
+
 class Linear(th.nn.Module):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         return th.tanh(obs[:, :3])
@@ -110,7 +119,8 @@ def test_a_runs_record_names_the_commit_it_started_from_when_head_moves_during_i
 
     heads = iter(["started-here", "moved-on", "moved-on", "moved-on", "moved-on"])  # a commit lands while it trains
     monkeypatch.setattr(prov, "git_commit", lambda: next(heads))
-    csv_path = peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), episodes_dataset(lengths=(300, 200)), None, None)
+    dataset = episodes_dataset(lengths=(300, 200))
+    csv_path = peer.run_one("sb3_spaars", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
     record = json.loads(csv_path.with_suffix(".json").read_text())
     assert record["status"] == "finished" and record["commit"] == "started-here"
 
