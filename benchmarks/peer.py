@@ -5,18 +5,18 @@
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
 script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` /
-``sb3_spaars_sigmoid_std``: the same with d3rlpy's cosine actor schedule / its log sigma parametrisation,
-:data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same number of gradient steps,
-batch 256, 256x256 networks, one torch thread. All are evaluated here, by the same code: every ``--eval-every``
-gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as ``benchmarks.run`` seeds
-its own (seed + 10000), so both implementations meet the same start states.
+``sb3_spaars_sigmoid_std`` / ``sb3_spaars_d3rlpy_actor``: the same with d3rlpy's cosine actor schedule / its log
+sigma parametrisation / both, :data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same
+number of gradient steps, batch 256, 256x256 networks, one torch thread. All are evaluated here, by the same code:
+every ``--eval-every`` gradient steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as
+``benchmarks.run`` seeds its own (seed + 10000), so both implementations meet the same start states.
 
 Writes ``<--out>/<task>/iql_<impl>_seed<k>.csv`` (step, normalized, return, return_std, wall_s) with a JSON beside it
 (dataset provenance, settings, versions, commit, command), and ``<--out>/summary.json`` and ``summary.md``: per task
-and implementation the mean of each seed's last five evaluations, with a 95% Student-t interval over seeds. A
-finished run with the same settings is kept; anything else already there (another setting, a run cut off, whose JSON
-says ``"status": "running"`` and its last step) is refused unless ``--overwrite``; d3rlpy's saved policies go to
-``logs/peer/``.
+and implementation the mean of each seed's last five evaluations, with a 95% Student-t interval over seeds, and each
+project arm's difference from d3rlpy paired by seed (:func:`paired_differences`). A finished run with the same
+settings is kept; anything else already there (another setting, a run cut off, whose JSON says ``"status":
+"running"`` and its last step) is refused unless ``--overwrite``; d3rlpy's saved policies go to ``logs/peer/``.
 """
 
 from __future__ import annotations
@@ -58,6 +58,10 @@ PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_spaars": ("sb3_spaars IQL", {}),
     "sb3_spaars_cosine": ("sb3_spaars IQL, cosine actor schedule", {"offline_actor_schedule": "cosine"}),  # d3rlpy's, IQL's
     "sb3_spaars_sigmoid_std": ("sb3_spaars IQL, d3rlpy's log sigma", {"policy_kwargs": {"log_std_form": "sigmoid"}}),
+    "sb3_spaars_d3rlpy_actor": (  # both of d3rlpy's actor settings at once: their interaction, not each alone
+        "sb3_spaars IQL, d3rlpy's log sigma and cosine schedule",
+        {"offline_actor_schedule": "cosine", "policy_kwargs": {"log_std_form": "sigmoid"}},
+    ),
 }
 IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", **{arm: label for arm, (label, _) in PROJECT_ARMS.items()}}
 LAST = 5  # evaluations averaged per seed
@@ -275,8 +279,8 @@ def summary_cell(row: dict[str, Any]) -> str:
 
 def summarize(out: Path) -> dict[str, Any]:
     """Per task (every folder under ``out``) and implementation, over the finished seeds: each seed's mean of its last
-    five evaluations, their mean and 95% Student-t half-width; writes ``summary.json`` and a Markdown table
-    ``summary.md``."""
+    five evaluations, their mean and 95% Student-t half-width, and the paired differences from d3rlpy; writes
+    ``summary.json`` and Markdown tables of both, ``summary.md``."""
     summary: dict[str, Any] = {}
     for task in sorted(p.name for p in out.iterdir() if p.is_dir()):
         for impl in IMPLEMENTATIONS:
@@ -300,9 +304,50 @@ def summarize(out: Path) -> dict[str, Any]:
         cells = [summary_cell(impls[i]) if i in impls else "-" for i in IMPLEMENTATIONS]
         seeds = sorted({s for i in impls.values() for s in i["seeds"]})
         lines.append(f"| {task} | {' | '.join(cells)} | {', '.join(map(str, seeds))} |")
-    (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary), indent=2))
+    paired = paired_differences(summary)
+    if paired:
+        lines += [
+            "",
+            "| task | arm minus d3rlpy, paired by seed | seeds | per seed | mean ± 95% CI |",
+            "|---|---|---|---|---|",
+        ]
+        for task, arms in paired.items():
+            for arm, row in arms.items():
+                per_seed = ", ".join(f"{d:+.1f}" for d in row["differences"])
+                cell = f"{row['mean']:+.1f} ± {row['ci95']:.1f}" if row["ci95"] is not None else f"{row['mean']:+.1f}"
+                lines.append(
+                    f"| {task} | {IMPLEMENTATIONS[arm]} | {', '.join(map(str, row['seeds']))} | {per_seed} | {cell} |"
+                )
+    (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary, paired=paired), indent=2))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return summary
+
+
+def paired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per task and project arm, its last-five mean minus d3rlpy's on each seed both finished, with the mean difference
+    and its 95% Student-t half-width: the seeds share the data draw and the evaluation starts, so pairing removes the
+    seed-to-seed spread the unpaired intervals carry. An interval that excludes 0 is a gap beyond the seeds' noise."""
+    paired: dict[str, dict[str, Any]] = {}
+    for task, impls in summary.items():
+        if "d3rlpy" not in impls:
+            continue
+        reference = dict(zip(impls["d3rlpy"]["seeds"], impls["d3rlpy"]["last5_per_seed"], strict=True))
+        for arm in PROJECT_ARMS:
+            if arm not in impls:
+                continue
+            own = dict(zip(impls[arm]["seeds"], impls[arm]["last5_per_seed"], strict=True))
+            seeds = sorted(set(own) & set(reference))
+            if not seeds:
+                continue
+            differences = [own[s] - reference[s] for s in seeds]
+            mean, half = confidence_band(np.array(differences))
+            paired.setdefault(task, {})[arm] = {
+                "seeds": seeds,
+                "differences": differences,
+                "mean": float(mean),
+                "ci95": float(half) if len(seeds) > 1 else None,
+            }
+    return paired
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -112,6 +112,9 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
     sigmoid = peer.run_one("sb3_spaars_sigmoid_std", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
     details = json.loads(sigmoid.with_suffix(".json").read_text())["details"]["hyperparams"]
     assert "'log_std_form': 'sigmoid'" in details["policy_kwargs"] and "offline_actor_schedule" not in details
+    both = peer.run_one("sb3_spaars_d3rlpy_actor", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    details = json.loads(both.with_suffix(".json").read_text())["details"]["hyperparams"]
+    assert "'log_std_form': 'sigmoid'" in details["policy_kwargs"] and details["offline_actor_schedule"] == "'cosine'"
 
 
 def test_a_runs_record_names_the_commit_it_started_from_when_head_moves_during_it(tmp_path, monkeypatch):
@@ -171,7 +174,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
     assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
     assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
-    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
     # one finished seed has no interval: the table says so instead of printing a zero-width one
     peer.write_csv(
@@ -179,7 +182,35 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     )
     (folder / "iql_sb3_spaars_seed1.json").write_text(json.dumps({"status": "finished", "seed": 1}))
     assert peer.summarize(tmp_path)["hopper-medium"]["sb3_spaars"]["ci95"] is None
-    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+    assert (
+        "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | - | 0, 1 |"
+        in (tmp_path / "summary.md").read_text()
+    )
+
+
+def test_paired_differences_take_only_the_seeds_both_finished_and_tighten_a_consistent_gap(tmp_path):
+    folder = tmp_path / "hopper-medium"
+    folder.mkdir()
+
+    def finished(impl, seed, score):
+        rows = [{"step": 10 * (i + 1), "normalized": score, "return": 0, "return_std": 0, "wall_s": 0} for i in range(5)]
+        peer.write_csv(folder / f"iql_{impl}_seed{seed}.csv", rows)
+        (folder / f"iql_{impl}_seed{seed}.json").write_text(json.dumps({"status": "finished", "seed": seed}))
+
+    for seed, score in ((0, 50.0), (1, 70.0), (2, 60.0)):
+        finished("d3rlpy", seed, score)
+    for seed, score in ((0, 40.0), (1, 61.0), (3, 99.0)):  # seed 3 has no d3rlpy run to pair with
+        finished("sb3_spaars", seed, score)
+    summary = peer.summarize(tmp_path)
+    paired = json.loads((tmp_path / "summary.json").read_text())["paired"]["hopper-medium"]
+    assert list(paired) == ["sb3_spaars"]  # an arm with no run has no row
+    row = paired["sb3_spaars"]
+    assert row["seeds"] == [0, 1] and row["differences"] == [-10.0, -9.0] and row["mean"] == pytest.approx(-9.5)
+    assert row["ci95"] == pytest.approx(12.706 * np.std([-10, -9], ddof=1) / np.sqrt(2), rel=1e-3)
+    # the unpaired intervals overlap widely; the paired one excludes 0
+    unpaired = summary["hopper-medium"]
+    assert unpaired["d3rlpy"]["ci95"] > 20 and row["mean"] + row["ci95"] < 0
+    assert "| hopper-medium | sb3_spaars IQL | 0, 1 | -10.0, -9.0 | -9.5 ± 6.4 |" in (tmp_path / "summary.md").read_text()
 
 
 def test_unknown_task_and_steps_off_the_evaluation_grid_are_refused(capsys):
