@@ -108,6 +108,49 @@ def test_iql_cosine_actor_schedule_decays_over_the_offline_steps_and_not_online(
         IQL("MlpPolicy", "hopper-medium", offline_data=None, offline_actor_schedule="linear")
 
 
+def test_iql_q_target_reads_v_from_before_or_after_the_value_step_as_set():
+    import copy
+
+    from sb3_spaars.common.ensemble import critic_regression_loss
+
+    one_step = two_action_dataset(400)
+    no_end = np.zeros(400, dtype=bool)  # transitions that bootstrap, so V(s') enters the Q target
+    data = OfflineDataset(one_step["observations"], one_step["actions"], one_step["rewards"],
+                          one_step["next_observations"], no_end, no_end, metadata={"source": "test"})  # fmt: skip
+    # SGD with a large rate: a step proportional to the gradient (Adam's first step is ~ lr sign(g), blind to the
+    # target's size), and a value step big enough that V before and after it give clearly different targets
+    kwargs = dict(net_arch=[16], optimizer_class=th.optim.SGD)
+    def make(which):
+        return IQL("MlpPolicy", "hopper-medium", offline_data=data, offline_steps=0, batch_size=64, learning_rate=0.1,
+                   policy_kwargs=kwargs, seed=0, device="cpu", q_target_value=which)  # fmt: skip
+
+    models = {which: make(which) for which in ("pre_update", "updated")}
+    for model in models.values():
+        model.learn(0)  # sets the logger up; no offline step, no env step
+    pre, post = models["pre_update"], models["updated"]
+    value_before, critic = copy.deepcopy(pre.value), copy.deepcopy(pre.critic)
+    for model in (pre, post):
+        np.random.seed(3)  # the same batch for both (SB3's buffer samples with numpy's global generator)
+        model.train(1, 64)
+    np.random.seed(3)
+    batch = pre.replay_buffer.sample(64)
+    # by hand: one Adam step of the critic toward r + gamma V(s') with V as it was before the value step
+    with th.no_grad():
+        v_next = value_before(batch.next_observations.float()).squeeze(-1)
+        target = batch.rewards.reshape(-1) * pre.reward_scale + (1 - batch.dones.reshape(-1)) * pre.gamma * v_next
+    optimizer = th.optim.SGD(critic.parameters(), lr=0.1)
+    critic_regression_loss(critic(batch.observations.float(), batch.actions), target).backward()
+    optimizer.step()
+    for mine, theirs in zip(critic.parameters(), pre.critic.parameters(), strict=True):
+        th.testing.assert_close(mine, theirs)
+    for a, b in zip(pre.value.parameters(), post.value.parameters(), strict=True):
+        th.testing.assert_close(a, b)  # the setting changes the Q target only, not the value step
+    gap = max(float((a - b).abs().max()) for a, b in zip(pre.critic.parameters(), post.critic.parameters(), strict=True))
+    assert gap > 1e-4  # V after its step gives another target, so another critic
+    with pytest.raises(ValueError, match="Unknown q_target_value 'stale'"):
+        IQL("MlpPolicy", "hopper-medium", offline_data=None, q_target_value="stale")
+
+
 def test_iql_sigmoid_log_std_starts_at_d3rlpys_sigma_stays_in_bounds_and_survives_save_load(tmp_path):
     from sb3_spaars.iql.policies import IQLActor
 

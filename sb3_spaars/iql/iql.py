@@ -44,12 +44,19 @@ def cosine_lr(base: float, step: int, total: int) -> float:
 
 
 ACTOR_SCHEDULES = ("constant", "cosine")
+Q_TARGET_VALUES = ("updated", "pre_update")
 
 
 def check_actor_schedule(schedule: str) -> None:
     """Refuse an ``offline_actor_schedule`` IQL does not know (at construction, and at load, which skips it)."""
     if schedule not in ACTOR_SCHEDULES:
         raise ValueError(f"Unknown offline_actor_schedule {schedule!r}; choose one of {ACTOR_SCHEDULES}.")
+
+
+def check_q_target_value(which: str) -> None:
+    """Refuse a ``q_target_value`` IQL does not know."""
+    if which not in Q_TARGET_VALUES:
+        raise ValueError(f"Unknown q_target_value {which!r}; choose one of {Q_TARGET_VALUES}.")
 
 
 class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
@@ -72,6 +79,9 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         ``"cosine"`` (IQL's and d3rlpy's offline locomotion setting: :func:`cosine_lr` from ``learning_rate`` to 0
         over the ``offline_steps`` given here, one step per gradient step). Online fine-tuning uses ``learning_rate``
         either way, as IQL's fine-tuning configuration does (no decay).
+    :param q_target_value: which V(s') the Q target ``r + gamma V(s')`` reads: ``"updated"`` (IQL's reference code:
+        V after this step's expectile update) or ``"pre_update"`` (d3rlpy's: Q and V are one loss under one optimizer
+        step, so the target reads V from before it). Not a setting of the paper's; kept for the comparison with d3rlpy.
     :param task_id: whose dataset ``offline_data=True`` loads (default: the env's id).
     """
 
@@ -94,6 +104,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         max_weight: float = 100.0,
         reward_scale: str | float = "normalize",
         offline_actor_schedule: str = "constant",
+        q_target_value: str = "updated",
         task_id: str | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 2_000_000,
@@ -114,6 +125,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
         check_actor_schedule(offline_actor_schedule)
+        check_q_target_value(q_target_value)
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
@@ -140,6 +152,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         self.offline_steps, self.offline_steps_done = offline_steps, 0
         self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
         self.offline_actor_schedule, self.offline_schedule_steps = offline_actor_schedule, offline_steps
+        self.q_target_value = q_target_value
         self.reward_scale = 1.0 if reward_scale == "normalize" else float(reward_scale)
         self.dataset_metadata: dict[str, Any] | None = None
         if _init_setup_model:
@@ -176,6 +189,8 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         self.offline_actor_schedule = getattr(self, "offline_actor_schedule", "constant")
         self.offline_schedule_steps = getattr(self, "offline_schedule_steps", self.offline_steps)
         check_actor_schedule(self.offline_actor_schedule)
+        self.q_target_value = getattr(self, "q_target_value", "updated")
+        check_q_target_value(self.q_target_value)
         if self.offline_actor_schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
             raise ValueError(
                 f"offline_steps {self.offline_steps} runs past the cosine actor schedule's horizon "
@@ -208,9 +223,11 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             obs, actions = data.observations.float(), data.actions
             rewards = data.rewards.reshape(-1) * self.reward_scale
             not_done = 1.0 - data.dones.reshape(-1)
+            next_obs = data.next_observations.float()
 
             with th.no_grad():
                 q_target = subset_min(self.critic_target(obs, actions))
+                next_value = self.value(next_obs).squeeze(-1) if self.q_target_value == "pre_update" else None
             v = self.value(obs).squeeze(-1)
             value_loss = expectile_loss(q_target - v, self.expectile)
             self.value.optimizer.zero_grad()
@@ -218,7 +235,9 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             self.value.optimizer.step()
 
             with th.no_grad():
-                td_target = rewards + not_done * self.gamma * self.value(data.next_observations.float()).squeeze(-1)
+                if next_value is None:
+                    next_value = self.value(next_obs).squeeze(-1)
+                td_target = rewards + not_done * self.gamma * next_value
             q = self.critic(obs, actions)
             critic_loss = critic_regression_loss(q, td_target)  # IQL's has no 0.5: the same step under Adam
             self.critic.optimizer.zero_grad()
