@@ -271,6 +271,12 @@ def last_evaluations(csv_path: Path, last: int = LAST) -> list[float]:
     return [float(r["normalized"]) for r in rows[-last:]]
 
 
+def mean_and_interval(values: Sequence[float]) -> dict[str, float | None]:
+    """The mean of ``values`` and its 95% Student-t half-width, ``None`` for one value (no interval, not a zero one)."""
+    mean, half = confidence_band(np.array(values))
+    return {"mean": float(mean), "ci95": float(half) if len(values) > 1 else None}
+
+
 def summary_cell(row: dict[str, Any]) -> str:
     """``mean ± half-width (n=k)`` over seeds (the row's seed column is the union, so each cell says its own n), or the
     single seed's mean marked as such."""
@@ -294,13 +300,7 @@ def summarize(out: Path) -> dict[str, Any]:
                 seeds.append(int(record["seed"]))
                 means.append(float(np.mean(last_evaluations(meta.with_suffix(".csv")))))
             if means:
-                mean, half = confidence_band(np.array(means))
-                summary.setdefault(task, {})[impl] = {
-                    "seeds": seeds,
-                    "last5_per_seed": means,
-                    "mean": float(mean),
-                    "ci95": float(half) if len(means) > 1 else None,  # one seed has no interval, not a zero-width one
-                }
+                summary.setdefault(task, {})[impl] = {"seeds": seeds, "last5_per_seed": means, **mean_and_interval(means)}
     lines = [f"| task | {' | '.join(IMPLEMENTATIONS.values())} | seeds |", "|---" * (len(IMPLEMENTATIONS) + 2) + "|"]
     for task, impls in summary.items():
         cells = [summary_cell(impls[i]) if i in impls else "-" for i in IMPLEMENTATIONS]
@@ -342,13 +342,7 @@ def paired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
             if not seeds:
                 continue
             differences = [own[s] - reference[s] for s in seeds]
-            mean, half = confidence_band(np.array(differences))
-            paired.setdefault(task, {})[arm] = {
-                "seeds": seeds,
-                "differences": differences,
-                "mean": float(mean),
-                "ci95": float(half) if len(seeds) > 1 else None,
-            }
+            paired.setdefault(task, {})[arm] = {"seeds": seeds, "differences": differences, **mean_and_interval(differences)}
     return paired
 
 

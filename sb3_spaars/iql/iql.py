@@ -47,16 +47,10 @@ ACTOR_SCHEDULES = ("constant", "cosine")
 Q_TARGET_VALUES = ("updated", "pre_update")
 
 
-def check_actor_schedule(schedule: str) -> None:
-    """Refuse an ``offline_actor_schedule`` IQL does not know (at construction, and at load, which skips it)."""
-    if schedule not in ACTOR_SCHEDULES:
-        raise ValueError(f"Unknown offline_actor_schedule {schedule!r}; choose one of {ACTOR_SCHEDULES}.")
-
-
-def check_q_target_value(which: str) -> None:
-    """Refuse a ``q_target_value`` IQL does not know."""
-    if which not in Q_TARGET_VALUES:
-        raise ValueError(f"Unknown q_target_value {which!r}; choose one of {Q_TARGET_VALUES}.")
+def check_setting(name: str, value: str, choices: tuple[str, ...]) -> None:
+    """Refuse a value of the string setting ``name`` IQL does not know (at construction, and at load, which skips it)."""
+    if value not in choices:
+        raise ValueError(f"Unknown {name} {value!r}; choose one of {choices}.")
 
 
 class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
@@ -124,8 +118,8 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     ) -> None:
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
-        check_actor_schedule(offline_actor_schedule)
-        check_q_target_value(q_target_value)
+        check_setting("offline_actor_schedule", offline_actor_schedule, ACTOR_SCHEDULES)
+        check_setting("q_target_value", q_target_value, Q_TARGET_VALUES)
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
@@ -188,9 +182,9 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         # A model saved before the setting trains as it did: constant rate (train() reads both attributes).
         self.offline_actor_schedule = getattr(self, "offline_actor_schedule", "constant")
         self.offline_schedule_steps = getattr(self, "offline_schedule_steps", self.offline_steps)
-        check_actor_schedule(self.offline_actor_schedule)
         self.q_target_value = getattr(self, "q_target_value", "updated")
-        check_q_target_value(self.q_target_value)
+        check_setting("offline_actor_schedule", self.offline_actor_schedule, ACTOR_SCHEDULES)
+        check_setting("q_target_value", self.q_target_value, Q_TARGET_VALUES)
         if self.offline_actor_schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
             raise ValueError(
                 f"offline_steps {self.offline_steps} runs past the cosine actor schedule's horizon "
@@ -209,11 +203,16 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
             self.start_time = time.time_ns()  # time/fps measures the online phase only
         return result
 
+    def td_target(self, rewards: th.Tensor, not_done: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+        """IQL's Q target ``r + gamma V(s')``, with V as it is when called (see ``q_target_value``)."""
+        return rewards + not_done * self.gamma * self.value(next_obs).squeeze(-1)
+
     def train(self, gradient_steps: int, batch_size: int = 256, prefix: str = "train") -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.value.optimizer])
         logs: dict[str, list[float]] = {"value_loss": [], "critic_loss": [], "actor_loss": [], "advantage": []}
         cosine = prefix == "offline" and self.offline_actor_schedule == "cosine"
+        target_before_value_step = self.q_target_value == "pre_update"
         base_lr = self.actor.optimizer.param_groups[0]["lr"]
         for i in range(gradient_steps):
             if cosine:
@@ -227,17 +226,17 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
 
             with th.no_grad():
                 q_target = subset_min(self.critic_target(obs, actions))
-                next_value = self.value(next_obs).squeeze(-1) if self.q_target_value == "pre_update" else None
+                if target_before_value_step:
+                    td_target = self.td_target(rewards, not_done, next_obs)
             v = self.value(obs).squeeze(-1)
             value_loss = expectile_loss(q_target - v, self.expectile)
             self.value.optimizer.zero_grad()
             value_loss.backward()
             self.value.optimizer.step()
 
-            with th.no_grad():
-                if next_value is None:
-                    next_value = self.value(next_obs).squeeze(-1)
-                td_target = rewards + not_done * self.gamma * next_value
+            if not target_before_value_step:
+                with th.no_grad():
+                    td_target = self.td_target(rewards, not_done, next_obs)
             q = self.critic(obs, actions)
             critic_loss = critic_regression_loss(q, td_target)  # IQL's has no 0.5: the same step under Adam
             self.critic.optimizer.zero_grad()
