@@ -5,8 +5,9 @@
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
 script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` /
-``sb3_spaars_sigmoid_std`` / ``sb3_spaars_d3rlpy_actor`` / ``sb3_spaars_v_before``: the same with d3rlpy's cosine
-actor schedule / its log sigma parametrisation / both / its Q target from V before the step's V update,
+``sb3_spaars_sigmoid_std`` / ``sb3_spaars_d3rlpy_actor`` / ``sb3_spaars_v_before`` / ``sb3_spaars_d3rlpy_settings``:
+the same with d3rlpy's cosine actor schedule / its log sigma parametrisation / both / its Q target from V before the
+step's V update / all three, which ``benchmarks.peer_lockstep`` shows is d3rlpy's update step for step,
 :data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same number of gradient steps, batch
 256, 256x256 networks, one torch thread. All are evaluated here, by the same code: every ``--eval-every`` gradient
 steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as ``benchmarks.run`` seeds its own
@@ -64,6 +65,10 @@ PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
         {"offline_actor_schedule": "cosine", "policy_kwargs": {"log_std_form": "sigmoid"}},
     ),
     "sb3_spaars_v_before": ("sb3_spaars IQL, Q target from V before its update", {"q_target_value": "pre_update"}),
+    "sb3_spaars_d3rlpy_settings": (  # every setting where this IQL and d3rlpy's differ: the same update (peer_lockstep)
+        "sb3_spaars IQL, all of d3rlpy's settings",
+        {"offline_actor_schedule": "cosine", "q_target_value": "pre_update", "policy_kwargs": {"log_std_form": "sigmoid"}},
+    ),
 }
 IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", **{arm: label for arm, (label, _) in PROJECT_ARMS.items()}}
 LAST = 5  # evaluations averaged per seed

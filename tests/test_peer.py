@@ -117,6 +117,10 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
     assert "'log_std_form': 'sigmoid'" in details["policy_kwargs"] and details["offline_actor_schedule"] == "'cosine'"
     v_before = peer.run_one("sb3_spaars_v_before", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
     assert json.loads(v_before.with_suffix(".json").read_text())["details"]["hyperparams"]["q_target_value"] == "'pre_update'"
+    matched = peer.run_one("sb3_spaars_d3rlpy_settings", "hopper-medium", 0, args_for(tmp_path), dataset, None, None)
+    details = json.loads(matched.with_suffix(".json").read_text())["details"]["hyperparams"]
+    assert details["q_target_value"] == "'pre_update'" and details["offline_actor_schedule"] == "'cosine'"
+    assert "'log_std_form': 'sigmoid'" in details["policy_kwargs"]
 
 
 def test_a_runs_record_names_the_commit_it_started_from_when_head_moves_during_it(tmp_path, monkeypatch):
@@ -176,7 +180,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
     assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
     assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
-    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
     # one finished seed has no interval: the table says so instead of printing a zero-width one
     peer.write_csv(
@@ -185,7 +189,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     (folder / "iql_sb3_spaars_seed1.json").write_text(json.dumps({"status": "finished", "seed": 1}))
     assert peer.summarize(tmp_path)["hopper-medium"]["sb3_spaars"]["ci95"] is None
     assert (
-        "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | - | - | 0, 1 |"
+        "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | - | - | - | 0, 1 |"
         in (tmp_path / "summary.md").read_text()
     )
 
