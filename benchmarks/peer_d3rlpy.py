@@ -16,6 +16,34 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
+
+SETTINGS = dict(
+    actor_learning_rate=3e-4,
+    critic_learning_rate=3e-4,
+    batch_size=256,
+    gamma=0.99,
+    tau=0.005,
+    n_critics=2,
+    expectile=0.7,
+    weight_temp=3.0,
+    max_weight=100.0,
+)
+
+
+def build_iql(steps: int) -> tuple[Any, dict[str, Any]]:
+    """d3rlpy's IQL with its D4RL locomotion settings (the actor's cosine schedule over ``steps``), made on the CPU,
+    and the settings as recorded."""
+    import d3rlpy
+
+    iql = d3rlpy.algos.IQLConfig(
+        **SETTINGS,
+        actor_optim_factory=d3rlpy.optimizers.AdamFactory(
+            lr_scheduler_factory=d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=steps)
+        ),
+        reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0),
+    ).create(device="cpu:0")
+    return iql, dict(SETTINGS)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,24 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         timeouts=data["timeouts"].astype(np.float32),
         action_space=d3rlpy.ActionSpace.CONTINUOUS,
     )
-    settings = dict(
-        actor_learning_rate=3e-4,
-        critic_learning_rate=3e-4,
-        batch_size=256,
-        gamma=0.99,
-        tau=0.005,
-        n_critics=2,
-        expectile=0.7,
-        weight_temp=3.0,
-        max_weight=100.0,
-    )
-    iql = d3rlpy.algos.IQLConfig(
-        **settings,
-        actor_optim_factory=d3rlpy.optimizers.AdamFactory(
-            lr_scheduler_factory=d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=args.steps)
-        ),
-        reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0),
-    ).create(device="cpu:0")
+    iql, settings = build_iql(args.steps)
     args.out.mkdir(parents=True, exist_ok=True)
     record = {
         "d3rlpy": d3rlpy.__version__,
