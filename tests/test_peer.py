@@ -15,14 +15,15 @@ from benchmarks import peer
 from sb3_spaars.data import OfflineDataset
 
 
-def episodes_dataset(lengths=(5, 7, 4), seed=0, close_last=False):
-    """Hopper-shaped episodes of the given lengths: the first falls (terminal), the rest time out, the last maybe open."""
+def episodes_dataset(lengths=(5, 7, 4), seed=0, close_last=False, falls=1):
+    """Hopper-shaped episodes of the given lengths: the first ``falls`` fall (terminal), the rest time out, the last
+    maybe open."""
     rng = np.random.default_rng(seed)
     n = sum(lengths)
     terminals, timeouts = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     ends = np.cumsum(lengths) - 1
-    terminals[ends[0]] = True
-    timeouts[ends[1:-1]] = True
+    terminals[ends[:falls]] = True
+    timeouts[ends[falls:-1]] = True
     timeouts[ends[-1]] = close_last
     return OfflineDataset(
         rng.normal(size=(n, 11)).astype(np.float32),

@@ -5,27 +5,16 @@ import contextlib
 
 import numpy as np
 import pytest
+from test_peer import episodes_dataset
 
 from benchmarks import peer_lockstep as lockstep
 from sb3_spaars.common.ensemble import EnsembleCritic
-from sb3_spaars.data import OfflineDataset
 from sb3_spaars.iql import IQL
 
 
-def small_dataset(n=600, seed=0):
-    rng = np.random.default_rng(seed)
-    terminals, timeouts = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    terminals[19::40] = True  # many falls, so an update that ignored them would show within a few batches
-    timeouts[39::40] = True
-    return OfflineDataset(
-        rng.normal(size=(n, 11)).astype(np.float32),
-        rng.uniform(-1, 1, (n, 3)).astype(np.float32),
-        rng.normal(size=n).astype(np.float32),
-        rng.normal(size=(n, 11)).astype(np.float32),
-        terminals,
-        timeouts,
-        metadata={"source": "test"},
-    )
+def small_dataset():
+    """600 transitions in 30 episodes, half of them falls: an update that ignored terminals would show in a few batches."""
+    return episodes_dataset(lengths=(20,) * 30, falls=15, close_last=True)
 
 
 def test_d3rlpy_names_carry_every_weight_in_d3rlpys_layout_and_back():
