@@ -46,6 +46,22 @@ def build_iql(steps: int) -> tuple[Any, dict[str, Any]]:
     return iql, dict(SETTINGS)
 
 
+def load_mdp_dataset(path: Path) -> Any:
+    """The exported ``.npz`` as d3rlpy's ``MDPDataset`` (episodes split at terminals and timeouts)."""
+    import d3rlpy
+    import numpy as np
+
+    data = np.load(path)
+    return d3rlpy.dataset.MDPDataset(
+        observations=data["observations"],
+        actions=data["actions"],
+        rewards=data["rewards"],
+        terminals=data["terminals"].astype(np.float32),
+        timeouts=data["timeouts"].astype(np.float32),
+        action_space=d3rlpy.ActionSpace.CONTINUOUS,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="peer_d3rlpy.py", description=__doc__.split("\n")[0])
     parser.add_argument("data", type=Path, help="the .npz benchmarks.peer exported")
@@ -56,20 +72,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import d3rlpy
-    import numpy as np
     import torch
 
     torch.set_num_threads(1)
     d3rlpy.seed(args.seed)
-    data = np.load(args.data)
-    dataset = d3rlpy.dataset.MDPDataset(
-        observations=data["observations"],
-        actions=data["actions"],
-        rewards=data["rewards"],
-        terminals=data["terminals"].astype(np.float32),
-        timeouts=data["timeouts"].astype(np.float32),
-        action_space=d3rlpy.ActionSpace.CONTINUOUS,
-    )
+    dataset = load_mdp_dataset(args.data)
     iql, settings = build_iql(args.steps)
     args.out.mkdir(parents=True, exist_ok=True)
     record = {

@@ -18,6 +18,9 @@ mean, log sigma, V and Q on 2048 probe states. Three comparisons:
 - ``one_ulp_perturbation``: this project's code against itself started from weights moved by about one float32 ulp
   (1e-7 relative): how fast rounding noise alone grows in this training.
 
+Beside it, the data each trains on in ``benchmarks.peer``: the transitions d3rlpy's replay buffer holds (from the
+dataset as exported) against this IQL's buffer, by count, falls and sums, and each one's reward scale.
+
 Writes ``benchmarks/results/peer_lockstep.json`` (with the command, commit, d3rlpy's version and the dataset's
 provenance) and ``.md``; the batches and d3rlpy's snapshots go to ``logs/peer/lockstep/``.
 """
@@ -43,7 +46,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 import sb3_spaars
 import sb3_spaars.iql.iql as iql_module
-from benchmarks.peer import DEFAULT_VENV, PROJECT_ARMS, ensure_venv
+from benchmarks.peer import DEFAULT_VENV, PROJECT_ARMS, ensure_venv, export_dataset
 from benchmarks.run import dataset_provenance
 from sb3_spaars.cli import positive_int
 from sb3_spaars.common.ensemble import EnsembleCritic
@@ -75,6 +78,34 @@ def make_batches(dataset: OfflineDataset, steps: int, batch_size: int = 256, see
         "term": as32("terminals", rows),
         "probe_obs": as32("observations", probe),
         "probe_act": as32("actions", probe),
+    }
+
+
+def buffer_fingerprint(model: IQL) -> dict[str, Any]:
+    """:func:`peer_lockstep_d3rlpy.data_fingerprint`'s numbers for this IQL's replay buffer, less the last transition of
+    each time-limited episode (d3rlpy has no s' for it and drops it), and this IQL's return range."""
+    buffer = model.replay_buffer
+    assert buffer is not None
+    rows = slice(0, buffer.pos)
+    keep = buffer.timeouts[rows, 0] == 0
+    falls = (buffer.dones[rows, 0] * (1 - buffer.timeouts[rows, 0]))[keep]
+    as64 = lambda array: array[rows, 0][keep].astype(np.float64)  # noqa: E731
+    return {
+        "transitions": int(keep.sum()),
+        "terminals": float(falls.sum()),
+        "reward_sum": float(as64(buffer.rewards).sum()),
+        "observation_sum": list(as64(buffer.observations).sum(0)),
+        "action_sum": list(as64(buffer.actions).sum(0)),
+        "next_observation_sum": list(as64(buffer.next_observations)[falls == 0].sum(0)),
+        "return_range": 1000.0 / model.reward_scale,
+    }
+
+
+def fingerprint_difference(ours: dict[str, Any], theirs: dict[str, Any]) -> dict[str, float]:
+    """Each fingerprint entry's largest relative difference."""
+    return {
+        key: float(np.max(np.abs(np.subtract(ours[key], theirs[key])) / (np.abs(np.asarray(theirs[key])) + 1e-12)))
+        for key in ours
     }
 
 
@@ -255,8 +286,11 @@ def main(argv: list[str] | None = None) -> int:
     work = WORK_DIR / args.task
     work.mkdir(parents=True, exist_ok=True)
     np.savez(work / "batches.npz", **batches)
-    worker = [str(python), str(WORKER), str(work / "batches.npz"), str(work), "--horizon", str(args.horizon), "--checkpoints"]
-    subprocess.run([*worker, *map(str, checkpoints)], check=True)
+    data = export_dataset(dataset, work / "dataset.npz")
+    worker = [str(python), str(WORKER), str(work / "batches.npz"), str(work), "--horizon", str(args.horizon)]
+    subprocess.run([*worker, "--data", str(data), "--checkpoints", *map(str, checkpoints)], check=True)
+    ours_data = buffer_fingerprint(IQL("MlpPolicy", gym.make(args.task), offline_data=dataset, offline_steps=0))
+    theirs_data = json.loads((work / "d3rlpy_data.json").read_text())
     theirs = {step: np.load(work / f"d3rlpy_{step}.npz") for step in (0, *checkpoints)}
     initial = {k: theirs[0][k] for k in theirs[0].files if not k.startswith("probe/")}
 
@@ -285,12 +319,21 @@ def main(argv: list[str] | None = None) -> int:
         arm_settings=repr(PROJECT_ARMS[ARM][1]),
         d3rlpy=json.loads((work / "d3rlpy_settings.json").read_text()),
         dataset_provenance=dataset_provenance(dataset.metadata),
+        data={
+            "sb3_spaars": ours_data,
+            "d3rlpy": theirs_data,
+            "relative_difference": fingerprint_difference(ours_data, theirs_data),
+        },
         comparisons=rows,
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2, default=str))
-    args.out.with_suffix(".md").write_text(markdown(rows))
+    data_line = ", ".join(f"{k} {v:.1e}" for k, v in record["data"]["relative_difference"].items())
+    args.out.with_suffix(".md").write_text(
+        markdown(rows) + f"\nData, d3rlpy's buffer against this IQL's (largest relative difference): {data_line}\n"
+    )
     print(markdown(rows), end="")
+    print(f"[peer_lockstep] data: {record['data']['relative_difference']}", flush=True)
     return 0
 
 

@@ -6,7 +6,8 @@ Makes d3rlpy's IQL with the settings ``peer_d3rlpy.py`` trains with, saves its i
 step the batches in ``BATCHES.npz`` (rewards already scaled), one per gradient step, and at every checkpoint writes
 ``OUT_DIR/d3rlpy_<step>.npz``: every parameter under d3rlpy's own names (``policy/``, ``q/``, ``qt/``, ``v/``) and the
 networks' outputs on the probe states (``probe/*``). ``d3rlpy_0.npz`` holds the initial weights the project's side
-starts from.
+starts from. With ``--data`` (the ``.npz`` ``benchmarks.peer`` exports) it also writes ``OUT_DIR/d3rlpy_data.json``,
+a fingerprint of the transitions d3rlpy's IQL samples from (:func:`data_fingerprint`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,36 @@ import json
 import sys
 from pathlib import Path
 
-from peer_d3rlpy import build_iql  # this folder is on sys.path when the script runs
+from peer_d3rlpy import build_iql, load_mdp_dataset  # this folder is on sys.path when the script runs
+
+
+def data_fingerprint(path: Path) -> dict[str, object]:
+    """What d3rlpy's IQL trains on, from the exported data: every transition its picker gives (count, falls, and the
+    sums of r, s, a and of s' where not terminal), and the return range its reward scaler divides by."""
+    import numpy as np
+    from d3rlpy.dataset import BasicTransitionPicker
+    from d3rlpy.preprocessing import ReturnBasedRewardScaler
+
+    dataset, picker = load_mdp_dataset(path), BasicTransitionPicker()
+    count, falls, rewards = 0, 0.0, 0.0
+    obs, act, nxt = 0.0, 0.0, 0.0
+    for episode in dataset.episodes:
+        for index in range(episode.transition_count):
+            t = picker(episode, index)
+            count, falls, rewards = count + 1, falls + t.terminal, rewards + float(t.reward[0])
+            obs, act = obs + t.observation.astype(np.float64), act + t.action.astype(np.float64)
+            nxt = nxt if t.terminal else nxt + t.next_observation.astype(np.float64)
+    scaler = ReturnBasedRewardScaler(multiplier=1000.0)
+    scaler.fit_with_transition_picker(dataset.episodes, picker)
+    return {
+        "transitions": count,
+        "terminals": falls,
+        "reward_sum": rewards,
+        "observation_sum": list(obs),
+        "action_sum": list(act),
+        "next_observation_sum": list(nxt),
+        "return_range": float(scaler.return_max - scaler.return_min),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", type=Path)
     parser.add_argument("--checkpoints", type=int, nargs="+", required=True)
     parser.add_argument("--horizon", type=int, default=100_000, help="the actor's cosine schedule's T_max")
+    parser.add_argument("--data", type=Path, help="the exported dataset: also fingerprint what d3rlpy trains on")
     args = parser.parse_args(argv)
 
     import d3rlpy
@@ -58,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "d3rlpy_settings.json").write_text(
         json.dumps({"d3rlpy": d3rlpy.__version__, "torch": torch.__version__, "settings": settings}, indent=2)
     )
+    if args.data is not None:
+        (args.out / "d3rlpy_data.json").write_text(json.dumps(data_fingerprint(args.data), indent=2))
     snapshot(0)
     n = batches["obs"].shape[1]
     step = 0

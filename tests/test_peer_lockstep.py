@@ -49,6 +49,22 @@ def test_batches_scale_rewards_by_the_return_range_and_keep_terminals():
     np.testing.assert_array_equal(batches["next_obs"], dataset["next_observations"][rows])
 
 
+def test_buffer_fingerprint_counts_what_d3rlpy_keeps_of_the_buffer():
+    dataset = small_dataset()
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=dataset, offline_steps=0, buffer_size=1000)
+    fingerprint = lockstep.buffer_fingerprint(model)
+    kept = ~dataset["timeouts"] | dataset["terminals"]  # a time-limited episode's last transition has no s' in d3rlpy
+    assert fingerprint["transitions"] == kept.sum() == 600 - 15 and fingerprint["terminals"] == 15
+    assert fingerprint["reward_sum"] == pytest.approx(dataset["rewards"][kept].astype(np.float64).sum(), rel=1e-6)
+    np.testing.assert_allclose(fingerprint["observation_sum"], dataset["observations"][kept].sum(0), rtol=1e-5, atol=1e-4)
+    falls = dataset["terminals"]
+    np.testing.assert_allclose(
+        fingerprint["next_observation_sum"], dataset["next_observations"][kept & ~falls].sum(0), rtol=1e-5, atol=1e-4
+    )
+    assert fingerprint["return_range"] == pytest.approx(np.ptp(dataset.episode_returns()))
+    assert lockstep.fingerprint_difference(fingerprint, fingerprint)["observation_sum"] == 0.0
+
+
 def test_d3rlpy_float_order_changes_rounding_only_and_is_undone_after():
     batches = lockstep.make_batches(small_dataset(), steps=30, batch_size=32)
     start = lockstep.d3rlpy_named(lockstep.project_iql("hopper-medium", 100))
