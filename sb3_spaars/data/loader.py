@@ -6,6 +6,7 @@ import os
 
 import gymnasium as gym
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.data.dataset import DatasetError, OfflineDataset
 from sb3_spaars.data.hdf5_source import d4rl_dataset_dirs, find_d4rl_hdf5, read_d4rl_hdf5
 from sb3_spaars.data.minari_source import download_minari, local_minari_exists, minari_dataset_path, read_minari
@@ -48,8 +49,8 @@ def load_dataset(
     task = get_task(task_id)
     if hdf5_path is not None:
         source = "hdf5"
-    if source is not None and source not in SOURCES:
-        raise ValueError(f"Unknown dataset source '{source}'; choose one of {SOURCES}.")
+    if source is not None:
+        check_choice("dataset source", source, SOURCES)
     if download is None:
         download = not os.environ.get("SB3_SPAARS_NO_DOWNLOAD")
     if generate is None:

@@ -14,6 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, subset_min
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
 from sb3_spaars.data.dataset import OfflineDataset
@@ -45,12 +46,6 @@ def cosine_lr(base: float, step: int, total: int) -> float:
 
 ACTOR_SCHEDULES = ("constant", "cosine")
 Q_TARGET_VALUES = ("updated", "pre_update")
-
-
-def check_setting(name: str, value: str, choices: tuple[str, ...]) -> None:
-    """Refuse a value of the string setting ``name`` IQL does not know (at construction, and at load, which skips it)."""
-    if value not in choices:
-        raise ValueError(f"Unknown {name} {value!r}; choose one of {choices}.")
 
 
 class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
@@ -118,8 +113,8 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     ) -> None:
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {expectile}.")
-        check_setting("offline_actor_schedule", offline_actor_schedule, ACTOR_SCHEDULES)
-        check_setting("q_target_value", q_target_value, Q_TARGET_VALUES)
+        check_choice("offline_actor_schedule", offline_actor_schedule, ACTOR_SCHEDULES)
+        check_choice("q_target_value", q_target_value, Q_TARGET_VALUES)
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("IQL's Q-target r + gamma V(s') is 1-step; n_steps must be 1.")
         super().__init__(
@@ -183,8 +178,8 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         self.offline_actor_schedule = getattr(self, "offline_actor_schedule", "constant")
         self.offline_schedule_steps = getattr(self, "offline_schedule_steps", self.offline_steps)
         self.q_target_value = getattr(self, "q_target_value", "updated")
-        check_setting("offline_actor_schedule", self.offline_actor_schedule, ACTOR_SCHEDULES)
-        check_setting("q_target_value", self.q_target_value, Q_TARGET_VALUES)
+        check_choice("offline_actor_schedule", self.offline_actor_schedule, ACTOR_SCHEDULES)
+        check_choice("q_target_value", self.q_target_value, Q_TARGET_VALUES)
         if self.offline_actor_schedule == "cosine" and remaining > 0 and self.offline_steps > self.offline_schedule_steps:
             raise ValueError(
                 f"offline_steps {self.offline_steps} runs past the cosine actor schedule's horizon "

@@ -11,6 +11,7 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import GAUSSIAN_LOG_STD_BOUNDS, mlp
 
@@ -39,8 +40,7 @@ class IQLActor(nn.Module):
 
     def __init__(self, obs_dim: int, action_dim: int, net_arch: list[int], log_std_form: str = "clamp") -> None:
         super().__init__()
-        if log_std_form not in LOG_STD_FORMS:
-            raise ValueError(f"Unknown log_std_form {log_std_form!r}; choose one of {LOG_STD_FORMS}.")
+        check_choice("log_std_form", log_std_form, LOG_STD_FORMS)
         self.mean_net = mlp(obs_dim, action_dim, tuple(net_arch))
         self.log_std = nn.Parameter(th.zeros(action_dim))
         self.log_std_form = log_std_form

@@ -11,6 +11,7 @@ import math
 
 import torch as th
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")
@@ -52,14 +53,11 @@ def alpha_schedule(step: int, start: int, length: int, kind: str = "linear") -> 
     :param length: ramp length in env steps.
     :param kind: ``"linear"`` or ``"cosine"``.
     """
+    check_choice("alpha schedule", kind, ALPHA_KINDS)
     if length <= 0:
         return 1.0
     progress = min(1.0, max(0.0, (step - start) / length))
-    if kind == "linear":
-        return progress
-    if kind == "cosine":
-        return 0.5 * (1.0 - math.cos(math.pi * progress))
-    raise ValueError(f"Unknown alpha schedule '{kind}'; choose one of {ALPHA_KINDS}.")
+    return progress if kind == "linear" else 0.5 * (1.0 - math.cos(math.pi * progress))
 
 
 def blend_action(a_z: th.Tensor, a_raw: th.Tensor, alpha: float | th.Tensor) -> th.Tensor:

@@ -17,6 +17,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac.policies import Actor
 from torch import nn
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
@@ -182,8 +183,7 @@ class SPAARSPolicy(BasePolicy):
     ) -> None:
         if use_sde:
             raise ValueError("SPAARS does not support gSDE (use_sde=True).")
-        if latent_divergence not in LATENT_DIVERGENCES:
-            raise ValueError(f"Unknown latent_divergence '{latent_divergence}'; choose one of {LATENT_DIVERGENCES}.")
+        check_choice("latent_divergence", latent_divergence, LATENT_DIVERGENCES)
         # Fused Adam: one kernel per step instead of one per parameter tensor (measurably faster on CPU).
         optimizer_kwargs = (
             {"fused": True, **(optimizer_kwargs or {})} if optimizer_class is th.optim.Adam else optimizer_kwargs

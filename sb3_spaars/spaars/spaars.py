@@ -16,6 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
+from sb3_spaars.common.choices import check_choice
 from sb3_spaars.common.ensemble import (
     EnsembleCritic,
     critic_regression_loss,
@@ -139,8 +140,7 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
     if "latent_kl_window" in settings and int(settings["latent_kl_window"]) < 1:
         raise ValueError(f"latent_kl_window must be at least 1 episode, got {settings['latent_kl_window']}.")
     evidence = settings.get("latent_kl_evidence", "training")
-    if evidence not in LATENT_KL_EVIDENCE:
-        raise ValueError(f"Unknown latent_kl_evidence {evidence!r}; choose one of {LATENT_KL_EVIDENCE}.")
+    check_choice("latent_kl_evidence", evidence, LATENT_KL_EVIDENCE)
     if evidence == "mode" and "latent_kl_ramp" in settings and ramp != "returns":
         raise ValueError("latent_kl_evidence='mode' is evidence for latent_kl_ramp='returns's trust region: set that too.")
     if settings.get("latent_kl_rollback") and "latent_kl_evidence" in settings and evidence != "mode":
@@ -160,8 +160,7 @@ def check_settings(**settings: Any) -> None:
     positive number) and ``offline_ratio`` (``None`` or in [0, 1)).
     """
     for name, (default, choices) in CHOICES.items():
-        if settings.get(name, default) not in choices:
-            raise ValueError(f"Unknown {name} '{settings[name]}'; choose one of {choices}.")
+        check_choice(name, settings.get(name, default), choices)
     anchor = float(settings.get("raw_anchor_coef", 0.0))
     if anchor < 0:
         raise ValueError(f"raw_anchor_coef must be >= 0 (0 turns the anchor off), got {anchor}.")
