@@ -18,8 +18,10 @@ mean, log sigma, V and Q on 2048 probe states. Three comparisons:
 - ``one_ulp_perturbation``: this project's code against itself started from weights moved by about one float32 ulp
   (1e-7 relative): how fast rounding noise alone grows in this training.
 
-Beside it, the data each trains on in ``benchmarks.peer``: the transitions d3rlpy's replay buffer holds (from the
-dataset as exported) against this IQL's buffer, by count, falls and sums, and each one's reward scale.
+Beside it, the evaluation: d3rlpy's last weights played as ``benchmarks.peer`` plays d3rlpy's policies (its saved
+TorchScript) and by this IQL carrying them, on the same start states. And the data each trains on in
+``benchmarks.peer``: the transitions d3rlpy's replay buffer holds (from the dataset as exported) against this IQL's
+buffer, by count, falls and sums, and each one's reward scale.
 
 Writes ``benchmarks/results/peer_lockstep.json`` (with the command, commit, d3rlpy's version and the dataset's
 provenance) and ``.md``; the batches and d3rlpy's snapshots go to ``logs/peer/lockstep/``.
@@ -46,8 +48,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 import sb3_spaars
 import sb3_spaars.iql.iql as iql_module
-from benchmarks.peer import DEFAULT_VENV, PROJECT_ARMS, ensure_venv, export_dataset
-from benchmarks.run import dataset_provenance
+from benchmarks.peer import DEFAULT_VENV, PROJECT_ARMS, TorchScriptPolicy, ensure_venv, evaluate, export_dataset
+from benchmarks.run import dataset_provenance, evaluation_env
 from sb3_spaars.cli import positive_int
 from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.data import OfflineDataset, load_dataset
@@ -107,6 +109,18 @@ def fingerprint_difference(ours: dict[str, Any], theirs: dict[str, Any]) -> dict
         key: float(np.max(np.abs(np.subtract(ours[key], theirs[key])) / (np.abs(np.asarray(theirs[key])) + 1e-12)))
         for key in ours
     }
+
+
+def evaluation_check(task: str, policy_path: Path, weights: Any, episodes: int = 3) -> dict[str, list[float]]:
+    """d3rlpy's saved policy (as ``benchmarks.peer`` evaluates it) and this IQL carrying the same weights, each played
+    on the same start states: the returns, which must agree if the two evaluation paths are one."""
+    model = project_iql(task, 1)
+    load_d3rlpy_named(model, weights)
+    returns = {}
+    for name, policy in (("d3rlpy_torchscript", TorchScriptPolicy(policy_path)), ("sb3_spaars", model)):
+        env = evaluation_env(gym.make(task), 0, 0)
+        returns[name] = [evaluate(policy, task, env, 1)["return"] for _ in range(episodes)]
+    return returns
 
 
 def d3rlpy_named(model: IQL) -> dict[str, np.ndarray]:
@@ -325,12 +339,16 @@ def main(argv: list[str] | None = None) -> int:
             "relative_difference": fingerprint_difference(ours_data, theirs_data),
         },
         comparisons=rows,
+        evaluation=evaluation_check(args.task, work / "d3rlpy_policy.pt", theirs[checkpoints[-1]]),
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2, default=str))
     data_line = ", ".join(f"{k} {v:.1e}" for k, v in record["data"]["relative_difference"].items())
+    eval_line = "; ".join(f"{k} {', '.join(f'{r:.2f}' for r in v)}" for k, v in record["evaluation"].items())
     args.out.with_suffix(".md").write_text(
-        markdown(rows) + f"\nData, d3rlpy's buffer against this IQL's (largest relative difference): {data_line}\n"
+        markdown(rows)
+        + f"\nData, d3rlpy's buffer against this IQL's (largest relative difference): {data_line}\n"
+        + f"\nEvaluation of d3rlpy's step-{checkpoints[-1]} weights, returns on the same starts: {eval_line}\n"
     )
     print(markdown(rows), end="")
     print(f"[peer_lockstep] data: {record['data']['relative_difference']}", flush=True)

@@ -6,8 +6,9 @@ Makes d3rlpy's IQL with the settings ``peer_d3rlpy.py`` trains with, saves its i
 step the batches in ``BATCHES.npz`` (rewards already scaled), one per gradient step, and at every checkpoint writes
 ``OUT_DIR/d3rlpy_<step>.npz``: every parameter under d3rlpy's own names (``policy/``, ``q/``, ``qt/``, ``v/``) and the
 networks' outputs on the probe states (``probe/*``). ``d3rlpy_0.npz`` holds the initial weights the project's side
-starts from. With ``--data`` (the ``.npz`` ``benchmarks.peer`` exports) it also writes ``OUT_DIR/d3rlpy_data.json``,
-a fingerprint of the transitions d3rlpy's IQL samples from (:func:`data_fingerprint`).
+starts from; ``d3rlpy_policy.pt``, the last weights saved as ``peer_d3rlpy.py`` saves the policies it evaluates.
+With ``--data`` (the ``.npz`` ``benchmarks.peer`` exports) it also writes ``OUT_DIR/d3rlpy_data.json``, a fingerprint
+of the transitions d3rlpy's IQL samples from (:func:`data_fingerprint`).
 """
 
 from __future__ import annotations
@@ -112,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             step += 1
         snapshot(step)
         print(f"[peer_lockstep_d3rlpy] step {step}", flush=True)
+    iql.save_policy(str(args.out / "d3rlpy_policy.pt"))  # the last weights as benchmarks.peer evaluates d3rlpy's
     return 0
 
 

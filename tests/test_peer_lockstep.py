@@ -5,6 +5,7 @@ import contextlib
 
 import numpy as np
 import pytest
+import torch as th
 from test_peer import episodes_dataset
 
 from benchmarks import peer_lockstep as lockstep
@@ -89,6 +90,26 @@ def test_d3rlpy_float_order_changes_rounding_only_and_is_undone_after():
     with lockstep.d3rlpy_float_order():
         patched = EnsembleCritic.quantiles
     assert EnsembleCritic.quantiles is not patched and model.td_target.__func__ is IQL.td_target
+
+
+def test_evaluation_check_plays_a_saved_policy_and_this_iql_carrying_its_weights_alike(tmp_path):
+    weights = lockstep.d3rlpy_named(lockstep.project_iql("hopper-medium", 100))
+    layers = [
+        (th.as_tensor(weights[f"policy/{n}.weight"]), th.as_tensor(weights[f"policy/{n}.bias"]))
+        for n in ("_encoder._layers.0", "_encoder._layers.2", "_mu")
+    ]
+
+    def greedy(obs: th.Tensor) -> th.Tensor:  # d3rlpy's saved policy: tanh of the mean network's output
+        h = th.relu(th.nn.functional.linear(obs, *layers[0]))
+        h = th.relu(th.nn.functional.linear(h, *layers[1]))
+        return th.tanh(th.nn.functional.linear(h, *layers[2]))
+
+    th.jit.trace(greedy, th.zeros(1, 11)).save(str(tmp_path / "policy.pt"))
+    returns = lockstep.evaluation_check("hopper-medium", tmp_path / "policy.pt", weights, episodes=2)
+    np.testing.assert_allclose(returns["sb3_spaars"], returns["d3rlpy_torchscript"], rtol=1e-4)
+    weights["policy/_mu.bias"] = weights["policy/_mu.bias"] + 0.5  # another policy plays differently: the check can fail
+    other = lockstep.evaluation_check("hopper-medium", tmp_path / "policy.pt", weights, episodes=2)
+    assert not np.allclose(other["sb3_spaars"], other["d3rlpy_torchscript"], rtol=1e-4)
 
 
 def test_perturbation_moves_every_weight_by_about_an_ulp():
