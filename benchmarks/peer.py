@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import shlex
 import subprocess
@@ -325,7 +326,22 @@ def summarize(out: Path) -> dict[str, Any]:
                 lines.append(
                     f"| {task} | {IMPLEMENTATIONS[arm]} | {', '.join(map(str, row['seeds']))} | {per_seed} | {cell} |"
                 )
-    (out / "summary.json").write_text(json.dumps(provenance(last=LAST, tasks=summary, paired=paired), indent=2))
+    unpaired = unpaired_differences(summary)
+    if unpaired:
+        lines += [
+            "",
+            "| task | arm minus d3rlpy, unpaired | arm's seeds | d3rlpy's seeds | difference of means | permutation p |",
+            "|---|---|---|---|---|---|",
+        ]
+        for task, arms in unpaired.items():
+            for arm, row in arms.items():
+                lines.append(
+                    f"| {task} | {IMPLEMENTATIONS[arm]} | {', '.join(map(str, row['seeds']))} | "
+                    f"{', '.join(map(str, row['reference_seeds']))} | {row['difference']:+.1f} | {row['p']:.3f} |"
+                )
+    (out / "summary.json").write_text(
+        json.dumps(provenance(last=LAST, tasks=summary, paired=paired, unpaired=unpaired), indent=2)
+    )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return summary
 
@@ -349,6 +365,44 @@ def paired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
             differences = [own[s] - reference[s] for s in seeds]
             paired.setdefault(task, {})[arm] = {"seeds": seeds, "differences": differences, **mean_and_interval(differences)}
     return paired
+
+
+def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """Exact two-sided permutation p-value of ``mean(a) - mean(b)``: the share of all ways to split the pooled values
+    into groups of ``len(a)`` and ``len(b)`` whose difference is at least as large in magnitude. It assumes nothing
+    about the scores' distribution, and its smallest value is 2 / C(n, len(a)) (1/35 for four seeds against four)."""
+    pooled = np.array([*a, *b], dtype=float)
+    observed = abs(float(np.mean(a)) - float(np.mean(b)))
+    hits = total = 0
+    for chosen in itertools.combinations(range(len(pooled)), len(a)):
+        mask = np.zeros(len(pooled), dtype=bool)
+        mask[list(chosen)] = True
+        hits += abs(pooled[mask].mean() - pooled[~mask].mean()) >= observed - 1e-9
+        total += 1
+    return hits / total
+
+
+def unpaired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per task and project arm, its mean over seeds minus d3rlpy's over all of d3rlpy's seeds, with
+    :func:`permutation_p`. The two sides' runs of one seed share the evaluation's starts but draw their batches from
+    different random streams, so a seed is a weak pair: this test needs no pairing and takes every finished seed of each
+    side, also those only one side ran."""
+    unpaired: dict[str, dict[str, Any]] = {}
+    for task, impls in summary.items():
+        if "d3rlpy" not in impls:
+            continue
+        reference = impls["d3rlpy"]
+        for arm in PROJECT_ARMS:
+            if arm not in impls or len(impls[arm]["seeds"]) + len(reference["seeds"]) < 3:
+                continue
+            own = impls[arm]
+            unpaired.setdefault(task, {})[arm] = {
+                "seeds": own["seeds"],
+                "reference_seeds": reference["seeds"],
+                "difference": own["mean"] - reference["mean"],
+                "p": permutation_p(own["last5_per_seed"], reference["last5_per_seed"]),
+            }
+    return unpaired
 
 
 def main(argv: list[str] | None = None) -> int:
