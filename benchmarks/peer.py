@@ -16,7 +16,8 @@ steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as
 Writes ``<--out>/<task>/iql_<impl>_seed<k>.csv`` (step, normalized, return, return_std, wall_s) with a JSON beside it
 (dataset provenance, settings, versions, commit, command), and ``<--out>/summary.json`` and ``summary.md``: per task
 and implementation the mean of each seed's last five evaluations, with a 95% Student-t interval over seeds, and each
-project arm's difference from d3rlpy paired by seed (:func:`paired_differences`). A finished run with the same
+project arm's difference from d3rlpy, paired by seed (:func:`paired_differences`) and unpaired with an exact
+permutation p (:func:`unpaired_differences`). A finished run with the same
 settings is kept; anything else already there (another setting, a run cut off, whose JSON says ``"status":
 "running"`` and its last step) is refused unless ``--overwrite``; d3rlpy's saved policies go to ``logs/peer/``.
 """
@@ -27,6 +28,7 @@ import argparse
 import csv
 import itertools
 import json
+import math
 import shlex
 import subprocess
 import sys
@@ -293,8 +295,8 @@ def summary_cell(row: dict[str, Any]) -> str:
 
 def summarize(out: Path) -> dict[str, Any]:
     """Per task (every folder under ``out``) and implementation, over the finished seeds: each seed's mean of its last
-    five evaluations, their mean and 95% Student-t half-width, and the paired differences from d3rlpy; writes
-    ``summary.json`` and Markdown tables of both, ``summary.md``."""
+    five evaluations, their mean and 95% Student-t half-width, and the differences from d3rlpy, paired and unpaired;
+    writes ``summary.json`` and Markdown tables of all three, ``summary.md``."""
     summary: dict[str, Any] = {}
     for task in sorted(p.name for p in out.iterdir() if p.is_dir()):
         for impl in IMPLEMENTATIONS:
@@ -330,14 +332,16 @@ def summarize(out: Path) -> dict[str, Any]:
     if unpaired:
         lines += [
             "",
-            "| task | arm minus d3rlpy, unpaired | arm's seeds | d3rlpy's seeds | difference of means | permutation p |",
-            "|---|---|---|---|---|---|",
+            "| task | arm minus d3rlpy, unpaired | arm's seeds | d3rlpy's seeds | difference of means "
+            "| exact two-sided permutation p | smallest p possible |",
+            "|---|---|---|---|---|---|---|",
         ]
         for task, arms in unpaired.items():
             for arm, row in arms.items():
                 lines.append(
                     f"| {task} | {IMPLEMENTATIONS[arm]} | {', '.join(map(str, row['seeds']))} | "
-                    f"{', '.join(map(str, row['reference_seeds']))} | {row['difference']:+.1f} | {row['p']:.3f} |"
+                    f"{', '.join(map(str, row['reference_seeds']))} | {row['difference']:+.1f} | {row['p']:.3f} | "
+                    f"{row['p_floor']:.3f} |"
                 )
     (out / "summary.json").write_text(
         json.dumps(provenance(last=LAST, tasks=summary, paired=paired, unpaired=unpaired), indent=2)
@@ -348,8 +352,8 @@ def summarize(out: Path) -> dict[str, Any]:
 
 def paired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Per task and project arm, its last-five mean minus d3rlpy's on each seed both finished, with the mean difference
-    and its 95% Student-t half-width: the seeds share the data draw and the evaluation starts, so pairing removes the
-    seed-to-seed spread the unpaired intervals carry. An interval that excludes 0 is a gap beyond the seeds' noise."""
+    and its 95% Student-t half-width. The two runs of a seed share only the evaluation's starts, so pairing removes
+    just the spread those starts cause; :func:`unpaired_differences` is the test that assumes no pairing."""
     paired: dict[str, dict[str, Any]] = {}
     for task, impls in summary.items():
         if "d3rlpy" not in impls:
@@ -369,8 +373,11 @@ def paired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
     """Exact two-sided permutation p-value of ``mean(a) - mean(b)``: the share of all ways to split the pooled values
-    into groups of ``len(a)`` and ``len(b)`` whose difference is at least as large in magnitude. It assumes nothing
-    about the scores' distribution, and its smallest value is 2 / C(n, len(a)) (1/35 for four seeds against four)."""
+    into groups of ``len(a)`` and ``len(b)`` whose difference is at least as large in magnitude. It assumes only that,
+    if the two implementations are the same, the seeds' scores are exchangeable between them; its smallest value is
+    :func:`permutation_floor`. Exact enumeration: fine for the handful of seeds here (8 against 8 takes 0.2 s)."""
+    if not a or not b:
+        raise ValueError(f"permutation_p needs scores on both sides; got {len(a)} and {len(b)}.")
     pooled = np.array([*a, *b], dtype=float)
     observed = abs(float(np.mean(a)) - float(np.mean(b)))
     hits = total = 0
@@ -380,6 +387,13 @@ def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
         hits += abs(pooled[mask].mean() - pooled[~mask].mean()) >= observed - 1e-9
         total += 1
     return hits / total
+
+
+def permutation_floor(n_a: int, n_b: int) -> float:
+    """The smallest :func:`permutation_p` ``n_a`` scores against ``n_b`` can give: the observed split alone, with its
+    mirror image when the groups are the same size (2 / C(8, 4) = 0.029 for four seeds against four, 1 / C(7, 3) =
+    0.029 for three against four). A p at the floor is as far apart as so few seeds can show."""
+    return (2 if n_a == n_b else 1) / math.comb(n_a + n_b, n_a)
 
 
 def unpaired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -401,6 +415,7 @@ def unpaired_differences(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
                 "reference_seeds": reference["seeds"],
                 "difference": own["mean"] - reference["mean"],
                 "p": permutation_p(own["last5_per_seed"], reference["last5_per_seed"]),
+                "p_floor": permutation_floor(len(own["seeds"]), len(reference["seeds"])),
             }
     return unpaired
 

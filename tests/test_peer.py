@@ -224,15 +224,25 @@ def test_paired_differences_take_only_the_seeds_both_finished_and_tighten_a_cons
     row = json.loads((tmp_path / "summary.json").read_text())["unpaired"]["hopper-medium"]["sb3_spaars"]
     assert (row["seeds"], row["reference_seeds"]) == ([0, 1, 3], [0, 1, 2])
     assert row["difference"] == pytest.approx(200 / 3 - 60)
-    assert row["p"] == pytest.approx(peer.permutation_p([40, 61, 99], [50, 70, 60]))
+    assert row["p"] == pytest.approx(16 / 20)  # the three-score sums >= 200 or <= 180
+    assert row["p_floor"] == pytest.approx(2 / 20)
+    assert (
+        "| hopper-medium | sb3_spaars IQL | 0, 1, 3 | 0, 1, 2 | +6.7 | 0.800 | 0.100 |"
+        in (tmp_path / "summary.md").read_text()
+    )
 
 
 def test_permutation_p_is_exact_and_smallest_where_the_groups_do_not_overlap():
     # four against four, every score of one side above the other's: 2 of the C(8, 4) = 70 splits are as extreme
     assert peer.permutation_p([54.3, 71.4, 60.9, 49.5], [45.1, 47.3, 28.8, 38.0]) == pytest.approx(2 / 70)
-    assert peer.permutation_p([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) == 1.0  # no difference: every split is as extreme
+    assert peer.permutation_p([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) == 1.0  # no difference: every split at least as extreme
     # one overlap: the observed split, the more extreme one with 47.0 and 49.5 swapped, and their mirrors: 4 of 70
     assert peer.permutation_p([54.3, 71.4, 60.9, 47.0], [49.5, 46.0, 28.8, 38.0]) == pytest.approx(4 / 70)
+    # groups of different sizes have no mirror split: the floor is the observed split alone
+    assert peer.permutation_p([10.0, 11.0], [0.0, 1.0, 2.0]) == pytest.approx(1 / 10) == peer.permutation_floor(2, 3)
+    assert peer.permutation_floor(4, 4) == pytest.approx(2 / 70)
+    with pytest.raises(ValueError, match="both sides"):
+        peer.permutation_p([], [1.0])
 
 
 def test_unknown_task_and_steps_off_the_evaluation_grid_are_refused(capsys):
