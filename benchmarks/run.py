@@ -100,6 +100,8 @@ METHODS = {
     "tqc": Method("tqc", "tqc.yml"),
     "crossq": Method("crossq", "crossq.yml"),
     "rlpd": Method("rlpd", "rlpd.yml"),
+    # RLPD nearer its reference's UTD 20 (issue 21): 5 critic and actor updates per env step, 5x the compute of `rlpd`.
+    "rlpd_utd5": Method("rlpd", "rlpd.yml", overrides=(("gradient_steps", 5),)),
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the ratcheted hand-over
