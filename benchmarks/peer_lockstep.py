@@ -83,14 +83,22 @@ def make_batches(dataset: OfflineDataset, steps: int, batch_size: int = 256, see
     }
 
 
-def buffer_fingerprint(model: IQL) -> dict[str, Any]:
-    """:func:`peer_lockstep_d3rlpy.data_fingerprint`'s numbers for this IQL's replay buffer, less the last transition of
-    each time-limited episode (d3rlpy has no s' for it and drops it), and this IQL's return range."""
+def kept_rows(model: IQL) -> tuple[slice, np.ndarray, np.ndarray]:
+    """The buffer's filled rows, which of them d3rlpy keeps (all but the last transition of each time-limited episode:
+    it has no s' for it), and which of the kept ones fell."""
     buffer = model.replay_buffer
     assert buffer is not None
     rows = slice(0, buffer.pos)
     keep = buffer.timeouts[rows, 0] == 0
-    falls = (buffer.dones[rows, 0] * (1 - buffer.timeouts[rows, 0]))[keep]
+    return rows, keep, (buffer.dones[rows, 0] * (1 - buffer.timeouts[rows, 0]))[keep]
+
+
+def buffer_fingerprint(model: IQL) -> dict[str, Any]:
+    """:func:`peer_lockstep_d3rlpy.data_fingerprint`'s numbers for this IQL's replay buffer, less the rows d3rlpy drops
+    (:func:`kept_rows`), and this IQL's return range."""
+    buffer = model.replay_buffer
+    assert buffer is not None
+    rows, keep, falls = kept_rows(model)
     as64 = lambda array: array[rows, 0][keep].astype(np.float64)  # noqa: E731
     return {
         "transitions": int(keep.sum()),
@@ -101,6 +109,26 @@ def buffer_fingerprint(model: IQL) -> dict[str, Any]:
         "next_observation_sum": list(as64(buffer.next_observations)[falls == 0].sum(0)),
         "return_range": 1000.0 / model.reward_scale,
     }
+
+
+def buffer_transitions(model: IQL) -> np.ndarray:
+    """This IQL's replay buffer as d3rlpy's transition picker reads the same data: one float32 row ``(s, a, r, s',
+    fell)`` per kept transition (:func:`kept_rows`), in buffer order, s' zero where it fell (d3rlpy's terminal s')."""
+    buffer = model.replay_buffer
+    assert buffer is not None
+    rows, keep, falls = kept_rows(model)
+    n = int(keep.sum())
+    column = lambda array: array[rows, 0][keep].astype(np.float32).reshape(n, -1)  # noqa: E731
+    fell = falls.astype(np.float32).reshape(n, 1)
+    next_obs = np.where(fell == 1, np.float32(0), column(buffer.next_observations))
+    return np.concatenate([column(buffer.observations), column(buffer.actions), column(buffer.rewards), next_obs, fell], 1)
+
+
+def transition_agreement(ours: np.ndarray, theirs: np.ndarray) -> dict[str, int | None]:
+    """How many rows of two transition tables differ, read in order (``None`` if their shapes differ): sums agree
+    for data whose s, a, r and s' were paired differently, rows in order do not."""
+    differing = int((ours != theirs).any(axis=1).sum()) if ours.shape == theirs.shape else None
+    return {"rows": len(ours), "rows_d3rlpy": len(theirs), "rows_differing": differing}
 
 
 def fingerprint_difference(ours: dict[str, Any], theirs: dict[str, Any]) -> dict[str, float]:
@@ -303,8 +331,10 @@ def main(argv: list[str] | None = None) -> int:
     data = export_dataset(dataset, work / "dataset.npz")
     worker = [str(python), str(WORKER), str(work / "batches.npz"), str(work), "--horizon", str(args.horizon)]
     subprocess.run([*worker, "--data", str(data), "--checkpoints", *map(str, checkpoints)], check=True)
-    ours_data = buffer_fingerprint(IQL("MlpPolicy", gym.make(args.task), offline_data=dataset, offline_steps=0))
-    theirs_data = json.loads((work / "d3rlpy_data.json").read_text())
+    loaded = IQL("MlpPolicy", gym.make(args.task), offline_data=dataset, offline_steps=0)
+    ours_data, theirs_data = buffer_fingerprint(loaded), json.loads((work / "d3rlpy_data.json").read_text())
+    rows_agree = transition_agreement(buffer_transitions(loaded), np.load(work / "d3rlpy_transitions.npy"))
+    del loaded
     theirs = {step: np.load(work / f"d3rlpy_{step}.npz") for step in (0, *checkpoints)}
     initial = {k: theirs[0][k] for k in theirs[0].files if not k.startswith("probe/")}
 
@@ -337,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             "sb3_spaars": ours_data,
             "d3rlpy": theirs_data,
             "relative_difference": fingerprint_difference(ours_data, theirs_data),
+            "transitions_in_order": rows_agree,
         },
         comparisons=rows,
         evaluation=evaluation_check(args.task, work / "d3rlpy_policy.pt", theirs[checkpoints[-1]]),
@@ -348,6 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.with_suffix(".md").write_text(
         markdown(rows)
         + f"\nData, d3rlpy's buffer against this IQL's (largest relative difference): {data_line}\n"
+        + f"\nData row by row, (s, a, r, s', fell) in order: {rows_agree['rows_differing']} of {rows_agree['rows']} rows "
+        f"differ (d3rlpy: {rows_agree['rows_d3rlpy']} rows)\n"
         + f"\nEvaluation of d3rlpy's step-{checkpoints[-1]} weights, returns on the same starts: {eval_line}\n"
     )
     print(markdown(rows), end="")

@@ -21,9 +21,10 @@ from pathlib import Path
 from peer_d3rlpy import build_iql, load_mdp_dataset  # this folder is on sys.path when the script runs
 
 
-def data_fingerprint(path: Path) -> dict[str, object]:
+def data_fingerprint(path: Path, rows_out: Path) -> dict[str, object]:
     """What d3rlpy's IQL trains on, from the exported data: every transition its picker gives (count, falls, and the
-    sums of r, s, a and of s' where not terminal), and the return range its reward scaler divides by."""
+    sums of r, s, a and of s' where not terminal), and the return range its reward scaler divides by. Writes the
+    transitions themselves to ``rows_out`` (``.npy``, one float32 row ``(s, a, r, s', terminal)`` each, in order)."""
     import numpy as np
     from d3rlpy.dataset import BasicTransitionPicker
     from d3rlpy.preprocessing import ReturnBasedRewardScaler
@@ -31,12 +32,16 @@ def data_fingerprint(path: Path) -> dict[str, object]:
     dataset, picker = load_mdp_dataset(path), BasicTransitionPicker()
     count, falls, rewards = 0, 0.0, 0.0
     obs, act, nxt = 0.0, 0.0, 0.0
+    rows = []
     for episode in dataset.episodes:
         for index in range(episode.transition_count):
             t = picker(episode, index)
             count, falls, rewards = count + 1, falls + t.terminal, rewards + float(t.reward[0])
             obs, act = obs + t.observation.astype(np.float64), act + t.action.astype(np.float64)
             nxt = nxt if t.terminal else nxt + t.next_observation.astype(np.float64)
+            parts = (t.observation, t.action, np.reshape(t.reward, 1), t.next_observation, [t.terminal])
+            rows.append(np.concatenate([np.asarray(x, dtype=np.float32).reshape(-1) for x in parts]))
+    np.save(rows_out, np.stack(rows))
     scaler = ReturnBasedRewardScaler(multiplier=1000.0)
     scaler.fit_with_transition_picker(dataset.episodes, picker)
     return {
@@ -91,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         json.dumps({"d3rlpy": d3rlpy.__version__, "torch": torch.__version__, "settings": settings}, indent=2)
     )
     if args.data is not None:
-        (args.out / "d3rlpy_data.json").write_text(json.dumps(data_fingerprint(args.data), indent=2))
+        fingerprint = data_fingerprint(args.data, args.out / "d3rlpy_transitions.npy")
+        (args.out / "d3rlpy_data.json").write_text(json.dumps(fingerprint, indent=2))
     snapshot(0)
     n = batches["obs"].shape[1]
     step = 0

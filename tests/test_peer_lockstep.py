@@ -66,6 +66,24 @@ def test_buffer_fingerprint_counts_what_d3rlpy_keeps_of_the_buffer():
     assert lockstep.fingerprint_difference(fingerprint, fingerprint)["observation_sum"] == 0.0
 
 
+def test_buffer_transitions_are_d3rlpys_rows_in_order_and_a_mispairing_the_sums_miss_shows():
+    dataset = small_dataset()
+    model = IQL("MlpPolicy", "hopper-medium", offline_data=dataset, offline_steps=0, buffer_size=1000)
+    rows = lockstep.buffer_transitions(model)
+    kept, falls = ~dataset["timeouts"] | dataset["terminals"], dataset["terminals"]
+    expected_next = np.where(falls[:, None], 0.0, dataset["next_observations"])[kept]
+    assert rows.shape == (600 - 15, 11 + 3 + 1 + 11 + 1) and rows.dtype == np.float32
+    np.testing.assert_array_equal(rows[:, :11], dataset["observations"][kept].astype(np.float32))
+    np.testing.assert_array_equal(rows[:, 14], dataset["rewards"][kept].astype(np.float32))
+    np.testing.assert_array_equal(rows[:, 15:26], expected_next.astype(np.float32))
+    np.testing.assert_array_equal(rows[:, 26], falls[kept])
+    assert lockstep.transition_agreement(rows, rows.copy())["rows_differing"] == 0
+    swapped = rows.copy()
+    swapped[[3, 7], 14] = swapped[[7, 3], 14]  # two rewards traded between transitions: every sum is unchanged
+    assert lockstep.transition_agreement(swapped, rows) == {"rows": 585, "rows_d3rlpy": 585, "rows_differing": 2}
+    assert lockstep.transition_agreement(rows[:-1], rows)["rows_differing"] is None
+
+
 def test_d3rlpy_float_order_changes_rounding_only_and_is_undone_after():
     batches = lockstep.make_batches(small_dataset(), steps=30, batch_size=32)
     start = lockstep.d3rlpy_named(lockstep.project_iql("hopper-medium", 100))
