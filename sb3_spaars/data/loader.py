@@ -6,7 +6,7 @@ import os
 
 import gymnasium as gym
 
-from sb3_spaars.common.choices import check_choice
+from sb3_spaars.choices import check_choice
 from sb3_spaars.data.dataset import DatasetError, OfflineDataset
 from sb3_spaars.data.hdf5_source import d4rl_dataset_dirs, find_d4rl_hdf5, read_d4rl_hdf5
 from sb3_spaars.data.minari_source import download_minari, local_minari_exists, minari_dataset_path, read_minari

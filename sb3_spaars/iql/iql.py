@@ -14,7 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_spaars.common.choices import check_choice
+from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, subset_min
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
 from sb3_spaars.data.dataset import OfflineDataset

@@ -11,7 +11,7 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_spaars.common.choices import check_choice
+from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import GAUSSIAN_LOG_STD_BOUNDS, mlp
 

@@ -11,7 +11,7 @@ import math
 
 import torch as th
 
-from sb3_spaars.common.choices import check_choice
+from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")

@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac.policies import Actor
 from torch import nn
 
-from sb3_spaars.common.choices import check_choice
+from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
