@@ -5,10 +5,11 @@
 For each task and seed, trains d3rlpy 2.8.1's IQL with its own D4RL locomotion settings (in a venv of its own, since
 d3rlpy pins gymnasium 1.0.0: ``--venv``, default ``.venv-d3rlpy``, made on first use and reused after, which the
 script says) and this project's IQL (``hyperparams/iql.yml``; ``--impl sb3_spaars_cosine`` /
-``sb3_spaars_sigmoid_std`` / ``sb3_spaars_d3rlpy_actor`` / ``sb3_spaars_v_before`` / ``sb3_spaars_d3rlpy_settings``:
-the same with d3rlpy's cosine actor schedule / its log sigma parametrisation / both / its Q target from V before the
-step's V update / all three, which ``benchmarks.peer_lockstep`` shows is d3rlpy's update step for step,
-:data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same number of gradient steps, batch
+``sb3_spaars_sigmoid_std`` / ``sb3_spaars_d3rlpy_actor`` / ``sb3_spaars_v_before`` / ``sb3_spaars_d3rlpy_settings`` /
+``sb3_spaars_d3rlpy_float_order``: the same with d3rlpy's cosine actor schedule / its log sigma parametrisation /
+both / its Q target from V before the step's V update / all three, which ``benchmarks.peer_lockstep`` shows is
+d3rlpy's update step for step / all three with the operations in d3rlpy's floating-point order, d3rlpy's update bit
+for bit, :data:`PROJECT_ARMS`) offline on the dataset ``load_dataset(TASK)`` returns, the same number of gradient steps, batch
 256, 256x256 networks, one torch thread. All are evaluated here, by the same code: every ``--eval-every`` gradient
 steps, ``--eval-episodes`` deterministic episodes on an evaluation env seeded as ``benchmarks.run`` seeds its own
 (seed + 10000), so both implementations meet the same start states.
@@ -25,6 +26,7 @@ settings is kept; anything else already there (another setting, a run cut off, w
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import itertools
 import json
@@ -44,6 +46,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_spaars
+from benchmarks.peer_float_order import d3rlpy_float_order
 from benchmarks.run import METHODS, dataset_provenance, evaluation_env
 from sb3_spaars.cli import positive_int
 from sb3_spaars.data import OfflineDataset, load_dataset
@@ -72,7 +75,13 @@ PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
         "sb3_spaars IQL, all of d3rlpy's settings",
         {"offline_actor_schedule": "cosine", "q_target_value": "pre_update", "policy_kwargs": {"log_std_form": "sigmoid"}},
     ),
+    "sb3_spaars_d3rlpy_float_order": (  # ... trained under peer_float_order: d3rlpy's update bit for bit on equal inputs
+        "sb3_spaars IQL, all of d3rlpy's settings, d3rlpy's float order",
+        {"offline_actor_schedule": "cosine", "q_target_value": "pre_update", "policy_kwargs": {"log_std_form": "sigmoid"}},
+    ),
 }
+# Arms trained with their floating-point operations in d3rlpy's order (peer_float_order.d3rlpy_float_order).
+FLOAT_ORDER_ARMS = frozenset({"sb3_spaars_d3rlpy_float_order"})
 IMPLEMENTATIONS = {"d3rlpy": "d3rlpy IQL", **{arm: label for arm, (label, _) in PROJECT_ARMS.items()}}
 LAST = 5  # evaluations averaged per seed
 
@@ -158,10 +167,11 @@ def train_project_iql(
     for key, value in PROJECT_ARMS[arm][1].items():  # a dict setting (policy_kwargs) adds to iql.yml's, not replaces it
         kwargs[key] = {**kwargs.get(key, {}), **value} if isinstance(value, dict) else value
     model = IQL(env=Monitor(gym.make(task)), seed=seed, device="cpu", verbose=0, **kwargs)
-    for done in range(eval_every, steps + 1, eval_every):
-        model.offline_steps = done
-        model.learn(0, reset_num_timesteps=False)  # trains offline up to ``offline_steps``, takes no env step
-        evaluate_at(model, done)
+    with d3rlpy_float_order() if arm in FLOAT_ORDER_ARMS else contextlib.nullcontext():
+        for done in range(eval_every, steps + 1, eval_every):
+            model.offline_steps = done
+            model.learn(0, reset_num_timesteps=False)  # trains offline up to ``offline_steps``, takes no env step
+            evaluate_at(model, done)
     return {"hyperparams": {k: repr(v) for k, v in kwargs.items() if k != "offline_data"}, "reward_scale": model.reward_scale}
 
 

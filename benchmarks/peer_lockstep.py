@@ -35,10 +35,8 @@ import json
 import shlex
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-from unittest import mock
 
 import gymnasium as gym
 import numpy as np
@@ -47,11 +45,10 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 import sb3_spaars
-import sb3_spaars.iql.iql as iql_module
 from benchmarks.peer import DEFAULT_VENV, PROJECT_ARMS, TorchScriptPolicy, ensure_venv, evaluate, export_dataset
+from benchmarks.peer_float_order import d3rlpy_float_order
 from benchmarks.run import dataset_provenance, evaluation_env
 from sb3_spaars.cli import positive_int
-from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.data import OfflineDataset, load_dataset
 from sb3_spaars.iql import IQL
 from sb3_spaars.iql.iql import return_range_scale
@@ -195,45 +192,6 @@ def probe(model: IQL, obs: np.ndarray, act: np.ndarray) -> dict[str, np.ndarray]
             "q": model.critic(o, a),
         }
     return {f"probe/{k}": v.numpy() for k, v in values.items()}
-
-
-@contextlib.contextmanager
-def d3rlpy_float_order() -> Iterator[None]:
-    """This project's IQL with its floating-point operations in d3rlpy's order; the same mathematics (the critic
-    loss without 0.5 differs only through Adam's epsilon)."""
-
-    def quantiles(self: EnsembleCritic, obs: th.Tensor, actions: th.Tensor, members: Any = None) -> th.Tensor:
-        x0, last, out = th.cat([obs.float(), actions.float()], dim=-1), len(self.weights) - 1, []
-        for k in range(self.n_critics):
-            x = x0
-            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-                x = th.nn.functional.linear(x, w[k].T, b[k].reshape(-1))
-                x = th.relu(x) if i < last else x
-            out.append(x)
-        return th.stack(out)
-
-    def td_target(self: IQL, rewards: th.Tensor, not_done: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
-        return rewards + self.gamma * self.value(next_obs).squeeze(-1) * not_done
-
-    def critic_loss(q: th.Tensor, y: th.Tensor) -> th.Tensor:
-        total = th.tensor(0.0)
-        for member in q:
-            total += th.nn.functional.mse_loss(member, y, reduction="none").mean()
-        return total
-
-    def polyak(params: Any, targets: Any, tau: float) -> None:
-        with th.no_grad():
-            for p, t in zip(params, targets, strict=True):
-                t.data.mul_(1 - tau)
-                t.data.add_(tau * p.data)
-
-    with (
-        mock.patch.object(EnsembleCritic, "quantiles", quantiles),
-        mock.patch.object(IQL, "td_target", td_target),
-        mock.patch.object(iql_module, "critic_regression_loss", critic_loss),
-        mock.patch.object(iql_module, "polyak_update", polyak),
-    ):
-        yield
 
 
 def project_iql(task: str, horizon: int) -> IQL:

@@ -13,6 +13,7 @@ import torch as th
 
 from benchmarks import peer
 from sb3_spaars.data import OfflineDataset
+from sb3_spaars.iql import IQL
 
 
 def episodes_dataset(lengths=(5, 7, 4), seed=0, close_last=False, falls=1):
@@ -124,6 +125,27 @@ def test_project_iql_run_writes_each_evaluation_and_keeps_a_finished_run(tmp_pat
     assert "'log_std_form': 'sigmoid'" in details["policy_kwargs"]
 
 
+def test_the_float_order_arm_trains_the_matched_arm_with_d3rlpys_rounding_only_while_it_trains():
+    dataset = episodes_dataset(lengths=(300, 200), falls=1)
+    original, weights, patched = IQL.td_target, {}, {}
+
+    def keep(arm):
+        def evaluate_at(model, step):
+            patched[arm] = IQL.td_target is not original  # the patch is on while the arm trains and evaluates
+            weights[arm] = [p.detach().clone() for p in model.policy.parameters()]
+
+        return evaluate_at
+
+    for arm in ("sb3_spaars_d3rlpy_settings", "sb3_spaars_d3rlpy_float_order"):
+        peer.train_project_iql("hopper-medium", 0, 30, 30, dataset, keep(arm), arm)
+        assert IQL.td_target is original  # ... and off again after
+    assert patched == {"sb3_spaars_d3rlpy_settings": False, "sb3_spaars_d3rlpy_float_order": True}
+    pairs = list(zip(weights["sb3_spaars_d3rlpy_settings"], weights["sb3_spaars_d3rlpy_float_order"], strict=True))
+    assert any(not th.equal(a, b) for a, b in pairs)  # the rounding differs ...
+    # ... and little else: Adam's epsilon meets the critic loss's missing 0.5 on the first step (8e-4 of a weight's scale)
+    assert all(float((a - b).abs().max() / b.abs().max()) < 1e-2 for a, b in pairs)
+
+
 def test_a_runs_record_names_the_commit_it_started_from_when_head_moves_during_it(tmp_path, monkeypatch):
     import sb3_spaars.provenance as prov
 
@@ -181,7 +203,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     assert row["seeds"] == [0, 1] and row["last5_per_seed"] == [30.0, 40.0] and row["mean"] == pytest.approx(35.0)
     assert row["ci95"] == pytest.approx(12.706 * np.std([30, 40], ddof=1) / np.sqrt(2), rel=1e-3)
     assert "sb3_spaars" not in summary["hopper-medium"] and list(summary) == ["hopper-medium"]
-    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
+    assert "| hopper-medium | 35.0 ± 63.5 (n=2) | - | - | - | - | - | - | - | 0, 1 |" in (tmp_path / "summary.md").read_text()
 
     # one finished seed has no interval: the table says so instead of printing a zero-width one
     peer.write_csv(
@@ -190,7 +212,7 @@ def test_summary_takes_each_seeds_last_five_and_a_t_interval_over_seeds(tmp_path
     (folder / "iql_sb3_spaars_seed1.json").write_text(json.dumps({"status": "finished", "seed": 1}))
     assert peer.summarize(tmp_path)["hopper-medium"]["sb3_spaars"]["ci95"] is None
     assert (
-        "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | - | - | - | 0, 1 |"
+        "| hopper-medium | 35.0 ± 63.5 (n=2) | 12.0 (seed 1 only) | - | - | - | - | - | - | 0, 1 |"
         in (tmp_path / "summary.md").read_text()
     )
 
