@@ -61,6 +61,12 @@ DEFAULT_VENV = Path(".venv-d3rlpy")
 D3RLPY = "d3rlpy==2.8.1"
 WORKER = Path(__file__).with_name("peer_d3rlpy.py")
 COLUMNS = ("step", "normalized", "return", "return_std", "wall_s")
+# The settings where this IQL and d3rlpy's differ, set to d3rlpy's.
+D3RLPY_SETTINGS: dict[str, Any] = {
+    "offline_actor_schedule": "cosine",
+    "q_target_value": "pre_update",
+    "policy_kwargs": {"log_std_form": "sigmoid"},
+}
 # This project's IQL arms, each its summary column's label and its settings on top of iql.yml (its own files).
 PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
     "sb3_spaars": ("sb3_spaars IQL", {}),
@@ -71,14 +77,10 @@ PROJECT_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
         {"offline_actor_schedule": "cosine", "policy_kwargs": {"log_std_form": "sigmoid"}},
     ),
     "sb3_spaars_v_before": ("sb3_spaars IQL, Q target from V before its update", {"q_target_value": "pre_update"}),
-    "sb3_spaars_d3rlpy_settings": (  # every setting where this IQL and d3rlpy's differ: the same update (peer_lockstep)
-        "sb3_spaars IQL, all of d3rlpy's settings",
-        {"offline_actor_schedule": "cosine", "q_target_value": "pre_update", "policy_kwargs": {"log_std_form": "sigmoid"}},
-    ),
-    "sb3_spaars_d3rlpy_float_order": (  # ... trained under peer_float_order: d3rlpy's update bit for bit on equal inputs
-        "sb3_spaars IQL, all of d3rlpy's settings, d3rlpy's float order",
-        {"offline_actor_schedule": "cosine", "q_target_value": "pre_update", "policy_kwargs": {"log_std_form": "sigmoid"}},
-    ),
+    # every setting where this IQL and d3rlpy's differ: the same update (peer_lockstep)
+    "sb3_spaars_d3rlpy_settings": ("sb3_spaars IQL, all of d3rlpy's settings", D3RLPY_SETTINGS),
+    # ... trained under peer_float_order: d3rlpy's update bit for bit on equal inputs
+    "sb3_spaars_d3rlpy_float_order": ("sb3_spaars IQL, all of d3rlpy's settings, d3rlpy's float order", D3RLPY_SETTINGS),
 }
 # Arms trained with their floating-point operations in d3rlpy's order (peer_float_order.d3rlpy_float_order).
 FLOAT_ORDER_ARMS = frozenset({"sb3_spaars_d3rlpy_float_order"})
@@ -385,18 +387,15 @@ def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
     """Exact two-sided permutation p-value of ``mean(a) - mean(b)``: the share of all ways to split the pooled values
     into groups of ``len(a)`` and ``len(b)`` whose difference is at least as large in magnitude. It assumes only that,
     if the two implementations are the same, the seeds' scores are exchangeable between them; its smallest value is
-    :func:`permutation_floor`. Exact enumeration: fine for the handful of seeds here (8 against 8 takes 0.2 s)."""
+    :func:`permutation_floor`. Exact enumeration: fine for the handful of seeds here (8 against 8 takes 5 ms)."""
     if not a or not b:
         raise ValueError(f"permutation_p needs scores on both sides; got {len(a)} and {len(b)}.")
-    pooled = np.array([*a, *b], dtype=float)
-    observed = abs(float(np.mean(a)) - float(np.mean(b)))
-    hits = total = 0
-    for chosen in itertools.combinations(range(len(pooled)), len(a)):
-        mask = np.zeros(len(pooled), dtype=bool)
-        mask[list(chosen)] = True
-        hits += abs(pooled[mask].mean() - pooled[~mask].mean()) >= observed - 1e-9
-        total += 1
-    return hits / total
+    pooled = [*map(float, a), *map(float, b)]
+    n, k, whole = len(pooled), len(a), sum(pooled)
+    gap = lambda part: abs(part / k - (whole - part) / (n - k))  # noqa: E731  # a split's |mean difference| from its sum
+    observed = gap(sum(pooled[:k]))
+    hits = sum(gap(sum(split)) >= observed - 1e-9 for split in itertools.combinations(pooled, k))
+    return hits / math.comb(n, k)
 
 
 def permutation_floor(n_a: int, n_b: int) -> float:
