@@ -123,6 +123,9 @@ METHODS = {
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
     "supe": Method("supe", "supe.yml", uses_skill_model=True),  # its OPAL is the YAML's LatentActionWrapper's
+    # SPAARS-SUPE (gate) on maze2d: spaars_gate.yml's maze2d entries, over the OPAL SUPE uses, pi_z from OPAL-IQL
+    # (on the maze tasks `spaars` is its schedule variant, spaars_sac.yml's maze2d entries).
+    "spaars_supe": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),
@@ -415,8 +418,8 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     skill_path = skill_model_path(task)
     hyperparams = method.hyperparams(task)
     kwargs, wrapper = constructor_kwargs(hyperparams)
-    if method.uses_skill_model and method.algo.startswith("spaars_"):
-        kwargs["skill_model"] = str(skill_path)
+    if method.uses_skill_model and method.algo.startswith("spaars_") and not kwargs.get("skill_model"):
+        kwargs["skill_model"] = str(skill_path)  # the task's CVAE, unless the entry names its own (OPAL on maze2d)
     settings = {"hyperparams": {k: repr(v) for k, v in hyperparams.items()}, "eval_every": eval_every, "eval_episodes": eval_episodes}
 
     def make_env() -> gym.Env:

@@ -50,3 +50,35 @@ walker2d-medium:
 halfcheetah-medium:
   <<: *locomotion
   skill_kwargs: {latent_dim: 3}
+
+# SPAARS-SUPE (gate) on the maze2d tasks, the paper's headline variant: the gate over the OPAL skills SUPE uses (H = 4,
+# k = 8), deciding once per H-step window and holding its choice for the window, pi_z inheriting OPAL-IQL's latent
+# policy (spaars_sac.yml's maze2d comment says how to make both files), K = 5, m = 3, sigma_max = 10, T_warm = 10k: the
+# paper's settings (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
+maze2d: &maze2d
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  learning_starts: 1000
+  buffer_size: 4000000
+  offline_data: true
+  critic_pretrain_steps: 5000
+  latent_init_steps: 5000
+  variant: 'gate'
+  rnd_coef: 0.1
+  gate_margin: 3.0
+  gate_sigma_max: 10.0
+  warmup_steps: 10000
+  policy_kwargs: "dict(n_critics=5)"
+
+maze2d-umaze:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-umaze_opal4.pt
+  latent_init: logs/skills/maze2d-umaze_opal4_iql.zip
+maze2d-medium:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-medium_opal4.pt
+  latent_init: logs/skills/maze2d-medium_opal4_iql.zip
+maze2d-large:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-large_opal4.pt
+  latent_init: logs/skills/maze2d-large_opal4_iql.zip

@@ -56,8 +56,8 @@ halfcheetah-medium:
 
 # SPAARS-SUPE's tasks: OPAL temporal skills (H = 10, k = 8, as OPAL) and the gate (m = 3, sigma_max = 10, K = 5)
 # as in the paper's kitchen experiment. Not run in this repository yet: the datasets come from Minari
-# (D4RL/kitchen/mixed-v2, D4RL/antmaze/*-v1), which needs a network this machine does not have, and pi_z starts at
-# OPAL's prior rather than the paper's OPAL-IQL latent policy.
+# (D4RL/kitchen/mixed-v2, D4RL/antmaze/*-v1), which needs a network this machine does not have. pi_z starts at
+# OPAL's prior here; give latent_init (as the maze2d entries below do) for the paper's OPAL-IQL warm start.
 opal: &opal
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -77,3 +77,34 @@ opal: &opal
 kitchen-mixed: *opal
 antmaze-medium-play: *opal
 antmaze-large-play: *opal
+
+# SPAARS-SUPE on the maze2d tasks (schedule variant; the gate is spaars_gate.yml's maze2d entries): the OPAL skills SUPE
+# uses (H = 4, k = 8; supe.yml says how to fit them), and pi_z inheriting OPAL-IQL's latent policy (latent_init), made by
+# `python -m sb3_spaars.supe.opal_iql maze2d-medium --skill-model logs/skills/maze2d-medium_opal4.pt --save logs/skills/maze2d-medium_opal4_iql.zip`.
+# The paper's settings otherwise (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
+maze2d: &maze2d
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  learning_starts: 1000
+  buffer_size: 4000000
+  offline_data: true
+  critic_pretrain_steps: 5000
+  latent_init_steps: 5000
+  variant: 'schedule'
+  rnd_coef: 0.1
+  max_phase1_steps: 100000
+  alpha_steps: 50000
+  policy_kwargs: "dict(n_critics=2)"
+
+maze2d-umaze:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-umaze_opal4.pt
+  latent_init: logs/skills/maze2d-umaze_opal4_iql.zip
+maze2d-medium:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-medium_opal4.pt
+  latent_init: logs/skills/maze2d-medium_opal4_iql.zip
+maze2d-large:
+  <<: *maze2d
+  skill_model: logs/skills/maze2d-large_opal4.pt
+  latent_init: logs/skills/maze2d-large_opal4_iql.zip

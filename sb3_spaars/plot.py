@@ -249,19 +249,25 @@ def plot_logdir(logdir: str | Path, outdir: str | Path | None = None) -> list[Pa
 
 
 def _maze_axes(task_id: str, width_per_cell: float = 0.6) -> tuple[Any, Any, tuple[float, float, float, float]]:
-    """A figure with the task's maze drawn: walls in grey (unit cells centred on the origin, row 0 on top) and the
-    evaluation goal as a red star; returns ``(fig, ax, extent)``."""
+    """A figure with the task's maze drawn (:func:`_draw_maze`); returns ``(fig, ax, extent)``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows, cols = np.asarray(sb3_spaars.get_task(task_id).env_kwargs["maze_map"]).shape
+    fig, ax = plt.subplots(figsize=(1.0 + width_per_cell * cols, width_per_cell * rows + 0.6))
+    return fig, ax, _draw_maze(ax, task_id)
+
+
+def _draw_maze(ax: Any, task_id: str) -> tuple[float, float, float, float]:
+    """The task's walls in grey on ``ax`` (unit cells centred on the origin, row 0 on top) and the evaluation goal as a
+    red star; returns the maze's ``extent`` (x from, x to, y from, y to)."""
     from sb3_spaars.tasks.maze2d_maps import EVAL_GOAL_CELLS
 
     maze_map = np.asarray(sb3_spaars.get_task(task_id).env_kwargs["maze_map"])
     rows, cols = maze_map.shape
     extent = (-cols / 2, cols / 2, -rows / 2, rows / 2)
-    fig, ax = plt.subplots(figsize=(1.0 + width_per_cell * cols, width_per_cell * rows + 0.6))
     ax.imshow(
         np.ma.masked_equal(maze_map, 0), extent=extent, cmap="Greys", vmin=0, vmax=1.5, interpolation="nearest", zorder=2
     )
@@ -271,7 +277,7 @@ def _maze_axes(task_id: str, width_per_cell: float = 0.6) -> tuple[Any, Any, tup
     )
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    return fig, ax, extent
+    return extent
 
 
 def _save(fig: Any, path: str | Path) -> Path:
@@ -300,6 +306,48 @@ def plot_maze_coverage(task_id: str, xy: np.ndarray, path: str | Path, title: st
     ax.set_title(title or f"{task_id}: {len(xy):,} positions", fontsize=9)  # wider would run under the colorbar
     ax.legend(loc="upper right", fontsize=7)
     fig.colorbar(image, ax=ax, label="log10 count per 0.1 x 0.1 cell")
+    return _save(fig, path)
+
+
+def binned_mean(xy: np.ndarray, values: np.ndarray, extent: tuple[float, float, float, float], per_cell: int) -> np.ndarray:
+    """The mean of ``values`` over the positions ``xy`` in each of ``per_cell`` x ``per_cell`` bins per maze cell, as an
+    image (row 0 on top; NaN where no position fell)."""
+    cols, rows = round(extent[1] - extent[0]), round(extent[3] - extent[2])
+    bins, ranges = (cols * per_cell, rows * per_cell), [extent[:2], extent[2:]]
+    counts, _, _ = np.histogram2d(xy[:, 0], xy[:, 1], bins=bins, range=ranges)
+    sums, _, _ = np.histogram2d(xy[:, 0], xy[:, 1], bins=bins, range=ranges, weights=values)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / counts, np.nan).T[::-1]
+
+
+def plot_maze_gate_map(
+    task_id: str, xy: np.ndarray, panels: dict[str, np.ndarray], path: str | Path, title: str = "", per_cell: int = 3
+) -> Path:
+    """One maze per panel, each coloured by a per-state statistic's mean where the policy went (the gate's fire rate,
+    A_exploit, sigma_raw), walls in grey, the evaluation goal starred: where the gate hands control to pi_raw, at a
+    glance. Bins no state reached stay blank.
+
+    :param xy: ``(N, 2)`` positions of the rollout's states.
+    :param panels: a title and ``(N,)`` values per panel.
+    :param per_cell: bins per maze cell along each axis.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, cols = np.asarray(sb3_spaars.get_task(task_id).env_kwargs["maze_map"]).shape
+    fig, axes = plt.subplots(1, len(panels), figsize=(len(panels) * (1.6 + 0.55 * cols), 0.55 * rows + 1.0), squeeze=False)
+    for ax, (name, values) in zip(axes[0], panels.items(), strict=True):
+        extent = _draw_maze(ax, task_id)
+        image = ax.imshow(binned_mean(xy, np.asarray(values, dtype=float), extent, per_cell), extent=extent,
+                          cmap="viridis", interpolation="nearest", zorder=1)  # fmt: skip
+        ax.set_title(name, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(image, ax=ax, fraction=0.046, pad=0.02)
+    if title:
+        fig.suptitle(title, fontsize=9)
     return _save(fig, path)
 
 

@@ -62,6 +62,8 @@ def test_every_shipped_yaml_entry_passes_the_key_check():
                  "spaars_paper"):
         assert {(stem, "hopper-medium"), (stem, "walker2d-medium")} <= checked
     assert {("spaars_sac", t) for t in ("kitchen-mixed", "antmaze-medium-play", "antmaze-large-play")} <= checked
+    mazes = ("maze2d-umaze", "maze2d-medium", "maze2d-large")  # SPAARS-SUPE's, schedule and gate, beside SUPE's
+    assert {(stem, t) for stem in ("spaars_sac", "spaars_gate", "supe") for t in mazes} <= checked
 
 
 def test_yaml_typo_fails_with_the_keys_name(tmp_path):

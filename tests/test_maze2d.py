@@ -164,3 +164,139 @@ def test_supe_runs_through_the_benchmark_harness_in_env_steps_with_its_success_r
     assert all(float(r["success"]) in (0.0, 1.0) for r in rows) and all(int(r["falls"]) == 0 for r in rows)  # never ends early
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert meta["status"] == "finished" and meta["algo"] == "supe" and meta["steps"] == 400
+
+
+def _opal_and_opal_iql(tmp_path, seed=0):
+    """A tiny OPAL (H = 4) on 2000 generated maze2d-umaze steps and an OPAL-IQL on its windows, saved."""
+    import torch as th
+
+    from sb3_spaars.skills import OPAL
+    from sb3_spaars.supe.opal_iql import opal_iql
+
+    assert generate_main(["maze2d-umaze", "--n-steps", "2000"]) == 0
+    data = load_dataset("maze2d-umaze", generate=False)
+    space = gym.make("maze2d-umaze").action_space
+    th.manual_seed(seed)
+    opal = OPAL(4, 2, 2, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1).freeze()
+    teacher = opal_iql("maze2d-umaze", opal, dataset=data, offline_steps=300, batch_size=64, policy_kwargs={"net_arch": [16]}, seed=0)
+    teacher.learn(0)
+    teacher.save(tmp_path / "opal_iql.zip")
+    return opal, data, teacher
+
+
+def test_pi_z_inherits_opal_iqls_latent_policy_and_keeps_it_through_save_and_load(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, teacher = _opal_and_opal_iql(tmp_path)
+    kwargs = dict(skill_model=opal, variant="gate", offline_data=data, policy_kwargs={"net_arch": [16], "keep_accepted_latent": True}, seed=0)
+    cold = SPAARS("MlpPolicy", "maze2d-umaze", **kwargs)
+    warm = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=400, **kwargs)
+    report = warm.latent_init_report
+    assert report["states"] == 2000 and report["teacher_fingerprint"] == opal.fingerprint()
+    assert report["loss_after"] < 0.25 * report["loss_before"]
+    obs = th.as_tensor(data["observations"][:500], dtype=th.float32)
+    target = th.as_tensor(teacher.predict(obs.numpy(), deterministic=True)[0])
+    with th.no_grad():
+        def distance(model):
+            return float(((model.policy.latent_actor.sample(obs, deterministic=True)[0] - target) ** 2).sum(-1).mean())
+        assert distance(warm) < 0.25 * distance(cold)  # the cold pi_z plays the prior's mean
+        accepted = warm.policy.accepted_latent_actor.sample(obs, deterministic=True)[0]
+        th.testing.assert_close(accepted, warm.policy.latent_actor.sample(obs, deterministic=True)[0])  # what predict plays
+    assert not warm.policy.latent_actor.optimizer.state  # fresh moments: the regression had its own optimizer
+    warm.save(tmp_path / "warm.zip")
+    loaded = SPAARS.load(tmp_path / "warm.zip", env=gym.make("maze2d-umaze"), latent_init="nowhere.zip", offline_data=data)
+    assert loaded.latent_init_report == report  # inherited once, at construction: load neither redoes nor needs it
+    np.testing.assert_array_equal(loaded.predict(obs.numpy(), deterministic=True)[0], warm.predict(obs.numpy(), deterministic=True)[0])
+
+
+def test_latent_init_refuses_a_policy_of_another_skill_model_and_names_a_missing_file(tmp_path):
+    from sb3_spaars import SPAARS
+    from sb3_spaars.skills import OPAL
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    space = gym.make("maze2d-umaze").action_space
+    other = OPAL(4, 2, 2, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1).freeze()  # other weights
+    kwargs = dict(variant="gate", offline_data=data, policy_kwargs={"net_arch": [16]}, latent_init_steps=10)
+    with pytest.raises(ValueError, match="another skill model"):
+        SPAARS("MlpPolicy", "maze2d-umaze", skill_model=other, latent_init=tmp_path / "opal_iql.zip", **kwargs)
+    with pytest.raises(FileNotFoundError, match="sb3_spaars.supe.opal_iql"):
+        SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, latent_init=tmp_path / "missing.zip", **kwargs)
+    wider = OPAL(4, 2, 3, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1).freeze()  # k = 3
+    with pytest.raises(ValueError, match="latent box"):
+        SPAARS("MlpPolicy", "maze2d-umaze", skill_model=wider, latent_init=tmp_path / "opal_iql.zip", **kwargs)
+
+
+def test_a_model_saved_mid_window_resumes_with_fresh_windows_and_the_same_decisions(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=4,
+                   learning_starts=0, batch_size=32, policy_kwargs={"net_arch": [16], "n_critics": 2}, seed=0)
+    model.learn(10)  # H = 4: the rollout's third window is two steps in
+    assert model.policy._held["rollout"]["left"].tolist() == [2]
+    model.save(tmp_path / "mid.zip")
+    loaded = SPAARS.load(tmp_path / "mid.zip", env=gym.make("maze2d-umaze"), offline_data=data)
+    assert not loaded.policy._held  # an open window's z is not saved: the next episode (SB3 resets the env) starts one
+    obs = th.as_tensor(data["observations"][:3], dtype=th.float32).numpy()
+    for step in range(6):  # the same deterministic windows: one z (and one gate decision) per 4 steps, from the start
+        starts = np.full(3, step == 0)
+        np.testing.assert_array_equal(loaded.predict(obs, episode_start=starts, deterministic=True)[0],
+                                      model.predict(obs, episode_start=starts, deterministic=True)[0])
+    assert loaded.policy._held["predict"]["left"].tolist() == [2, 2, 2]
+    loaded.learn(3, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 13 and loaded.policy._held["rollout"]["left"].tolist() == [1]  # a fresh window, 3 in
+
+
+def test_spaars_supe_runs_through_the_harness_on_its_own_opal_with_pi_z_inherited(tmp_path, harness_workspace):
+    import csv
+
+    from benchmarks import run as bench
+
+    harness_workspace(
+        "maze2d-umaze", "spaars_gate.yml",
+        "maze2d-umaze:\n  n_timesteps: 400\n  policy: 'MlpPolicy'\n  offline_data: true\n  learning_starts: 20\n  batch_size: 32\n"
+        "  variant: 'gate'\n  warmup_steps: 100\n  latent_init_steps: 200\n  policy_kwargs: 'dict(n_critics=2, net_arch=[16])'\n"
+        "  skill_model: logs/skills/maze2d-umaze_opal4.pt\n  latent_init: logs/skills/maze2d-umaze_opal4_iql.zip\n")
+    opal, _, _ = _opal_and_opal_iql(tmp_path / "logs" / "skills")
+    opal.save(tmp_path / "logs" / "skills" / "maze2d-umaze_opal4.pt")
+    (tmp_path / "logs" / "skills" / "opal_iql.zip").rename(tmp_path / "logs" / "skills" / "maze2d-umaze_opal4_iql.zip")
+    # Had the harness given SPAARS the task's CVAE (k = 1, H = 1) instead of the entry's OPAL, latent_init would be refused.
+    assert bench.main(["--tasks", "maze2d-umaze", "--methods", "spaars_supe", "--seeds", "0", "--steps", "400", "--eval-every", "200",
+                       "--eval-episodes", "1", "--out", str(tmp_path / "runs")]) == 0
+    csv_path = tmp_path / "runs" / "maze2d-umaze" / "spaars_supe" / "seed0.csv"
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [int(r["step"]) for r in rows] == [0, 200, 400] and all(float(r["success"]) in (0.0, 1.0) for r in rows)
+    assert float(rows[-1]["gate_fire_rate"]) >= 0.0  # past the lockout, the gate decided
+    meta = json.loads(csv_path.with_suffix(".json").read_text())
+    assert meta["status"] == "finished" and meta["steps"] == 400 and meta["phase_log"][0][:2] == [100, 2]  # lockout over
+
+
+def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_cannot_draw(tmp_path, capsys):
+    from benchmarks import gate_map
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    settings = dict(skill_model=opal, offline_data=data, learning_starts=0, batch_size=32,
+                    policy_kwargs={"net_arch": [16], "n_critics": 2}, seed=0)
+    gate = SPAARS("MlpPolicy", "maze2d-umaze", variant="gate", warmup_steps=8, **settings)
+    gate.learn(40)
+    gate.save(tmp_path / "gate.zip")
+    out = tmp_path / "maps"
+    assert gate_map.main(["maze2d-umaze", str(tmp_path / "gate.zip"), "--steps", "120", "--out", str(out), "--label", "g"]) == 0
+    record = json.loads((out / "maze2d-umaze_g.json").read_text())
+    assert (out / "maze2d-umaze_g.png").stat().st_size > 10_000 and record["horizon"] == 4
+    assert sum(band["states"] for band in record["fire_rate_by_goal_distance"]) == 120 and 0.0 <= record["fire_rate"] <= 1.0
+    loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
+    stats = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 40, seed=0)
+    assert np.all(stats["fired"].reshape(-1, 4) == stats["fired"].reshape(-1, 4)[:, :1])  # one choice per H = 4 window
+    assert gate_map.main(["maze2d-umaze", str(tmp_path / "gate.zip"), "--steps", "10", "--out", str(out), "--label", "g"]) == 2
+    assert "exists" in capsys.readouterr().err  # never overwritten without --overwrite
+    SPAARS("MlpPolicy", "maze2d-umaze", variant="schedule", **settings).save(tmp_path / "schedule.zip")
+    assert gate_map.main(["maze2d-umaze", str(tmp_path / "schedule.zip"), "--steps", "10", "--out", str(out)]) == 2
+    assert "schedule-variant" in capsys.readouterr().err
+    assert gate_map.main(["hopper-medium", str(tmp_path / "gate.zip"), "--out", str(out)]) == 2
+    assert "not a maze2d task" in capsys.readouterr().err

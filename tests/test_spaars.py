@@ -433,6 +433,28 @@ def test_temporal_skills_hold_z_and_the_gate_for_h_steps():
     # The gate's choice is held for the window too: test_update_step drives a gate that fires and one that refuses.
 
 
+def test_the_gates_tallies_count_the_windows_held_choice_not_each_steps_own():
+    from sb3_spaars.skills import OPAL
+
+    space = gym.make("hopper-medium").action_space
+    opal = OPAL(11, 3, 2, space.low, space.high, horizon=3, hidden=(16,), gru_hidden=8, gru_layers=1)
+    model = hopper_spaars(skill_model=opal, variant="gate", warmup_steps=0, gate_sigma_max=1e9)
+    model.start_phase(2, "test")
+    policy, obs = model.policy, observations(4)
+    policy.gate_margin = -1e9  # fires wherever sigma allows, and sigma_max allows all
+    with th.no_grad():
+        first = policy.act(obs)  # the window opens where the gate fires everywhere
+        policy.gate_margin = 1e9  # now each step's own decision would refuse
+        held = [policy.act(obs) for _ in range(2)]
+        fresh = policy.act(obs)  # the next window
+    assert first.gate.all() and all(out.gate.all() and out.uses_raw.all() for out in held)
+    for out in held:  # executed: pi_raw's action, as the window decided
+        th.testing.assert_close(out.action, out.a_raw)
+        assert out.q_values is None
+    assert not fresh.gate.any()
+    th.testing.assert_close(fresh.action, fresh.a_z)
+
+
 def test_predict_holds_its_own_windows_and_restarts_them_at_episode_start():
     from sb3_spaars.skills import OPAL
 

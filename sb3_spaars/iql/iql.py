@@ -81,6 +81,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
     critic_target: EnsembleCritic
     value: ValueMLP
     load_only_kwargs = ("reward_scale",)  # fixed by the offline data the model was trained on
+    skill_model_fingerprint: str | None = None  # set (and saved) when it acts in a skill model's latent space
 
     def __init__(
         self,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import abc
+import hashlib
+import json
 import math
 import warnings
 from pathlib import Path
@@ -210,6 +212,15 @@ class SkillModel(nn.Module, abc.ABC):
         model.load_state_dict(blob["state_dict"])
         model.train_report = blob.get("train_report", {})
         return model.to(device).freeze()
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the kind, the constructor config and every weight: the same for the same frozen model wherever it
+        was saved or loaded, so something trained in this model's latent space can check it is used with it."""
+        digest = hashlib.sha256(json.dumps({"kind": self.kind, "config": self.config}, sort_keys=True, default=str).encode())
+        for name, tensor in sorted(self.state_dict().items()):
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        return digest.hexdigest()
 
     @th.no_grad()
     def decode_numpy(self, z: np.ndarray, obs: np.ndarray) -> np.ndarray:

@@ -566,6 +566,9 @@ class SPAARSPolicy(BasePolicy):
         out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
         fired = held["raw"] if out.gate is not None else None
         out.action = self.executed_action(out.a_z, out.a_raw, fired, role, accepted, out.alpha)
+        if fired is not None:  # what the window executes is what the gate's tallies and logs count
+            out.gate = out.uses_raw = fired
+            out.q_values = None  # read at this step's own pick, not at the window's
         return out
 
     def end_windows(self, env_done: np.ndarray, caller: str = "rollout") -> None:

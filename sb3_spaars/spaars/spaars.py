@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
@@ -69,6 +70,7 @@ from sb3_spaars.spaars.equations import (
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
+from sb3_spaars.spaars.warm_start import load_latent_teacher, warm_start_latent_actor
 
 CHECKED_SETTINGS = (
     "variant",
@@ -364,6 +366,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         the same numbers, three fewer forward passes per update, ``5 k`` floats per buffer row). Where the buffer does
         not allow it (another buffer class, several envs, ``optimize_memory_usage``, ``VecNormalize``) they are
         computed per batch, as with ``False``.
+    :param latent_init: the paper's SPAARS-SUPE warm start: a pretrained latent policy pi_z inherits before any
+        online step, an SB3 model acting in this skill model's latent box or the path of one (OPAL-IQL, saved by
+        ``python -m sb3_spaars.supe.opal_iql TASK --skill-model SKILL.pt --save PATH``). pi_z's mode is regressed onto
+        its mode at the dataset's states (:mod:`sb3_spaars.spaars.warm_start`; ``latent_init_report`` keeps the
+        distances); a policy trained on another skill model's latents is refused. ``None``: pi_z starts at the prior.
+    :param latent_init_steps: Adam steps of that regression.
     :param learning_starts: env steps before updates start (SPAARS always acts with its policy, never uniformly).
     :param kwargs: everything else is SB3 ``SAC``'s.
     """
@@ -373,7 +381,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     critic: EnsembleCritic  # type: ignore[assignment]
     critic_target: EnsembleCritic  # type: ignore[assignment]
     log_ent_coef: th.Tensor
-    load_only_kwargs = ("skill_model", "skill_kwargs")  # the frozen skill model is saved inside the policy
+    # The frozen skill model is saved inside the policy; the inherited pi_z is in its weights.
+    load_only_kwargs = ("skill_model", "skill_kwargs", "latent_init", "latent_init_steps")
 
     def __init__(
         self,
@@ -418,6 +427,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         critic_mc_floor: bool = False,
         critic_pretrain_steps: int = 0,
         frozen_feature_cache: bool = True,
+        latent_init: str | Path | BaseAlgorithm | None = None,
+        latent_init_steps: int = 5000,
         learning_starts: int = 1000,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
@@ -517,6 +528,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.plateau_detector = RNDPlateauDetector(tau=plateau_tau, window=plateau_window, ema_coef=plateau_ema)
         self.bc_loss_ema: float | None = None
         self.dataset_metadata: dict[str, Any] | None = None  # of the offline data in the buffer, for the run's records
+        self.latent_init_report: dict[str, Any] | None = None  # what pi_z inherited (``latent_init``), saved
         self.phase_start = 0
         self.phase_log: list[tuple[int, int, str]] = []
         self._rollout_stats: dict[str, list[float]] = {}
@@ -538,6 +550,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             dataset = resolve_offline_data(offline_data, self._task_id(task_id) if offline_data is True else task_id)
             if dataset is not None:
                 self.add_offline_data(dataset)
+            if latent_init is not None:
+                states = dataset if dataset is not None else resolve_offline_data(True, self._task_id(task_id))
+                assert states is not None
+                self.inherit_latent_policy(latent_init, latent_init_steps, states["observations"])
 
     # -- construction ---------------------------------------------------------------------------------------
     def _resolve_skill_model(self, skill_model: Any, task_id: str | None, skill_kwargs: dict[str, Any]) -> SkillModel:
@@ -552,6 +568,29 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         print(f"[SPAARS] Phase 0: pretraining a {kwargs['kind'].upper()} on {task_id}'s dataset")
         model, _ = pretrain(task_id, **kwargs)
         return model
+
+    def inherit_latent_policy(self, teacher: str | Path | BaseAlgorithm, steps: int, observations: np.ndarray) -> None:
+        """pi_z inherits a pretrained latent policy (``latent_init``): its mode regressed onto the teacher's at
+        ``observations`` (:func:`~sb3_spaars.spaars.warm_start.warm_start_latent_actor`); the accepted copy of pi_z, if
+        kept, starts as the inherited one, and pi_z's optimizer starts with fresh moments."""
+        policy = self.policy
+        report = warm_start_latent_actor(
+            policy.latent_actor,
+            load_latent_teacher(teacher, policy.skill_model, self.observation_space),
+            observations,
+            steps,
+            seed=self.seed,
+        )
+        policy.latent_actor.optimizer.state.clear()
+        if policy.accepted_latent_actor is not None:
+            policy.accepted_latent_actor.load_state_dict(policy.latent_actor.state_dict())
+        source = str(teacher) if not isinstance(teacher, BaseAlgorithm) else type(teacher).__name__
+        self.latent_init_report = {"source": source, **report}
+        print(
+            f"[SPAARS] pi_z inherits {source}: mode distance {report['loss_before']:.3g} -> {report['loss_after']:.3g} "
+            f"on {report['states']} dataset states ({report['teacher_beyond_reach']:.0%} of its z beyond pi_z's reach)",
+            flush=True,
+        )
 
     def _task_id(self, task_id: str | None) -> str:
         """The task whose dataset Phase 0 and ``offline_data=True`` use: ``task_id``, else the env's id."""

@@ -42,12 +42,15 @@ def opal_iql(
     **iql_kwargs: Any,
 ) -> IQL:
     """An IQL whose actions are ``skill_model``'s latents, its buffer seeded with ``task_id``'s data as H-step latent
-    transitions (``dataset``, default the task's). ``reward_scale`` 1: maze2d's sparse rewards need none."""
+    transitions (``dataset``, default the task's). ``reward_scale`` 1: maze2d's sparse rewards need none. The model
+    records ``skill_model_fingerprint``, so that pi_z inheriting it (``SPAARS(latent_init=)``) can check its skill model."""
     env = Monitor(LatentActionWrapper(gym.make(task_id), skill_model, gamma=gamma))
     windows = latent_transitions(dataset if dataset is not None else load_dataset(task_id), skill_model, gamma)
-    return IQL(
+    model = IQL(
         "MlpPolicy", env, offline_data=windows, gamma=gamma**skill_model.horizon, reward_scale=reward_scale, **iql_kwargs
     )
+    model.skill_model_fingerprint = skill_model.fingerprint()  # saved with it: SPAARS(latent_init=) checks it
+    return model
 
 
 def evaluate(model: IQL, task_id: str, episodes: int, seed: int) -> dict[str, Any]:
@@ -85,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=positive_int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-o", "--output", help="result JSON (default benchmarks/results/opal_iql/<task>_seed<k>.json)")
-    parser.add_argument("--save", help="also save the trained IQL here (.zip)")
+    parser.add_argument("--save", help="also save the trained IQL here (.zip): SPAARS-SUPE's latent_init")
     args = parser.parse_args(argv)
     output = Path(args.output or f"benchmarks/results/opal_iql/{args.task}_seed{args.seed}.json")
     if output.exists():
