@@ -69,6 +69,11 @@ def test_save_load_gives_identical_decodes(tmp_path, trained_cvae):
     assert isinstance(SkillModel.load(tmp_path / "cvae.pt"), CVAE)
     with pytest.raises(SkillShapeError, match="not a OPAL"):
         OPAL.load(tmp_path / "cvae.pt")
+    with pytest.raises(SkillShapeError, match="No skill model at .*sb3_spaars.skills.pretrain"):  # names how to make one
+        SkillModel.load(tmp_path / "opal4.pt")
+    (tmp_path / "broken.pt").write_bytes(b"not a torch file")
+    with pytest.raises(SkillShapeError, match="Cannot load a skill model"):
+        SkillModel.load(tmp_path / "broken.pt")
 
 
 def test_batchnorm_mu_fixes_the_spread_of_the_posterior_means():

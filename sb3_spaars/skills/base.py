@@ -201,6 +201,11 @@ class SkillModel(nn.Module, abc.ABC):
     def load(cls, path: str | Path, device: str | th.device = "cpu") -> SkillModel:
         """Load a model written by :meth:`save`; the result is frozen."""
         path = Path(path)
+        if not path.is_file():
+            raise SkillShapeError(
+                f"No skill model at {path}: fit one with `python -m sb3_spaars.skills.pretrain TASK --model cvae|opal "
+                f"-o {path}` (hyperparams/supe.yml's comment has SUPE's OPAL settings), or give the path of a saved one."
+            )
         try:
             blob = th.load(path, map_location=device, weights_only=False)
             model_cls = SkillModel.registry[blob["kind"]]
