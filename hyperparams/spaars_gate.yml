@@ -54,7 +54,8 @@ halfcheetah-medium:
 # SPAARS-SUPE (gate) on the maze2d tasks, the paper's headline variant: the gate over the OPAL skills SUPE uses (H = 4,
 # k = 8), deciding once per H-step window and holding its choice for the window, pi_z inheriting OPAL-IQL's latent
 # policy (spaars_sac.yml's maze2d comment says how to make both files), K = 5, m = 3, sigma_max = 10, T_warm = 10k: the
-# paper's settings (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
+# paper's settings, SUPE's offline relabelling included (as spaars_sac.yml's maze2d entries; none of the locomotion
+# entries' safe-improvement settings: unmeasured here). Not run yet.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -63,6 +64,9 @@ maze2d: &maze2d
   offline_data: true
   critic_pretrain_steps: 5000
   latent_init_steps: 5000
+  offline_ratio: 0.5
+  offline_reward: 'optimistic'
+  optimistic_rnd_coef: 1.0
   variant: 'gate'
   rnd_coef: 0.1
   gate_margin: 3.0

@@ -81,6 +81,8 @@ antmaze-large-play: *opal
 # SPAARS-SUPE on the maze2d tasks (schedule variant; the gate is spaars_gate.yml's maze2d entries): the OPAL skills SUPE
 # uses (H = 4, k = 8; supe.yml says how to fit them), and pi_z inheriting OPAL-IQL's latent policy (latent_init), made by
 # `python -m sb3_spaars.supe.opal_iql maze2d-medium --skill-model logs/skills/maze2d-medium_opal4.pt --save logs/skills/maze2d-medium_opal4_iql.zip`.
+# SUPE's offline relabelling, which the paper's SPAARS-SUPE shares (offline_reward 'optimistic': a reward model and
+# an RND fitted on the online half of each batch label the dataset's half, SUPE's offline_ratio 0.5 and rnd_coef 1).
 # The paper's settings otherwise (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
@@ -90,6 +92,9 @@ maze2d: &maze2d
   offline_data: true
   critic_pretrain_steps: 5000
   latent_init_steps: 5000
+  offline_ratio: 0.5
+  offline_reward: 'optimistic'
+  optimistic_rnd_coef: 1.0
   variant: 'schedule'
   rnd_coef: 0.1
   max_phase1_steps: 100000

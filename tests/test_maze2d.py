@@ -125,16 +125,16 @@ def test_supe_relabels_offline_windows_optimistically_and_round_trips(tmp_path):
     far = th.full((64, 4), 8.0)  # positions no rollout has visited
     x_seen, x_far = th.cat([seen.observations.float(), seen.actions], -1), th.cat([far, seen.actions], -1)
     with th.no_grad():
-        lift_seen = model.offline_labels(seen.observations, seen.actions) - model.reward_model(x_seen)
-        lift_far = model.offline_labels(far, seen.actions) - model.reward_model(x_far)
+        lift_seen = model.offline_labels(seen.observations, seen.actions) - model.labeller.reward_model(x_seen)
+        lift_far = model.offline_labels(far, seen.actions) - model.labeller.reward_model(x_far)
     assert (lift_seen >= 0).all() and lift_far.mean() > lift_seen.mean()
     model.save(tmp_path / "supe.zip")
     loaded = SUPE.load(tmp_path / "supe.zip", env=LatentActionWrapper(gym.make("maze2d-umaze"), opal, gamma=0.99))
     obs = seen.observations.numpy()
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
-    for name, tensor in model.reward_model.state_dict().items():
-        assert th.equal(tensor, loaded.reward_model.state_dict()[name])
-    assert th.equal(model.rnd.err_mean, loaded.rnd.err_mean) and loaded.gamma == model.gamma
+    for name, tensor in model.labeller.state_dict().items():  # R_phi and the RND, its running error moments included
+        assert th.equal(tensor, loaded.labeller.state_dict()[name]), name
+    assert loaded.gamma == model.gamma and loaded.labeller.reward_optimizer.state_dict()["state"]
 
 
 def test_supe_runs_through_the_benchmark_harness_in_env_steps_with_its_success_rate(tmp_path, harness_workspace):

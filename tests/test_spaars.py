@@ -1139,6 +1139,37 @@ def test_offline_ratio_splits_each_batch_between_the_datasets_rows_and_the_onlin
         hopper_spaars(offline_ratio=1.0)
 
 
+def test_optimistic_offline_rewards_relabel_the_datasets_rows_from_the_online_rows_and_round_trip(tmp_path):
+    from sb3_spaars.data import OfflineDataset
+
+    n = 3000
+    rng = np.random.default_rng(0)
+    dataset = OfflineDataset(rng.normal(size=(n, 11)), rng.uniform(-1, 1, (n, 3)), np.full(n, 7.0), rng.normal(size=(n, 11)),
+                             np.arange(n) % 100 == 99, np.zeros(n, dtype=bool))
+    model = hopper_spaars(offline_data=dataset, offline_ratio=0.5, offline_reward="optimistic", learning_starts=10)
+    assert (model.sample_batch(64)[0].rewards == 7.0).all()  # no online row yet: nothing to fit, the dataset's rewards
+    model.learn(60)
+    data = model.sample_batch(64)[0]
+    online, offline = data.rewards[:32, 0], data.rewards[32:, 0]
+    assert not (online == 7.0).any() and not (offline == 7.0).any()  # hopper's rewards are never exactly 7
+    x = th.cat([data.observations.float(), data.actions.float()], -1)[32:]
+    with th.no_grad():
+        lift = offline - model.labeller.reward_model(x)[:, 0]  # the label minus R_phi: the novelty bonus
+    assert (lift > 0).all()  # optimistic: never below what the reward model predicts
+    th.testing.assert_close(offline, model.labeller.label(x)[:, 0].to(offline.dtype))
+    model.save(tmp_path / "optimistic.zip")
+    loaded = SPAARS.load(tmp_path / "optimistic.zip", env=gym.make("hopper-medium"), offline_data=dataset)
+    for name, tensor in model.labeller.state_dict().items():
+        assert th.equal(tensor, loaded.labeller.state_dict()[name]), name
+    assert loaded.labeller.reward_optimizer.state_dict()["state"]  # its Adam moments came back too
+    with pytest.raises(ValueError, match="set offline_ratio"):
+        hopper_spaars(offline_data=dataset, offline_reward="optimistic")
+    with pytest.raises(ValueError, match="give offline_data"):
+        hopper_spaars(offline_ratio=0.5, offline_reward="optimistic")
+    with pytest.raises(ValueError, match="Unknown offline_reward 'supe'"):
+        hopper_spaars(offline_reward="supe")
+
+
 def test_bc_fit_std_false_is_the_papers_bc_on_the_mean_alone():
     changed = {}
     for fit in (True, False):

@@ -71,6 +71,7 @@ from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 from sb3_spaars.spaars.warm_start import load_latent_teacher, warm_start_latent_actor
+from sb3_spaars.supe.optimistic_labels import OptimisticLabeller
 
 CHECKED_SETTINGS = (
     "variant",
@@ -94,11 +95,13 @@ CHECKED_SETTINGS = (
     "policy_delay",
     "bc_target",
     "offline_ratio",
+    "offline_reward",
     "raw_critic_input",
 )
 
 HANDOVER_REFERENCES = ("handover", "accepted")
 GATE_LATENTS = ("train", "frozen")
+OFFLINE_REWARDS = ("dataset", "optimistic")
 
 # The settings that name one of a few choices: each setting's default and its choices.
 CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -110,6 +113,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
     "handover_reference": ("handover", HANDOVER_REFERENCES),
     "gate_latent": ("train", GATE_LATENTS),
+    "offline_reward": ("dataset", OFFLINE_REWARDS),
 }
 
 
@@ -199,6 +203,11 @@ def check_settings(**settings: Any) -> None:
     ratio = settings.get("offline_ratio")
     if ratio is not None and not 0.0 <= float(ratio) < 1.0:
         raise ValueError(f"offline_ratio must be None (uniform over the buffer) or in [0, 1), got {ratio}.")
+    if settings.get("offline_reward", "dataset") == "optimistic" and not ratio:
+        raise ValueError(
+            "offline_reward='optimistic' fits its reward model and RND on each batch's online rows: set offline_ratio "
+            "(SUPE's 0.5), so that every batch has both."
+        )
 
 
 class SPAARS(OfflineDataLoadMixin, SAC):
@@ -351,6 +360,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rest from the online rows (RLPD's symmetric sampling, 0.5). Sampled uniformly, 5k online steps among a
         million offline transitions are 0.5% of each batch: the critic corrects its values of the actions the actors
         now take at that rate.
+    :param offline_reward: what the offline rows' rewards are: ``"dataset"`` (as stored, the paper's standalone
+        SPAARS) or ``"optimistic"`` (SUPE's relabelling, which the paper's SPAARS-SUPE shares with SUPE): at every draw
+        an offline row (s, a) gets R_phi(s, a) + ``optimistic_rnd_coef`` * b(s, a), a reward model and an RND fitted on
+        each batch's online rows (:mod:`sb3_spaars.supe.optimistic_labels`), so that the data's unvisited regions look
+        rewarding until visited. Needs ``offline_data`` and ``offline_ratio``.
+    :param optimistic_rnd_coef: the novelty bonus's weight in those labels (SUPE's ``rnd_coef``, 1).
     :param critic_mc_floor: not in the paper (``False`` = the paper's soft target): the soft TD target of each
         dataset transition is held at or above the discounted return that followed it in the dataset,
         ``y = max(y_soft, G)`` (:func:`~sb3_spaars.spaars.equations.monte_carlo_floor`; Cal-QL's Monte Carlo lower
@@ -424,6 +439,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_delay: int = 1,
         offline_data: Any = None,
         offline_ratio: float | None = None,
+        offline_reward: str = "dataset",
+        optimistic_rnd_coef: float = 1.0,
         critic_mc_floor: bool = False,
         critic_pretrain_steps: int = 0,
         frozen_feature_cache: bool = True,
@@ -458,6 +475,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
+            offline_reward=offline_reward,
         )
         n_critics = (policy_kwargs or {}).get("n_critics", 2)
         if int(n_critics) < 1:
@@ -520,6 +538,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.policy_delay = int(policy_delay)
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
+        self.offline_reward, self.optimistic_rnd_coef = offline_reward, float(optimistic_rnd_coef)
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
         self.critic_mc_floor = bool(critic_mc_floor)
         self._mc_floor: np.ndarray | None = None  # per buffer row (critic_mc_floor), rebuilt from the buffer, not saved
@@ -550,6 +569,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             dataset = resolve_offline_data(offline_data, self._task_id(task_id) if offline_data is True else task_id)
             if dataset is not None:
                 self.add_offline_data(dataset)
+            elif self.labeller is not None:
+                raise ValueError("offline_reward='optimistic' relabels the offline rows: give offline_data (True, the task's)")
             if latent_init is not None:
                 states = dataset if dataset is not None else resolve_offline_data(True, self._task_id(task_id))
                 assert states is not None
@@ -603,6 +624,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        self.labeller: OptimisticLabeller | None = None
+        if getattr(self, "offline_reward", "dataset") == "optimistic":  # a model saved before the setting has none
+            obs_dim, action_dim = self.policy.skill_model.obs_dim, self.policy.skill_model.action_dim
+            self.labeller = OptimisticLabeller(obs_dim + action_dim, (256, 256), self.optimistic_rnd_coef, self.lr_schedule(1))
+            self.labeller.to(self.device)
         # Here, not in __init__: SB3's load rebuilds the policy through this too, after applying the given settings.
         n_quantiles, drop = self.policy.critic.n_quantiles, self.top_quantiles_to_drop_per_net
         if n_quantiles > 1 and not 0 <= drop < n_quantiles:
@@ -725,13 +751,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         return model
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_rollout_stats", "_mc_floor", "_frozen_features"]
+        return [*super()._excluded_save_params(), "_rollout_stats", "_mc_floor", "_frozen_features", "labeller"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         state_dicts += ["policy.latent_actor.optimizer", "policy.rnd.optimizer"]
         if self.latent_ent_coef_optimizer is not None:
             state_dicts.append("latent_ent_coef_optimizer")
+        if self.labeller is not None:
+            state_dicts += ["labeller", "labeller.reward_optimizer", "labeller.rnd.optimizer"]
         return state_dicts, [*variables, "log_latent_ent_coef"]
 
     def add_offline_data(self, dataset: OfflineDataset) -> None:
@@ -1230,7 +1258,25 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rows = batch_indices(buffer, batch_size, self.offline_rows, self.offline_ratio)  # uniform: SB3's own draw
         floor = th.as_tensor(self.mc_floor()[rows], device=self.device) if self.critic_mc_floor else None
         frozen = self.frozen_features.lookup(buffer, rows) if cache else None
-        return buffer._get_samples(rows, env=env), floor, frozen
+        data = buffer._get_samples(rows, env=env)
+        if self.labeller is not None and self.offline_rows is not None:
+            data = self.relabel_offline(data, (rows >= self.offline_rows[0]) & (rows < self.offline_rows[1]))
+        return data, floor, frozen
+
+    def relabel_offline(self, data: ReplayBufferSamples, offline: np.ndarray) -> ReplayBufferSamples:
+        """``offline_reward="optimistic"``: fit the labeller on the batch's online rows, then give its ``offline`` rows
+        (a ``(B,)`` mask) the optimistic label in place of the dataset's reward. A batch with no online row (before the
+        first rollout, critic pretraining included) keeps the dataset's rewards."""
+        assert self.labeller is not None
+        if offline.all() or not offline.any():
+            return data
+        x = th.cat([data.observations.float(), data.actions.float()], dim=-1)
+        online = th.as_tensor(~offline, device=self.device)
+        reward_loss, rnd_loss = self.labeller.fit(x[online], data.rewards[online])
+        self.logger.record("train/reward_model_loss", reward_loss)
+        self.logger.record("train/offline_rnd_loss", rnd_loss)
+        rewards = th.where(online.unsqueeze(-1), data.rewards, self.labeller.label(x).to(data.rewards.dtype))
+        return data._replace(rewards=rewards)
 
     @property
     def frozen_features(self) -> FrozenFeatureCache:

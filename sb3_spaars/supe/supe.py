@@ -3,13 +3,10 @@
 The high level is RLPD (half of every batch from the offline data, a LayerNorm critic ensemble) choosing a skill z
 every H env steps; the frozen skill decoder executes it (:class:`~sb3_spaars.wrappers.LatentActionWrapper`). The
 offline data enter as H-step latent transitions (:func:`~sb3_spaars.skills.relabel.latent_transitions`) whose rewards
-SUPE does not trust: every time they are sampled they are relabelled with an upper confidence bound,
-
-    r_hat(s, z) = R_phi(s, z) + rnd_coef * b(s, z),
-
-where R_phi is a reward model regressed on the online transitions' rewards and b the RND novelty of (s, z) against
-what the agent has visited (both fitted on each batch's online half). Unvisited regions of the data look rewarding
-until visited, which is what drives the exploration.
+SUPE does not trust: every time they are sampled they are relabelled with an upper confidence bound over (s, z)
+(:mod:`sb3_spaars.supe.optimistic_labels`: a reward model fitted on the online transitions plus the RND novelty of
+(s, z) against what the agent has visited). Unvisited regions of the data look rewarding until visited, which is what
+drives the exploration.
 """
 
 from __future__ import annotations
@@ -20,23 +17,17 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 
-from sb3_spaars.common.networks import mlp
 from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.rlpd.policies import RLPDPolicy
 from sb3_spaars.rlpd.rlpd import RLPD
-from sb3_spaars.rnd import RND
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.skills.relabel import latent_transitions
-
-
-def optimistic_reward(reward_model: th.Tensor, novelty: th.Tensor, rnd_coef: float) -> th.Tensor:
-    """SUPE's label of an offline transition: the reward model's prediction plus ``rnd_coef`` times its novelty."""
-    return reward_model + rnd_coef * novelty
+from sb3_spaars.supe.optimistic_labels import OptimisticLabeller
 
 
 class SUPE(RLPD):
     """SUPE's high level: RLPD on a :class:`~sb3_spaars.wrappers.LatentActionWrapper` env, offline rewards replaced by
-    :func:`optimistic_reward`.
+    :func:`~sb3_spaars.supe.optimistic_labels.optimistic_reward`.
 
     :param policy: ``"MlpPolicy"``.
     :param env: the task under a ``LatentActionWrapper`` (its skill model relabels the offline data; in rl-zoo3 YAML
@@ -49,9 +40,7 @@ class SUPE(RLPD):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": RLPDPolicy}
-    reward_model: th.nn.Sequential
-    reward_optimizer: th.optim.Optimizer
-    rnd: RND
+    labeller: OptimisticLabeller
 
     def __init__(
         self,
@@ -85,9 +74,8 @@ class SUPE(RLPD):
             self.gamma = self.step_gamma**self.skill_model.horizon
         super()._setup_model()
         obs_dim, latent_dim = self.observation_space.shape[0], self.action_space.shape[0]  # type: ignore[index]
-        self.reward_model = mlp(obs_dim + latent_dim, 1, self.reward_model_arch).to(self.device)
-        self.reward_optimizer = th.optim.Adam(self.reward_model.parameters(), lr=self.lr_schedule(1))
-        self.rnd = RND(obs_dim + latent_dim).to(self.device)
+        self.labeller = OptimisticLabeller(obs_dim + latent_dim, self.reward_model_arch, self.rnd_coef, self.lr_schedule(1))
+        self.labeller.to(self.device)
 
     def add_offline_data(self, dataset: OfflineDataset) -> None:
         """The dataset as the skill model's H-step latent transitions (their rewards are relabelled when sampled)."""
@@ -96,29 +84,23 @@ class SUPE(RLPD):
         super().add_offline_data(dataset)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "reward_model", "reward_optimizer", "rnd"]
+        return [*super()._excluded_save_params(), "labeller"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "reward_model", "reward_optimizer", "rnd", "rnd.optimizer"], variables
+        return [*state_dicts, "labeller", "labeller.reward_optimizer", "labeller.rnd.optimizer"], variables
 
     def _offline_half(self, online: ReplayBufferSamples, offline: ReplayBufferSamples) -> ReplayBufferSamples:
-        """Fit R_phi and the RND on the batch's online half, then label the offline half with :func:`optimistic_reward`."""
-        self._fit_reward_and_novelty(online)
+        """Fit R_phi and the RND on the batch's online half, then label the offline half optimistically."""
+        reward_loss, rnd_loss = self.labeller.fit(self._labels_input(online.observations, online.actions), online.rewards)
+        self.logger.record("train/reward_model_loss", reward_loss)
+        self.logger.record("train/rnd_loss", rnd_loss)
         return offline._replace(rewards=self.offline_labels(offline.observations, offline.actions))
 
-    @th.no_grad()
-    def offline_labels(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
-        """:func:`optimistic_reward` of ``(s, z)`` rows, ``(B, 1)`` (latents in SB3's [-1, 1] scale, as stored)."""
-        x = th.cat([obs.float(), latents.float()], dim=-1)  # a float64 observation space stays float64 in the buffer
-        return optimistic_reward(self.reward_model(x), self.rnd.bonus(x).unsqueeze(-1), self.rnd_coef)
+    @staticmethod
+    def _labels_input(obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
+        return th.cat([obs.float(), latents.float()], dim=-1)  # a float64 observation space stays float64 in the buffer
 
-    def _fit_reward_and_novelty(self, online: ReplayBufferSamples) -> None:
-        x = th.cat([online.observations.float(), online.actions.float()], dim=-1)
-        loss = ((self.reward_model(x) - online.rewards.float()) ** 2).mean()
-        self.reward_optimizer.zero_grad()
-        loss.backward()
-        self.reward_optimizer.step()
-        _, rnd_loss = self.rnd.update(x)
-        self.logger.record("train/reward_model_loss", float(loss.detach()))
-        self.logger.record("train/rnd_loss", rnd_loss)
+    def offline_labels(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
+        """The optimistic label of ``(s, z)`` rows, ``(B, 1)`` (latents in SB3's [-1, 1] scale, as stored)."""
+        return self.labeller.label(self._labels_input(obs, latents))
