@@ -33,7 +33,8 @@ GOAL_DISTANCE_EDGES = (0.0, 1.0, 2.0, 4.0, np.inf)  # in maze cells
 
 def gate_rollout(model: SPAARS, env: gym.Env, steps: int, seed: int, deterministic: bool = False) -> dict[str, np.ndarray]:
     """Per state of ``steps`` env steps: its (x, y), whether the gate's held choice for the window was pi_raw, A_exploit
-    and sigma_raw at that state.
+    and sigma_raw at that state. It plays the training actors (not ``predict``'s accepted copies) and restarts the
+    policy's training windows: use it on a loaded model, not on one that goes on training.
 
     :raises ValueError: not a gate model, or one still in its warm-up lockout.
     """
@@ -43,6 +44,7 @@ def gate_rollout(model: SPAARS, env: gym.Env, steps: int, seed: int, determinist
     if int(policy.phase) < 2:
         raise ValueError("the gate model is still in its warm-up lockout (phase 1); use a checkpoint from after warmup_steps")
     rows: dict[str, list[Any]] = {"xy": [], "fired": [], "advantage": [], "sigma_raw": []}
+    model.set_random_seed(seed)  # the sampled actions too, not only the env's starts
     obs, _ = env.reset(seed=seed)
     policy.end_windows(np.ones(1, dtype=bool))
     for _ in range(steps):
@@ -74,7 +76,7 @@ def fire_rate_by_goal_distance(xy: np.ndarray, fired: np.ndarray, goal_xy: np.nd
 def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.gate_map", __doc__, OUT_DIR, "maze2d-medium")
     parser.add_argument("--steps", type=positive_int, default=5000, help="env steps to roll out")
-    parser.add_argument("--deterministic", action="store_true", help="play the modes, as evaluation does")
+    parser.add_argument("--deterministic", action="store_true", help="the training actors play their modes")
     args = parser.parse_args(argv)
     if not args.task.startswith("maze2d-"):
         print(f"error: the gate map draws a maze; {args.task} is not a maze2d task", file=sys.stderr)

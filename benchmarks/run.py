@@ -123,8 +123,8 @@ METHODS = {
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
     "supe": Method("supe", "supe.yml", uses_skill_model=True),  # its OPAL is the YAML's LatentActionWrapper's
-    # SPAARS-SUPE (gate) on maze2d: spaars_gate.yml's maze2d entries, over the OPAL SUPE uses, pi_z from OPAL-IQL
-    # (on the maze tasks `spaars` is its schedule variant, spaars_sac.yml's maze2d entries).
+    # SPAARS-SUPE (gate) on maze2d: spaars_gate.yml's maze2d entries, over the OPAL SUPE uses, pi_z from OPAL-IQL; on
+    # the maze tasks it trains what `spaars_gate` does, and `spaars` is its schedule variant (spaars_sac.yml's entries).
     "spaars_supe": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
@@ -428,7 +428,13 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
 
     # The code and the CVAE this run (or segment) starts from: HEAD may move while it runs, and each session refits
     # the CVAE (logs/ does not travel), so its hash is taken here, per segment, not when the JSON is written.
-    origin = provenance(skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest())
+    # The files the entry itself names (SPAARS-SUPE's OPAL and OPAL-IQL), which the run decodes with and inherits from.
+    named = {str(kwargs[key]) for key in ("skill_model", "latent_init") if isinstance(kwargs.get(key), str | Path)}
+    origin = provenance(
+        skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest(),
+        **({"entry_files_sha256": {f: hashlib.sha256(Path(f).read_bytes()).hexdigest() for f in sorted(named)
+                                   if Path(f).is_file()}} if named and named != {str(skill_path)} else {}),
+    )
     folder = checkpoint_dir(checkpoints, task, method_name, seed) if checkpoints is not None else None
     if restart and folder is not None:
         shutil.rmtree(folder, ignore_errors=True)
@@ -480,6 +486,7 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
         dataset_provenance=dataset_provenance(dataset or skill_model.train_report.get("dataset")),
         replay_buffer_dataset={k: v for k, v in dataset.items() if k != "minari_metadata"} if dataset else None,
         phase_log=getattr(model, "phase_log", None),
+        latent_init_report=getattr(model, "latent_init_report", None),
     )
     meta_path.write_text(json.dumps(record, indent=2, default=str))
     return csv_path

@@ -60,7 +60,7 @@ maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
   learning_starts: 1000
-  buffer_size: 4000000
+  buffer_size: 4500000  # maze2d-large's 4M rows and every online step beside them
   offline_data: true
   critic_pretrain_steps: 5000
   latent_init_steps: 5000

@@ -83,12 +83,15 @@ antmaze-large-play: *opal
 # `python -m sb3_spaars.supe.opal_iql maze2d-medium --skill-model logs/skills/maze2d-medium_opal4.pt --save logs/skills/maze2d-medium_opal4_iql.zip`.
 # SUPE's offline relabelling, which the paper's SPAARS-SUPE shares (offline_reward 'optimistic': a reward model and
 # an RND fitted on the online half of each batch label the dataset's half, SUPE's offline_ratio 0.5 and rnd_coef 1).
+# The critic is pretrained on the dataset's own rewards (maze2d's data are labelled; no batch has online rows yet),
+# so that pi_z's first SAC steps do not pull the inherited policy toward a cold critic; Phase 1's RND bonus
+# adds to every row's reward, the optimistic label's own to the dataset rows.
 # The paper's settings otherwise (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
   learning_starts: 1000
-  buffer_size: 4000000
+  buffer_size: 4500000  # maze2d-large's 4M rows and every online step beside them
   offline_data: true
   critic_pretrain_steps: 5000
   latent_init_steps: 5000

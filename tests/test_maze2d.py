@@ -270,9 +270,11 @@ def test_spaars_supe_runs_through_the_harness_on_its_own_opal_with_pi_z_inherite
     csv_path = tmp_path / "runs" / "maze2d-umaze" / "spaars_supe" / "seed0.csv"
     rows = list(csv.DictReader(csv_path.open()))
     assert [int(r["step"]) for r in rows] == [0, 200, 400] and all(float(r["success"]) in (0.0, 1.0) for r in rows)
-    assert float(rows[-1]["gate_fire_rate"]) >= 0.0  # past the lockout, the gate decided
+    assert 0.0 <= float(rows[-1]["gate_fire_rate"]) <= 1.0  # past the lockout, the gate decided (not NaN)
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert meta["status"] == "finished" and meta["steps"] == 400 and meta["phase_log"][0][:2] == [100, 2]  # lockout over
+    assert set(meta["entry_files_sha256"]) == {"logs/skills/maze2d-umaze_opal4.pt", "logs/skills/maze2d-umaze_opal4_iql.zip"}
+    assert meta["latent_init_report"]["steps"] == 200 and meta["latent_init_report"]["loss_after"] < meta["latent_init_report"]["loss_before"]
 
 
 def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_cannot_draw(tmp_path, capsys):
@@ -290,9 +292,13 @@ def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_can
     record = json.loads((out / "maze2d-umaze_g.json").read_text())
     assert (out / "maze2d-umaze_g.png").stat().st_size > 10_000 and record["horizon"] == 4
     assert sum(band["states"] for band in record["fire_rate_by_goal_distance"]) == 120 and 0.0 <= record["fire_rate"] <= 1.0
-    loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
-    stats = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 40, seed=0)
+    # m = 0: the gate fires where the ensemble's mean advantage is positive, on some windows and not on others.
+    loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1, gate_margin=0.0)
+    stats = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 80, seed=0)
+    assert 0.0 < stats["fired"].mean() < 1.0 and (stats["advantage"] > 0).any() and (stats["advantage"] <= 0).any()
     assert np.all(stats["fired"].reshape(-1, 4) == stats["fired"].reshape(-1, 4)[:, :1])  # one choice per H = 4 window
+    again = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 80, seed=0)
+    np.testing.assert_array_equal(again["xy"], stats["xy"])  # seeded: the same rollout
     assert gate_map.main(["maze2d-umaze", str(tmp_path / "gate.zip"), "--steps", "10", "--out", str(out), "--label", "g"]) == 2
     assert "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     SPAARS("MlpPolicy", "maze2d-umaze", variant="schedule", **settings).save(tmp_path / "schedule.zip")

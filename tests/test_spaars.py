@@ -453,6 +453,9 @@ def test_the_gates_tallies_count_the_windows_held_choice_not_each_steps_own():
         assert out.q_values is None
     assert not fresh.gate.any()
     th.testing.assert_close(fresh.action, fresh.a_z)
+    for out in (first, *held, fresh):
+        model._record_rollout(out)
+    assert model.gate_tally.tolist() == [12, 16]  # three steps of a window that fired on all 4 envs, then one that did not
 
 
 def test_predict_holds_its_own_windows_and_restarts_them_at_episode_start():
@@ -1156,14 +1159,20 @@ def test_optimistic_offline_rewards_relabel_the_datasets_rows_from_the_online_ro
     with th.no_grad():
         lift = offline - model.labeller.reward_model(x)[:, 0]  # the label minus R_phi: the novelty bonus
     assert (lift > 0).all()  # optimistic: never below what the reward model predicts
-    th.testing.assert_close(offline, model.labeller.label(x)[:, 0].to(offline.dtype))
+    th.testing.assert_close(offline, model.labeller.label(data.observations[32:], data.actions[32:])[:, 0].to(offline.dtype))
     model.save(tmp_path / "optimistic.zip")
     loaded = SPAARS.load(tmp_path / "optimistic.zip", env=gym.make("hopper-medium"), offline_data=dataset)
     for name, tensor in model.labeller.state_dict().items():
         assert th.equal(tensor, loaded.labeller.state_dict()[name]), name
     assert loaded.labeller.reward_optimizer.state_dict()["state"]  # its Adam moments came back too
+    with pytest.raises(ValueError, match="trained with offline_reward='optimistic'; loading cannot make it 'dataset'"):
+        SPAARS.load(tmp_path / "optimistic.zip", env=gym.make("hopper-medium"), offline_reward="dataset")
+    again = SPAARS.load(tmp_path / "optimistic.zip", env=gym.make("hopper-medium"), offline_reward="optimistic")
+    assert again.labeller is not None  # repeating the saved setting is fine (its offline_ratio is the saved one)
     with pytest.raises(ValueError, match="set offline_ratio"):
         hopper_spaars(offline_data=dataset, offline_reward="optimistic")
+    with pytest.raises(ValueError, match=r"fill the buffer \(buffer_size 3000\).*raise buffer_size"):
+        hopper_spaars(offline_data=dataset, offline_ratio=0.5, buffer_size=3000)
     with pytest.raises(ValueError, match="give offline_data"):
         hopper_spaars(offline_ratio=0.5, offline_reward="optimistic")
     with pytest.raises(ValueError, match="Unknown offline_reward 'supe'"):

@@ -14,6 +14,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
@@ -569,6 +570,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             dataset = resolve_offline_data(offline_data, self._task_id(task_id) if offline_data is True else task_id)
             if dataset is not None:
                 self.add_offline_data(dataset)
+                if self.offline_ratio and self.replay_buffer is not None and self.replay_buffer.full:
+                    raise ValueError(
+                        f"The dataset's {len(dataset['rewards'])} rows fill the buffer (buffer_size {self.buffer_size}), so "
+                        "no batch could hold online rows beside them (offline_ratio, offline_reward): raise buffer_size "
+                        "by the online steps to come."
+                    )
             elif self.labeller is not None:
                 raise ValueError("offline_reward='optimistic' relabels the offline rows: give offline_data (True, the task's)")
             if latent_init is not None:
@@ -689,6 +696,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``latent_kl_window`` / ``latent_kl_tolerance`` (the KL trust region's) and ``gate_*`` (the policy's) would do
         nothing. ``variant`` cannot change: the saved phase and actors follow their variant.
         """
+        offline_reward = kwargs.pop("offline_reward", None)  # fixed by the saved model: its labeller is in the file
         check_settings(**{key: kwargs[key] for key in CHECKED_SETTINGS if key in kwargs})
         variant = kwargs.pop("variant", None)
         fields = {"plateau_tau": "tau", "plateau_window": "window", "plateau_ema": "ema_coef"}
@@ -700,6 +708,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rollback = kwargs.pop("latent_kl_rollback", None)
         guard = kwargs.pop("handover_guard", None)
         reference = kwargs.pop("handover_reference", None)
+        if offline_reward is not None:
+            cls.check_saved_offline_reward(path, offline_reward)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if reference is not None:
             model.handover_windows.ratchet = reference == "accepted"
@@ -749,6 +759,17 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             setattr(model.policy, key, value)
             model.policy_kwargs[key] = value  # the next save keeps it
         return model
+
+    @staticmethod
+    def check_saved_offline_reward(path: Any, offline_reward: str) -> None:
+        """``load(offline_reward=...)`` may only repeat the saved setting: the labeller is in the file, or absent."""
+        check_choice("offline_reward", offline_reward, OFFLINE_REWARDS)
+        saved = (load_from_zip_file(path, device="cpu", load_data=True)[0] or {}).get("offline_reward", "dataset")
+        if saved != offline_reward:
+            raise ValueError(
+                f"{path} was trained with offline_reward={saved!r}; loading cannot make it {offline_reward!r} (its reward "
+                "model and RND are part of the saved model, or absent). Train a new model for the other setting."
+            )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_rollout_stats", "_mc_floor", "_frozen_features", "labeller"]
@@ -1249,7 +1270,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """One training batch: uniform over the buffer, or split between offline and online rows (``offline_ratio``,
         :func:`~sb3_spaars.common.offline_buffer.batch_indices`); with ``critic_mc_floor`` each row's Monte Carlo
         floor (``-inf`` on online rows), else ``None``; and the rows' :class:`FrozenFeatures` where the cache holds
-        (``frozen_feature_cache``) and ``with_features`` asks for them (the phase reads pi_z or RND), else ``None``."""
+        (``frozen_feature_cache``) and ``with_features`` asks for them (the phase reads pi_z or RND), else ``None``.
+        With ``offline_reward="optimistic"`` the offline rows carry :meth:`relabel_offline`'s labels, which takes one step
+        of the labeller on the batch's online rows: each call trains it."""
         buffer, env = self.replay_buffer, self._vec_normalize_env
         assert buffer is not None
         cache = with_features and self.frozen_feature_cache and FrozenFeatureCache.supports(buffer, env)
@@ -1270,13 +1293,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         assert self.labeller is not None
         if offline.all() or not offline.any():
             return data
-        x = th.cat([data.observations.float(), data.actions.float()], dim=-1)
         online = th.as_tensor(~offline, device=self.device)
-        reward_loss, rnd_loss = self.labeller.fit(x[online], data.rewards[online])
+        obs, actions = data.observations, data.actions
+        reward_loss, rnd_loss = self.labeller.fit(obs[online], actions[online], data.rewards[online])
         self.logger.record("train/reward_model_loss", reward_loss)
         self.logger.record("train/offline_rnd_loss", rnd_loss)
-        rewards = th.where(online.unsqueeze(-1), data.rewards, self.labeller.label(x).to(data.rewards.dtype))
-        return data._replace(rewards=rewards)
+        labels = self.labeller.label(obs, actions).to(data.rewards.dtype)
+        return data._replace(rewards=th.where(online.unsqueeze(-1), data.rewards, labels))
 
     @property
     def frozen_features(self) -> FrozenFeatureCache:

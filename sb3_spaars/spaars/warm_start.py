@@ -12,6 +12,7 @@ standard deviations from the prior's mean) pi_z can only come as close as its re
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,13 @@ def load_latent_teacher(
             "another task's policy?"
         )
     recorded = getattr(teacher, "skill_model_fingerprint", None)
-    if recorded is not None and recorded != skill_model.fingerprint():
+    if recorded is None:
+        warnings.warn(
+            "latent_init records no skill-model fingerprint (saved before opal_iql recorded one, or made elsewhere): "
+            "whether it was trained on this skill model's latents cannot be checked.",
+            stacklevel=2,
+        )
+    elif recorded != skill_model.fingerprint():
         raise ValueError(
             f"latent_init was trained on the latents of another skill model (fingerprint {recorded[:12]}..., this one "
             f"{skill_model.fingerprint()[:12]}...): its z would decode to other actions here. Train OPAL-IQL on this "

@@ -40,8 +40,14 @@ class OptimisticLabeller(nn.Module):
         self.reward_optimizer = th.optim.Adam(self.reward_model.parameters(), lr=learning_rate)
         self.rnd = RND(input_dim)
 
-    def fit(self, x: th.Tensor, rewards: th.Tensor) -> tuple[float, float]:
-        """One step of R_phi toward the online rows' ``rewards`` ``(B, 1)`` and one of the RND on ``x``; the two losses."""
+    @staticmethod
+    def inputs(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """x = (s, z) or (s, a); a float64 observation space stays float64 in the buffer, the networks are float32."""
+        return th.cat([obs.float(), actions.float()], dim=-1)
+
+    def fit(self, obs: th.Tensor, actions: th.Tensor, rewards: th.Tensor) -> tuple[float, float]:
+        """One step of R_phi toward the online rows' ``rewards`` ``(B, 1)`` and one of the RND on their x; the losses."""
+        x = self.inputs(obs, actions)
         loss = ((self.reward_model(x) - rewards.float()) ** 2).mean()
         self.reward_optimizer.zero_grad()
         loss.backward()
@@ -50,6 +56,7 @@ class OptimisticLabeller(nn.Module):
         return float(loss.detach()), rnd_loss
 
     @th.no_grad()
-    def label(self, x: th.Tensor) -> th.Tensor:
-        """:func:`optimistic_reward` of rows ``x``, ``(B, 1)``."""
+    def label(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """:func:`optimistic_reward` of the rows ``(obs, actions)``, ``(B, 1)``."""
+        x = self.inputs(obs, actions)
         return optimistic_reward(self.reward_model(x), self.rnd.bonus(x).unsqueeze(-1), self.rnd_coef)

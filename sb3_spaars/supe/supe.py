@@ -92,15 +92,11 @@ class SUPE(RLPD):
 
     def _offline_half(self, online: ReplayBufferSamples, offline: ReplayBufferSamples) -> ReplayBufferSamples:
         """Fit R_phi and the RND on the batch's online half, then label the offline half optimistically."""
-        reward_loss, rnd_loss = self.labeller.fit(self._labels_input(online.observations, online.actions), online.rewards)
+        reward_loss, rnd_loss = self.labeller.fit(online.observations, online.actions, online.rewards)
         self.logger.record("train/reward_model_loss", reward_loss)
         self.logger.record("train/rnd_loss", rnd_loss)
         return offline._replace(rewards=self.offline_labels(offline.observations, offline.actions))
 
-    @staticmethod
-    def _labels_input(obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
-        return th.cat([obs.float(), latents.float()], dim=-1)  # a float64 observation space stays float64 in the buffer
-
     def offline_labels(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
         """The optimistic label of ``(s, z)`` rows, ``(B, 1)`` (latents in SB3's [-1, 1] scale, as stored)."""
-        return self.labeller.label(self._labels_input(obs, latents))
+        return self.labeller.label(obs, latents)
