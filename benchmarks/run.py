@@ -105,6 +105,8 @@ METHODS = {
     "iql": Method("iql", "iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the ratcheted hand-over
+    # The default at RLPD's rlpd_utd5 update ratio (issue 17's suspect for the Phase-3 plateau): 5 critic updates per step.
+    "spaars_utd5": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True, overrides=(("gradient_steps", 5),)),
     "spaars_unguarded": Method("spaars_sac", _UNGUARDED, uses_skill_model=True),  # the first table's spaars_sac.yml
     "spaars_gate": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),  # the gate measured best
     "spaars_gate_unguarded": Method("spaars_sac", _GATE_UNGUARDED, uses_skill_model=True),  # the first table's gate

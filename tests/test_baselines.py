@@ -694,12 +694,12 @@ def test_ablation_methods_are_the_first_tables_spaars_entry_with_one_setting_cha
         assert {k: v for k, v in changed.items() if k not in keys} == {k: v for k, v in base.items() if k not in keys}
 
 
-def test_rlpd_utd5_is_rlpds_entry_with_five_updates_per_env_step():
-    for task in ("hopper-medium", "walker2d-medium"):
-        rlpd, utd5 = bench.METHODS["rlpd"].hyperparams(task), bench.METHODS["rlpd_utd5"].hyperparams(task)
-        assert (rlpd["gradient_steps"], utd5["gradient_steps"]) == (1, 5)
-        del rlpd["gradient_steps"], utd5["gradient_steps"]
-        assert utd5 == rlpd
+def test_rlpd_utd5_and_spaars_utd5_are_their_entries_with_five_updates_per_env_step():
+    for base in ("rlpd", "spaars"):
+        for task in ("hopper-medium", "walker2d-medium"):
+            entry, utd5 = bench.METHODS[base].hyperparams(task), bench.METHODS[f"{base}_utd5"].hyperparams(task)
+            assert (entry.pop("gradient_steps", 1), utd5.pop("gradient_steps")) == (1, 5)  # SB3's default: 1
+            assert utd5 == entry
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():
