@@ -113,7 +113,7 @@ def test_the_gate_holds_a_firing_choice_for_the_window_and_decides_first_at_the_
     policy.gate_margin = -float("inf")
     for _ in range(2):  # the rest of that window: pi_z's choice holds, though the gate would fire now
         out, held, a_z = step()
-        assert out.gate.all() and not held.any()
+        assert not held.any() and th.equal(out.gate, held)  # what the window executes is what the gate reports
         th.testing.assert_close(out.action, a_z)
     out, held, _ = step()  # the first window after the switch: the gate decides, and picks pi_raw
     assert held.all()
@@ -121,7 +121,7 @@ def test_the_gate_holds_a_firing_choice_for_the_window_and_decides_first_at_the_
     policy.gate_margin = float("inf")
     for _ in range(2):  # pi_raw holds to the window's end, though the gate now refuses everywhere
         out, held, _ = step()
-        assert not out.gate.any() and held.all()
+        assert held.all() and th.equal(out.gate, held)
         th.testing.assert_close(out.action, a_raw)
     out, held, a_z = step()  # the next window: the refusal takes effect
     assert not held.any()
