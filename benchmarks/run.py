@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
 import json
 import os
 import shutil
@@ -53,6 +52,7 @@ from benchmarks.checkpoints import (
 )
 from sb3_spaars.callbacks import GateRate
 from sb3_spaars.cli import positive_int
+from sb3_spaars.data.behavior import sha256
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.zoo import ALGOS, HYPERPARAMS_DIR, HyperparameterError, constructor_kwargs, load_hyperparams
@@ -432,10 +432,10 @@ def run_one(out: Path, task: str, method_name: str, seed: int, steps: int, eval_
     # the CVAE (logs/ does not travel), so its hash is taken here, per segment, not when the JSON is written.
     # The files the entry itself names (SPAARS-SUPE's OPAL and OPAL-IQL), which the run decodes with and inherits from.
     named = {str(kwargs[key]) for key in ("skill_model", "latent_init") if isinstance(kwargs.get(key), str | Path)}
+    entry_files = sorted(f for f in named - {str(skill_path)} if Path(f).is_file())  # a missing one: SPAARS names the fix
     origin = provenance(
-        skill_model_sha256=hashlib.sha256(skill_path.read_bytes()).hexdigest(),
-        **({"entry_files_sha256": {f: hashlib.sha256(Path(f).read_bytes()).hexdigest() for f in sorted(named)
-                                   if Path(f).is_file()}} if named and named != {str(skill_path)} else {}),
+        skill_model_sha256=sha256(skill_path),
+        **({"entry_files_sha256": {f: sha256(f) for f in entry_files}} if entry_files else {}),
     )
     folder = checkpoint_dir(checkpoints, task, method_name, seed) if checkpoints is not None else None
     if restart and folder is not None:

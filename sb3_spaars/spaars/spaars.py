@@ -14,7 +14,6 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
@@ -708,9 +707,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rollback = kwargs.pop("latent_kl_rollback", None)
         guard = kwargs.pop("handover_guard", None)
         reference = kwargs.pop("handover_reference", None)
-        if offline_reward is not None:
-            cls.check_saved_offline_reward(path, offline_reward)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if offline_reward is not None:
+            model.check_offline_reward(path, offline_reward)
         if reference is not None:
             model.handover_windows.ratchet = reference == "accepted"
         if guard is not None and bool(guard) != model.handover_guard:
@@ -760,15 +759,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             model.policy_kwargs[key] = value  # the next save keeps it
         return model
 
-    @staticmethod
-    def check_saved_offline_reward(path: Any, offline_reward: str) -> None:
+    def check_offline_reward(self, path: Any, offline_reward: str) -> None:
         """``load(offline_reward=...)`` may only repeat the saved setting: the labeller is in the file, or absent."""
         check_choice("offline_reward", offline_reward, OFFLINE_REWARDS)
-        saved = (load_from_zip_file(path, device="cpu", load_data=True)[0] or {}).get("offline_reward", "dataset")
-        if saved != offline_reward:
+        if self.offline_reward != offline_reward:
             raise ValueError(
-                f"{path} was trained with offline_reward={saved!r}; loading cannot make it {offline_reward!r} (its reward "
-                "model and RND are part of the saved model, or absent). Train a new model for the other setting."
+                f"{path} was trained with offline_reward={self.offline_reward!r}; loading cannot make it "
+                f"{offline_reward!r} (its reward model and RND are part of the saved model, or absent). Train a new "
+                "model for the other setting."
             )
 
     def _excluded_save_params(self) -> list[str]:
@@ -1298,8 +1296,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         reward_loss, rnd_loss = self.labeller.fit(obs[online], actions[online], data.rewards[online])
         self.logger.record("train/reward_model_loss", reward_loss)
         self.logger.record("train/offline_rnd_loss", rnd_loss)
-        labels = self.labeller.label(obs, actions).to(data.rewards.dtype)
-        return data._replace(rewards=th.where(online.unsqueeze(-1), data.rewards, labels))
+        rewards = data.rewards.clone()
+        rewards[~online] = self.labeller.label(obs[~online], actions[~online]).to(rewards.dtype)  # the offline rows only
+        return data._replace(rewards=rewards)
 
     @property
     def frozen_features(self) -> FrozenFeatureCache:

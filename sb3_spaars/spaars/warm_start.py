@@ -58,17 +58,17 @@ def load_latent_teacher(
             f"latent_init observes {teacher.observation_space.shape}, the env {observation_space.shape}: "
             "another task's policy?"
         )
-    recorded = getattr(teacher, "skill_model_fingerprint", None)
+    recorded, own = getattr(teacher, "skill_model_fingerprint", None), skill_model.fingerprint()
     if recorded is None:
         warnings.warn(
             "latent_init records no skill-model fingerprint (saved before opal_iql recorded one, or made elsewhere): "
             "whether it was trained on this skill model's latents cannot be checked.",
             stacklevel=2,
         )
-    elif recorded != skill_model.fingerprint():
+    elif recorded != own:
         raise ValueError(
             f"latent_init was trained on the latents of another skill model (fingerprint {recorded[:12]}..., this one "
-            f"{skill_model.fingerprint()[:12]}...): its z would decode to other actions here. Train OPAL-IQL on this "
+            f"{own[:12]}...): its z would decode to other actions here. Train OPAL-IQL on this "
             "skill model, or give SPAARS the skill model it was trained on."
         )
     return teacher
@@ -100,14 +100,14 @@ def warm_start_latent_actor(
     obs_t = th.as_tensor(np.asarray(observations, dtype=np.float32), device=device)
     target_t = th.as_tensor(np.asarray(targets, dtype=np.float32), device=device)
 
-    def loss_on_all() -> tuple[float, float]:
+    def loss_on_all() -> float:
         with th.no_grad():
-            mode, _ = actor.sample(obs_t, deterministic=True)
-            mean, log_std = actor._prior(obs_t)
-            beyond = ((target_t - mean).abs() > actor.spread * log_std.exp()).any(-1).float().mean()
-            return float(distillation_loss(mode, target_t)), float(beyond)
+            return float(distillation_loss(actor.sample(obs_t, deterministic=True)[0], target_t))
 
-    before, beyond = loss_on_all()
+    with th.no_grad():
+        mean, log_std = actor._prior(obs_t)
+        beyond = float(((target_t - mean).abs() > actor.spread * log_std.exp()).any(-1).float().mean())
+    before = loss_on_all()
     optimizer = th.optim.Adam(actor.parameters(), lr=learning_rate)
     generator = th.Generator(device="cpu").manual_seed(int(rng.integers(2**31)))
     for _ in range(int(steps)):
@@ -117,7 +117,7 @@ def warm_start_latent_actor(
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    after, _ = loss_on_all()
+    after = loss_on_all()
     return {
         "steps": int(steps),
         "states": len(obs_t),
