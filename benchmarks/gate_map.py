@@ -20,46 +20,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
-from sb3_spaars import SPAARS
+from benchmarks.gate_stats import rollout_stats
 from sb3_spaars.cli import positive_int
 from sb3_spaars.plot import plot_maze_gate_map
 
 OUT_DIR = Path("benchmarks/results/gate_map")
 GOAL_DISTANCE_EDGES = (0.0, 1.0, 2.0, 4.0, np.inf)  # in maze cells
-
-
-def gate_rollout(model: SPAARS, env: gym.Env, steps: int, seed: int, deterministic: bool = False) -> dict[str, np.ndarray]:
-    """Per state of ``steps`` env steps: its (x, y), whether the gate's held choice for the window was pi_raw, A_exploit
-    and sigma_raw at that state. It plays the training actors (not ``predict``'s accepted copies) and restarts the
-    policy's training windows: use it on a loaded model, not on one that goes on training.
-
-    :raises ValueError: not a gate model, or one still in its warm-up lockout.
-    """
-    policy = model.policy
-    if policy.variant != "gate":
-        raise ValueError("this is a schedule-variant model; the gate map reads a gate model (variant='gate')")
-    if int(policy.phase) < 2:
-        raise ValueError("the gate model is still in its warm-up lockout (phase 1); use a checkpoint from after warmup_steps")
-    rows: dict[str, list[Any]] = {"xy": [], "fired": [], "advantage": [], "sigma_raw": []}
-    model.set_random_seed(seed)  # the sampled actions too, not only the env's starts
-    obs, _ = env.reset(seed=seed)
-    policy.end_windows(np.ones(1, dtype=bool))
-    for _ in range(steps):
-        with th.no_grad():
-            out = policy.act(th.as_tensor(obs, dtype=th.float32).unsqueeze(0), deterministic=deterministic)
-        assert out.gate is not None and out.advantage is not None and out.sigma_raw is not None
-        rows["xy"].append(np.asarray(obs[:2], dtype=float))
-        rows["fired"].append(float(out.gate[0]))
-        rows["advantage"].append(float(out.advantage[0]))
-        rows["sigma_raw"].append(float(out.sigma_raw[0]))
-        obs, _, terminated, truncated, _ = env.step(policy.unscale_action(out.action.numpy())[0])
-        if terminated or truncated:
-            policy.end_windows(np.ones(1, dtype=bool))
-            obs, _ = env.reset()
-    return {key: np.asarray(value) for key, value in rows.items()}
 
 
 def fire_rate_by_goal_distance(xy: np.ndarray, fired: np.ndarray, goal_xy: np.ndarray) -> list[dict[str, Any]]:
@@ -84,12 +52,17 @@ def main(argv: list[str] | None = None) -> int:
     if (opened := open_or_report(args)) is None:
         return 2
     path, model = opened
+    if model.policy.variant != "gate":
+        print(f"error: {args.model}: this is a schedule-variant model; the gate map reads a gate model (variant='gate')",
+              file=sys.stderr)
+        return 2
     env = gym.make(args.task)
     try:
-        stats = gate_rollout(model, env, args.steps, args.seed, args.deterministic)
+        stats = rollout_stats(model, env, args.steps, args.seed, deterministic=args.deterministic)
     except ValueError as exc:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
+    stats["xy"] = stats["obs"][:, :2]
     step = int(model.num_timesteps)
     image = plot_maze_gate_map(
         args.task, stats["xy"],

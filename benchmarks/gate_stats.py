@@ -42,29 +42,40 @@ TAIL = 500  # 0.99^500 < 0.7%
 def rollout_stats(
     model: SPAARS, env: gym.Env, steps: int, seed: int, acts: str = "behaviour", deterministic: bool = False
 ) -> dict[str, np.ndarray]:
-    """Per-state Q of the latent action (ensemble mean), A_exploit, sigma_raw and the gate's choice along ``steps`` env steps.
+    """Per state of ``steps`` env steps (seeded: the env's starts and the sampled actions): the observation, Q of the
+    latent action (ensemble mean), A_exploit, sigma_raw, the gate's choice, Q of the executed action and the reward.
+
+    The policy acts through :meth:`~sb3_spaars.spaars.policies.SPAARSPolicy.act`, so temporal skills (H > 1) hold z and
+    the gate's choice for each H-step window as in training; A_exploit and sigma_raw are read at the window's skill.
+    The rollout restarts the policy's windows: use it on a loaded model, not on one that goes on training.
 
     :param acts: who acts: ``"behaviour"`` (the phase's executed action, as in training), ``"accepted"`` (the same
         from the guard's accepted copies, what ``predict`` plays) or ``"raw"`` (the training pi_raw alone, what Phase 3
         would play); Q of the executed action and its Monte Carlo return are then that policy's own.
     :param deterministic: play the modes (as evaluation does) instead of samples.
+    :raises ValueError: a gate model still in its warm-up lockout.
     """
     policy = model.policy
     if policy.variant == "gate" and int(policy.phase) < 2:
         raise ValueError("the gate model is still in its warm-up lockout (phase 1): the gate has not decided anything yet; "
                          "use a checkpoint from after warmup_steps")
-    rows: dict[str, list[float]] = {"q_z": [], "advantage": [], "sigma_raw": [], "fired": [], "q_executed": [], "reward": [], "episode": []}
+    caller = "predict" if acts == "accepted" else "rollout"
+    keys = ("obs", "q_z", "advantage", "sigma_raw", "fired", "q_executed", "reward", "episode")
+    rows: dict[str, list[Any]] = {key: [] for key in keys}
+    model.set_random_seed(seed)
     obs, _ = env.reset(seed=seed)
+    policy.end_windows(np.ones(1, dtype=bool), caller)
     episode, fell = 0, []
     for _ in range(steps):
         obs_t = th.as_tensor(obs, dtype=th.float32).unsqueeze(0)
         with th.no_grad():
-            out = policy.behaviour_action(obs_t, deterministic=deterministic, accepted=acts == "accepted")
+            out = policy.act(obs_t, deterministic=deterministic, caller=caller)
             a_raw = out.a_raw if out.a_raw is not None else policy.raw_action(obs_t, deterministic)[0]
             q_z = policy.critic(obs_t, out.a_z)
             advantage, sigma = exploitation_advantage(policy.critic(obs_t, a_raw), q_z)
             action = a_raw if acts == "raw" else out.action
             q_executed = out.q_values if out.q_values is not None and acts != "raw" else policy.critic(obs_t, action)
+        rows["obs"].append(np.asarray(obs, dtype=float))
         rows["q_z"].append(float(q_z.mean()))
         rows["advantage"].append(float(advantage[0]))
         rows["sigma_raw"].append(float(sigma[0]))
@@ -77,6 +88,7 @@ def rollout_stats(
             fell += [episode] if terminated else []
             episode += 1
             obs, _ = env.reset()
+            policy.end_windows(np.ones(1, dtype=bool), caller)
     stats = {k: np.asarray(v) for k, v in rows.items()}
     stats["falls"] = np.asarray(len(fell))
     stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)

@@ -460,6 +460,9 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     keys = ("falls", "quantiles", "q_minus_mc_return_on_falling_episodes")
     assert all(raw[0][key] == raw[1][key] for key in keys)
     assert any(raw[0][key] != record[key] for key in keys)  # the gate's sampled picks are another policy
+    assert gate_stats.main(["hopper-medium", str(tmp_path / "gate.zip"), "--steps", "200", "--label", "t2", "--out", str(tmp_path)]) == 0
+    again = json.loads((tmp_path / "hopper-medium_t2.json").read_text())
+    assert all(again[key] == record[key] for key in (*keys, "fire_rate"))  # seeded: the sampled actions repeat too
 
 
 def test_blend_stats_freeze_alpha_and_read_the_blend_between_the_actors(tmp_path, capsys):

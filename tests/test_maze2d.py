@@ -279,6 +279,7 @@ def test_spaars_supe_runs_through_the_harness_on_its_own_opal_with_pi_z_inherite
 
 def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_cannot_draw(tmp_path, capsys):
     from benchmarks import gate_map
+    from benchmarks.gate_stats import rollout_stats
     from sb3_spaars import SPAARS
 
     opal, data, _ = _opal_and_opal_iql(tmp_path)
@@ -294,11 +295,11 @@ def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_can
     assert sum(band["states"] for band in record["fire_rate_by_goal_distance"]) == 120 and 0.0 <= record["fire_rate"] <= 1.0
     # m = 0: the gate fires where the ensemble's mean advantage is positive, on some windows and not on others.
     loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1, gate_margin=0.0)
-    stats = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 80, seed=0)
+    stats = rollout_stats(loaded, gym.make("maze2d-umaze"), 80, seed=0)
     assert 0.0 < stats["fired"].mean() < 1.0 and (stats["advantage"] > 0).any() and (stats["advantage"] <= 0).any()
     assert np.all(stats["fired"].reshape(-1, 4) == stats["fired"].reshape(-1, 4)[:, :1])  # one choice per H = 4 window
-    again = gate_map.gate_rollout(loaded, gym.make("maze2d-umaze"), 80, seed=0)
-    np.testing.assert_array_equal(again["xy"], stats["xy"])  # seeded: the same rollout
+    again = rollout_stats(loaded, gym.make("maze2d-umaze"), 80, seed=0)
+    np.testing.assert_array_equal(again["obs"], stats["obs"])  # seeded: the same rollout
     assert gate_map.main(["maze2d-umaze", str(tmp_path / "gate.zip"), "--steps", "10", "--out", str(out), "--label", "g"]) == 2
     assert "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     SPAARS("MlpPolicy", "maze2d-umaze", variant="schedule", **settings).save(tmp_path / "schedule.zip")
