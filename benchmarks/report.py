@@ -22,6 +22,7 @@ import numpy as np
 
 from benchmarks.run import METHODS, RESULTS_DIR, dataset_provenance
 from sb3_spaars.plot import confidence_band, load_runs, plot_curves
+from sb3_spaars.tasks import get_task
 
 BUDGETS = (50_000, 100_000, 300_000)
 SAFETY_WINDOW = 100_000  # dip, falls and speed are read over the first this many env steps of every run
@@ -95,7 +96,6 @@ def task_datasets(task: str, runs: list, metas: dict[str, dict]) -> list[tuple[d
     if draws:
         return list(draws.values())
     from sb3_spaars.data.minari_source import minari_dataset_path
-    from sb3_spaars.tasks import get_task
 
     record = dataset_provenance({"path": str(minari_dataset_path(get_task(task).local_minari_id))})
     return [(record, [r.name for r in runs])] if record else []
@@ -105,13 +105,21 @@ def dataset_line(record: dict, task: str, names: list[str] | None) -> str:
     if "protocol" not in record:
         return f"Dataset: {record}."
     used_by = f" Used by: {', '.join(names)}." if names else ""
+
+    def number(key: str) -> str:  # maze2d's data have no evaluation episodes, hence no return or score: None
+        value = record.get(key)
+        return "n/a" if value is None else f"{value:.1f}"
+
+    if record.get("dataset_goal_step_fraction") is not None:  # maze2d: a waypoint controller toward random goals
+        collected = (f"a waypoint controller's stretches toward random goals, {100 * record['dataset_goal_step_fraction']:.2f}% "
+                     f"of steps at the evaluation goal")
+    else:
+        collected = (f"mean episode return {number('dataset_episode_return_mean')} = {number('dataset_normalized_score')} "
+                     f"normalized; behaviour policy stochastic return {number('behavior_stochastic_return_mean')} = "
+                     f"{number('behavior_normalized_score')} normalized")
     return (f"Dataset: `{record.get('task_id', task)}` {record['protocol']} ({record.get('dataset_transitions')} "
-            f"transitions, {record.get('dataset_episodes')} episodes, mean episode return "
-            f"{record.get('dataset_episode_return_mean', float('nan')):.1f} = "
-            f"{record.get('dataset_normalized_score', float('nan')):.1f} normalized; behaviour policy stochastic return "
-            f"{record.get('behavior_stochastic_return_mean', float('nan')):.1f} = "
-            f"{record.get('behavior_normalized_score', float('nan')):.1f} normalized; generated {record.get('created_utc', '?')} at commit "
-            f"{str(record.get('commit'))[:7]}, `{record.get('command')}`).{used_by}")
+            f"transitions, {record.get('dataset_episodes')} episodes, {collected}; generated {record.get('created_utc', '?')} "
+            f"at commit {str(record.get('commit'))[:7]}, `{record.get('command')}`).{used_by}")
 
 
 def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tuple[dict, list[str]]], curves_link: str,
@@ -129,7 +137,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     window = f"first {SAFETY_WINDOW // 1000}k"
     success = scores_success(runs)
     rates = " success % at 50k | 100k | 300k |" if success else ""
-    header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | falls, {window} | "
+    unsafe = "wall strikes" if get_task(task).family == "maze2d" else "falls"  # the CSV's falls column counts either
+    header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
               f"env-steps/s, {window} | seeds |")
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
     for method in METHODS:
@@ -247,7 +256,7 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
         metas = {r.name: meta for r, meta in everything if r.task == task}
         draws = task_datasets(task, task_runs, metas)
         references = {f"dataset ({record['dataset_normalized_score']:.1f})": record["dataset_normalized_score"]
-                      for record, _ in draws if "dataset_normalized_score" in record} or None
+                      for record, _ in draws if record.get("dataset_normalized_score") is not None} or None
         png = plot_curves(task_runs, task, out.parent / "results" / f"curves_{task}.png", references, colors)
         success_png = None
         if scores_success(task_runs):

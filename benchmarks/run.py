@@ -12,7 +12,8 @@ with fewer steps than now asked for) resumes from its last evaluation; the JSON'
 stretch started and from which commit. ``--restart`` throws the checkpoints away instead. One torch thread per job.
 
 CSV columns: ``step`` (env steps), ``normalized`` / ``return`` (deterministic evaluation, mean over episodes),
-``falls`` (training episodes ended by termination so far), ``worst_train_return`` (lowest training-episode return
+``falls`` (training episodes ended by termination so far; on the maze2d tasks, whose episodes never end early,
+the training steps that struck a wall, ``info["collisions"]``), ``worst_train_return`` (lowest training-episode return
 so far), ``manifold_distance`` (mean ||a - Dec(mu_z(s, a), s)|| of the executed training actions since the last
 evaluation, measured with the task's frozen CVAE for every method), ``steps_per_s`` (training env steps per second
 since the last evaluation, evaluation time excluded), ``phase`` / ``alpha`` / ``gate_fire_rate`` (SPAARS only),
@@ -215,6 +216,7 @@ class BenchmarkCallback(BaseCallback):
         actions = self.locals["actions"]
         for i, info in enumerate(self.locals["infos"]):
             self.env_steps += int(info.get("env_steps", 1))
+            self.falls += int(info.get("collisions", 0))  # the task's own unsafe events (maze2d's wall strikes), if any
             raw = info.get("raw_actions", actions[i])
             self.executed.append((np.asarray(obs[i]), np.asarray(raw).reshape(-1, self.action_dim)[0]))
             if self.locals["dones"][i]:

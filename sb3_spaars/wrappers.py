@@ -16,7 +16,8 @@ class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     With a temporal skill (``horizon`` H > 1) the wrapper commits to ``z`` for H env steps, decoding it with
     each new observation, and returns the sum of the rewards discounted by ``gamma`` within the window
     (``gamma=1``: the plain sum). The window stops early at termination or truncation. ``info`` carries the
-    executed raw actions (``raw_actions``, ``(n, action_dim)``) and the number of env steps (``env_steps``).
+    executed raw actions (``raw_actions``, ``(n, action_dim)``) and the number of env steps (``env_steps``); a
+    per-step ``collisions`` count (maze2d's wall strikes) is summed over the window.
 
     Plain SB3 SAC on this wrapper is the latent-only (PLAS-style) baseline.
 
@@ -54,15 +55,18 @@ class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         raw_actions = []
         terminated = truncated = False
         info: dict[str, Any] = {}
-        obs = self._obs
+        obs, collisions = self._obs, 0
         for _ in range(self.horizon):
             action = self.skill_model.decode_numpy(z, obs)
             obs, reward, terminated, truncated, info = self.env.step(action)
             raw_actions.append(action)
+            collisions += int(info.get("collisions", 0))
             total += discount * float(reward)
             discount *= self.gamma
             if terminated or truncated:
                 break
         self._obs = obs
         info = dict(info, raw_actions=np.asarray(raw_actions), env_steps=len(raw_actions))
+        if "collisions" in info:
+            info["collisions"] = collisions
         return obs, total, terminated, truncated, info

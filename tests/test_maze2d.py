@@ -48,6 +48,37 @@ def test_maze2d_reward_is_d4rls_half_unit_radius_around_the_fixed_goal():
     assert len(starts) == 7  # every free cell of the U maze is a start, the goal's included (D4RL's reset)
 
 
+def test_a_wall_strike_counts_once_per_contact_in_the_env_and_summed_over_a_skill_window():
+    import torch as th
+
+    from sb3_spaars.skills import OPAL
+    from sb3_spaars.wrappers import LatentActionWrapper
+
+    push = np.asarray([1.0, 0.3], dtype=np.float32)  # full thrust east, a little north: into the walls and along them
+    env = gym.make("maze2d-medium")
+    env.reset(seed=0)
+    strikes, touching = [], []
+    for _ in range(200):
+        *_, info = env.step(push)
+        strikes.append(info["collisions"])
+        touching.append(env.unwrapped.touches_wall())
+    assert set(strikes) <= {0, 1} and 1 <= sum(strikes) < sum(touching)  # pressed against a wall: struck once, not per step
+    assert not any(strike and before for strike, before in zip(strikes[1:], touching[:-1], strict=True))
+    # A skill that decodes to the same push for H = 4 steps: the window's count is the sum of its steps'.
+    th.manual_seed(0)
+    space = env.action_space
+    opal = OPAL(4, 2, 2, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1)
+    last = opal.decoder[-1]
+    with th.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(th.atanh(th.as_tensor(push * 0.999)))  # squashed back to ~push
+    latent = LatentActionWrapper(gym.make("maze2d-medium"), opal.freeze())
+    latent.reset(seed=0)
+    windows = [latent.step(np.zeros(2, dtype=np.float32))[4] for _ in range(50)]
+    assert all(w["env_steps"] == 4 for w in windows)
+    assert sum(w["collisions"] for w in windows) == sum(strikes)  # the same path, the same strikes
+
+
 def test_generated_maze2d_data_follow_d4rls_protocol(tmp_path):
     plot = tmp_path / "coverage.png"
     assert generate_main(["maze2d-umaze", "--n-steps", "3000", "--plot", str(plot)]) == 0
@@ -161,9 +192,18 @@ def test_supe_runs_through_the_benchmark_harness_in_env_steps_with_its_success_r
     csv_path = tmp_path / "runs" / "maze2d-umaze" / "supe" / "seed0.csv"
     rows = list(csv.DictReader(csv_path.open()))
     assert [int(r["step"]) for r in rows] == [0, 200, 400]  # env steps, not the high level's H-step decisions
-    assert all(float(r["success"]) in (0.0, 1.0) for r in rows) and all(int(r["falls"]) == 0 for r in rows)  # never ends early
+    assert all(float(r["success"]) in (0.0, 1.0) for r in rows)
+    episodes = list(csv.DictReader(csv_path.with_name("seed0_episodes.csv").open()))
+    assert episodes and not any(int(e["fell"]) for e in episodes)  # maze2d's episodes never end early
+    strikes = [int(r["falls"]) for r in rows]  # so the column counts the task's own unsafe events, wall strikes
+    assert strikes == sorted(strikes)
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     assert meta["status"] == "finished" and meta["algo"] == "supe" and meta["steps"] == 400
+    from benchmarks.report import write_report
+
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    assert "| wall strikes, first 100k |" in report and "| falls, first 100k |" not in report
+    assert "waypoint controller's stretches toward random goals" in report  # no return or score to print for its data
 
 
 def _opal_and_opal_iql(tmp_path, seed=0):

@@ -71,7 +71,9 @@ class D4RLTaskEnv(gym.Env):
     Maze2d (D4RL's ``maze2d-*-v1``): the episode starts in a uniformly drawn free cell (the goal's included, position
     noise +-0.1) and never ends early; the reward is 1 at each step that ends within 0.5 of the fixed evaluation goal
     (the centre of D4RL's goal cell), so the return counts the steps spent there; ``info["success"]`` says whether the
-    goal has been reached so far in the episode.
+    goal has been reached so far in the episode, and ``info["collisions"]`` (0 or 1) whether the point mass struck a
+    wall at this step (touches one that it did not touch at the step before): the maze's safety count, where a
+    locomotion task's is its falls.
 
     :param task_id: registered task id.
     :param kwargs: extra keyword arguments for the underlying env (``render_mode``, ...).
@@ -88,13 +90,26 @@ class D4RLTaskEnv(gym.Env):
         self.render_mode = self.inner_env.render_mode
         self.metadata = dict(self.inner_env.metadata)
         self._tasks_completed = 0
-        self._reached = False
+        self._reached = self._on_wall = False
         if self.task.family == "maze2d":
             name = self.task.task_id.split("-", 1)[1]
             self.free_cells = maze2d_maps.free_cells(self.task.env_kwargs["maze_map"])
             self.goal_cell = maze2d_maps.EVAL_GOAL_CELLS[name]
             self.goal_xy = np.asarray(self.inner_env.maze.cell_rowcol_to_xy(np.asarray(self.goal_cell)), dtype=np.float64)
             self.inner_env.position_noise_range = 0.1  # D4RL's reset noise (gymnasium-robotics: 0.25)
+            model = self.inner_env.model
+            names = [model.geom(i).name for i in range(model.ngeom)]
+            self._ball_geom = names.index("particle_geom")
+            self._wall_geoms = frozenset(i for i, name in enumerate(names) if name.startswith("block_"))
+
+    def touches_wall(self) -> bool:
+        """Maze2d: whether the point mass is in contact with a wall block now (MuJoCo's contacts after the step)."""
+        data = self.inner_env.data
+        for contact in data.contact[: data.ncon]:
+            pair = {int(contact.geom1), int(contact.geom2)}
+            if self._ball_geom in pair and pair & self._wall_geoms:
+                return True
+        return False
 
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
         info = dict(info)
@@ -112,7 +127,7 @@ class D4RLTaskEnv(gym.Env):
         self._tasks_completed = 0
         if self.task.family == "maze2d":
             self.set_goal(self.goal_xy)
-            self._reached = self.at_goal(obs["achieved_goal"])
+            self._reached, self._on_wall = self.at_goal(obs["achieved_goal"]), self.touches_wall()
             info = {**info, "success": self._reached}
         return flatten_observation(self.task.family, obs), self._info(info)
 
@@ -134,7 +149,9 @@ class D4RLTaskEnv(gym.Env):
         elif self.task.family == "maze2d":
             at_goal = self.at_goal(obs["achieved_goal"])
             reward, self._reached = float(at_goal), self._reached or at_goal
-            info["success"] = self._reached
+            on_wall = self.touches_wall()
+            info["success"], info["collisions"] = self._reached, int(on_wall and not self._on_wall)
+            self._on_wall = on_wall
         return flatten_observation(self.task.family, obs), float(reward), bool(terminated), bool(truncated), info
 
     def render(self) -> Any:
