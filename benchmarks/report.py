@@ -5,7 +5,9 @@
 Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 95% Student-t CI over seeds), the
 offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s (these three over the
 first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget;
-on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves.
+on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves,
+and, where SUPE ran, the steps each method needs to reach SUPE's final success rate (the paper's sample-efficiency
+claim); there the falls column counts wall strikes, the maze's own unsafe events.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 
@@ -45,6 +47,30 @@ def scores_success(runs: list) -> bool:
 def success_runs(runs: list) -> list:
     """The runs with their success rate, in percent, as the curve ``plot_curves`` draws."""
     return [replace(r, normalized=100.0 * r.columns["success"]) for r in runs if "success" in r.columns]
+
+
+def supe_final_success(runs: list) -> float | None:
+    """SUPE's final success rate on a task (0-1): the mean over its runs of their last evaluation's; None without SUPE."""
+    finals = [float(r.columns["success"][-1]) for r in runs if r.method == "supe" and "success" in r.columns]
+    return float(np.mean(finals)) if finals else None
+
+
+def steps_to_reach(run, target: float) -> float:
+    """The first evaluation step whose success rate is at least ``target`` (issue 20's sample-efficiency reading); NaN if
+    the run never reached it."""
+    reached = run.steps[run.columns["success"] >= target - 1e-9]
+    return float(reached[0]) if len(reached) else float("nan")
+
+
+def reach_cell(members: list, target: float) -> str:
+    """Steps to ``target`` over the seeds that reached it, and how many did."""
+    steps = [steps_to_reach(r, target) for r in members]
+    reached = np.asarray([v / 1000.0 for v in steps if np.isfinite(v)])
+    if not len(reached):
+        return f"not reached (0/{len(steps)} seeds)"
+    mean, half = confidence_band(reached[:, None])
+    spread = f" +/- {half[0]:.0f}k" if len(reached) > 1 else ""
+    return f"{mean[0]:.0f}k{spread} ({len(reached)}/{len(steps)} seeds)"
 
 
 def cell(values: list[float], digits: int = 1) -> str:
@@ -136,7 +162,10 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     lines += [f"Command for each run: {', '.join(f'`{c}`' for c in shapes)}; then `python -m benchmarks.report`.", ""]
     window = f"first {SAFETY_WINDOW // 1000}k"
     success = scores_success(runs)
+    target = supe_final_success(runs) if success else None
     rates = " success % at 50k | 100k | 300k |" if success else ""
+    if target is not None:
+        rates += f" steps to SUPE's final success rate ({100 * target:.0f}%) |"
     unsafe = "wall strikes" if get_task(task).family == "maze2d" else "falls"  # the CSV's falls column counts either
     header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
               f"env-steps/s, {window} | seeds |")
@@ -144,7 +173,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     for method in METHODS:
         members = [r for r in runs if r.method == method]
         if not members:
-            lines.append(f"| {method} | not run | not run | not run | not run |{' - | - | - |' if success else ''} - | - | - | 0 |")
+            rest = (" - | - | - |" if success else "") + (" - |" if target is not None else "")
+            lines.append(f"| {method} | not run | not run | not run | not run |{rest} - | - | - | 0 |")
             continue
         dips, falls, speeds = first_window(members)
         done = [r for r in members if metas[r.name].get("status") == "finished"]
@@ -152,6 +182,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
         if success:
             row += [cell([100.0 * value_at(r, b, "success") for r in members], digits=0) for b in BUDGETS]
+        if target is not None:
+            row.append(reach_cell(members, target))
         row.append(cell(dips))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))

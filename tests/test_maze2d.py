@@ -347,3 +347,32 @@ def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_can
     assert "schedule-variant" in capsys.readouterr().err
     assert gate_map.main(["hopper-medium", str(tmp_path / "gate.zip"), "--out", str(out)]) == 2
     assert "not a maze2d task" in capsys.readouterr().err
+
+
+def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_success_rate(tmp_path):
+    import csv
+
+    from benchmarks import run as bench
+    from benchmarks.report import write_report
+
+    success = {"supe": [(0.0, 0.5, 0.8), (0.0, 0.2, 0.6)], "sac": [(0.0, 0.7, 0.9), (0.0, 0.1, 0.3)]}  # SUPE's final: 0.7
+    for method, seeds in success.items():
+        folder = tmp_path / "runs" / "maze2d-medium" / method
+        folder.mkdir(parents=True)
+        for seed, rates in enumerate(seeds):
+            with (folder / f"seed{seed}.csv").open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=bench.COLUMNS, restval="nan")
+                writer.writeheader()
+                for step, rate in zip((0, 50_000, 100_000), rates, strict=True):
+                    writer.writerow({"step": step, "normalized": 100 * rate, "return": rate, "falls": step // 1000,
+                                     "steps_per_s": 50.0, "success": rate})
+            draw = {"task_id": "maze2d-medium", "protocol": "generated", "dataset_goal_step_fraction": 0.025,
+                    "dataset_normalized_score": None}
+            (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": draw,
+                                                               "command": f"python -m benchmarks.run --methods {method} --seeds {seed}"}))
+    report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
+    assert "| steps to SUPE's final success rate (70%) |" in report
+    rows = {line.split(" | ")[0][2:]: line for line in report.splitlines() if line.startswith("| supe |") or line.startswith("| sac |")}
+    assert "| 100k (1/2 seeds) |" in rows["supe"]  # seed 0 at 100k; seed 1 ended at 60%
+    assert "| 50k (1/2 seeds) |" in rows["sac"]
+    assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | 0 |" in report
