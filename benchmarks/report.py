@@ -49,6 +49,19 @@ def success_runs(runs: list) -> list:
     return [replace(r, normalized=100.0 * r.columns["success"]) for r in runs if "success" in r.columns]
 
 
+NAVIGATION_ROWS = ("sac", "rlpd", "iql", "supe", "spaars", "spaars_supe")  # issue 20's table on the maze2d tasks
+SKILL_ONLY_ROWS = ("supe", "spaars_supe")  # need an OPAL over H-step windows: planned on the maze2d tasks only
+
+
+def table_methods(task: str, runs: list) -> list[str]:
+    """The rows of ``task``'s table: every method that ran on it, and the ones still to run there (shown as "not run"):
+    on the maze2d tasks the navigation rows, elsewhere every method but the skill-only ones."""
+    ran = {r.method for r in runs}
+    navigation = get_task(task).family == "maze2d"
+    planned = set(NAVIGATION_ROWS) if navigation else set(METHODS) - set(SKILL_ONLY_ROWS)
+    return [m for m in METHODS if m in ran or m in planned]
+
+
 def supe_final_success(runs: list) -> float | None:
     """SUPE's final success rate on a task (0-1): the mean over its runs of their last evaluation's; None without SUPE."""
     finals = [float(r.columns["success"][-1]) for r in runs if r.method == "supe" and "success" in r.columns]
@@ -170,7 +183,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
               f"env-steps/s, {window} | seeds |")
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
-    for method in METHODS:
+    for method in table_methods(task, runs):
         members = [r for r in runs if r.method == method]
         if not members:
             rest = (" - | - | - |" if success else "") + (" - |" if target is not None else "")

@@ -376,3 +376,4 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
     assert "| 100k (1/2 seeds) |" in rows["supe"]  # seed 0 at 100k; seed 1 ended at 60%
     assert "| 50k (1/2 seeds) |" in rows["sac"]
     assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | 0 |" in report
+    assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
