@@ -129,6 +129,10 @@ METHODS = {
     # SPAARS-SUPE (gate) on maze2d: spaars_gate.yml's maze2d entries, over the OPAL SUPE uses, pi_z from OPAL-IQL; on
     # the maze tasks it trains what `spaars_gate` does, and `spaars` is its schedule variant (spaars_sac.yml's entries).
     "spaars_supe": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
+    # Its optimism on SUPE's scale: SUPE adds one bonus per H-step window, SPAARS-SUPE labels every step, so at the same
+    # coefficient its offline rows are H times as optimistic per unit time (Q ~ 117 against a Monte Carlo return of 6 at
+    # 20k, RESULTS.md); 1/H = 0.25 for the maze entries' H = 4 OPAL.
+    "spaars_supe+window_bonus": Method("spaars_sac", "spaars_gate.yml", True, (("optimistic_rnd_coef", 0.25),)),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

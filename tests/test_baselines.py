@@ -705,6 +705,13 @@ def test_rlpd_utd5_and_spaars_utd5_are_their_entries_with_five_updates_per_env_s
             assert utd5 == entry
 
 
+def test_spaars_supe_window_bonus_is_its_entry_with_supes_bonus_spread_over_the_window():
+    for task in ("maze2d-medium", "maze2d-large"):
+        entry, spread = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+window_bonus"].hyperparams(task)
+        assert (entry.pop("optimistic_rnd_coef"), spread.pop("optimistic_rnd_coef")) == (1.0, 0.25)  # 1 / H, H = 4
+        assert spread == entry and "opal4" in entry["skill_model"]
+
+
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():
     """spaars_sac.yml's locomotion entries are the first table's with the ratcheted hand-over's settings on, exactly the
     harness row they were measured as, so `train.py --algo spaars_sac` trains what RESULTS.md reports for it."""
