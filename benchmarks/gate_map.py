@@ -62,10 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {args.model}: {exc}", file=sys.stderr)
         return 2
-    stats["xy"] = stats["obs"][:, :2]
+    xy = stats["obs"][:, :2]  # the point mass's position: the first two coordinates of a maze2d observation
     step = int(model.num_timesteps)
     image = plot_maze_gate_map(
-        args.task, stats["xy"],
+        args.task, xy,
         {"gate fires (pi_raw's window)": stats["fired"], "A_exploit": stats["advantage"], "sigma_raw": stats["sigma_raw"]},
         path.with_suffix(".png"), title=f"{args.task}, {args.model} at step {step:,}: {args.steps:,} states",
     )  # fmt: skip
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         "deterministic": args.deterministic, "horizon": model.policy.skill_model.horizon, "image": str(image),
         "fire_rate": float(stats["fired"].mean()), "advantage_mean": float(stats["advantage"].mean()),
         "sigma_raw_mean": float(stats["sigma_raw"].mean()),
-        "fire_rate_by_goal_distance": fire_rate_by_goal_distance(stats["xy"], stats["fired"], env.unwrapped.goal_xy),
+        "fire_rate_by_goal_distance": fire_rate_by_goal_distance(xy, stats["fired"], env.unwrapped.goal_xy),
     }  # fmt: skip
     write_record(path, record)
     print(f"fire rate {record['fire_rate']:.3f} -> {image}, {path}")

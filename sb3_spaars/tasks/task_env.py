@@ -100,16 +100,14 @@ class D4RLTaskEnv(gym.Env):
             model = self.inner_env.model
             names = [model.geom(i).name for i in range(model.ngeom)]
             self._ball_geom = names.index("particle_geom")
-            self._wall_geoms = frozenset(i for i, name in enumerate(names) if name.startswith("block_"))
+            self._is_wall = np.asarray([name.startswith("block_") for name in names])  # indexed by geom id
 
     def touches_wall(self) -> bool:
         """Maze2d: whether the point mass is in contact with a wall block now (MuJoCo's contacts after the step)."""
-        data = self.inner_env.data
-        for contact in data.contact[: data.ncon]:
-            pair = {int(contact.geom1), int(contact.geom2)}
-            if self._ball_geom in pair and pair & self._wall_geoms:
-                return True
-        return False
+        contact = self.inner_env.data.contact  # field arrays over the active contacts: one read each, every step
+        first, second = contact.geom1, contact.geom2
+        ball_wall = ((first == self._ball_geom) & self._is_wall[second]) | ((second == self._ball_geom) & self._is_wall[first])
+        return bool(ball_wall.any())
 
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
         info = dict(info)
