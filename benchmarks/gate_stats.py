@@ -12,6 +12,10 @@ each with the model's sigma_max. This is the test of the hypothesis that m = 3 i
 It also compares the critic's Q of the executed action with the discounted return that followed it (Monte Carlo):
 on the episodes that ended by a fall inside the rollout, where that return is exact, and on the states at least
 ``TAIL`` steps before a time-limit or rollout cut, where what the cut leaves out is under gamma^TAIL of the value.
+Beside that return it sums, over the same steps, what else the critic's target pays: the soft target's entropy term
+(``-sum_{k>=1} gamma^k charge(s_{t+k})``, the charge the phase's target subtracts for a fresh a' at each state) and,
+for a model with SUPE's optimistic offline labels, the label R_phi(s, a) + c b(s, a) each executed step would get as an
+offline row. Q minus (return + entropy term) is what neither the reward nor the soft target's own terms account for.
 Writes ``benchmarks/results/gate_stats/<task>_<label>.json`` with the provenance.
 """
 
@@ -60,7 +64,7 @@ def rollout_stats(
         raise ValueError("the gate model is still in its warm-up lockout (phase 1): the gate has not decided anything yet; "
                          "use a checkpoint from after warmup_steps")
     caller = "predict" if acts == "accepted" else "rollout"
-    keys = ("obs", "q_z", "advantage", "sigma_raw", "fired", "q_executed", "reward", "episode")
+    keys = ("obs", "q_z", "advantage", "sigma_raw", "fired", "q_executed", "reward", "episode", "charge", "label")
     rows: dict[str, list[Any]] = {key: [] for key in keys}
     model.set_random_seed(seed)
     obs, _ = env.reset(seed=seed)
@@ -75,12 +79,17 @@ def rollout_stats(
             advantage, sigma = exploitation_advantage(policy.critic(obs_t, a_raw), q_z)
             action = a_raw if acts == "raw" else out.action
             q_executed = out.q_values if out.q_values is not None and acts != "raw" else policy.critic(obs_t, action)
+            with th.random.fork_rng(devices=[]):  # the target's fresh a' must not move the rollout's own draws
+                charge = float(model.next_behaviour(obs_t, policy.role)[1].mean())
+            label = float(model.labeller.label(obs_t, action)[0, 0]) if model.labeller is not None else np.nan
         rows["obs"].append(np.asarray(obs, dtype=float))
         rows["q_z"].append(float(q_z.mean()))
         rows["advantage"].append(float(advantage[0]))
         rows["sigma_raw"].append(float(sigma[0]))
         rows["fired"].append(float(out.gate[0]) if out.gate is not None else np.nan)
         rows["q_executed"].append(float(q_executed.mean()))
+        rows["charge"].append(charge)
+        rows["label"].append(label)
         obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action.numpy())[0])
         rows["reward"].append(float(reward))
         rows["episode"].append(episode)
@@ -92,6 +101,8 @@ def rollout_stats(
     stats = {k: np.asarray(v) for k, v in rows.items()}
     stats["falls"] = np.asarray(len(fell))
     stats["mc_return"] = discounted_returns(stats["reward"], stats["episode"], model.gamma)
+    stats["entropy_return"] = entropy_returns(stats["charge"], stats["episode"], model.gamma)
+    stats["label_return"] = discounted_returns(stats["label"], stats["episode"], model.gamma)
     stats["fell"] = np.isin(stats["episode"], fell)
     stats["steps_to_cut"] = steps_to_cut(stats["episode"])
     return stats
@@ -110,6 +121,13 @@ def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) 
     return monte_carlo_returns(rewards, ends, gamma)
 
 
+def entropy_returns(charges: np.ndarray, episodes: np.ndarray, gamma: float) -> np.ndarray:
+    """The soft target's entropy term from each step on, ``-sum_{k>=1} gamma^k charge_{t+k}`` within each episode: the
+    soft Q of (s_t, a_t) is the discounted reward plus this (the charge is paid at s', not at s)."""
+    g = discounted_returns(charges, episodes, gamma)
+    return -(g - charges)
+
+
 def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, variant: str = "gate", phase: int = 2) -> dict[str, Any]:
     """Quantiles of each statistic and the fire rate under the configured and the alternative margins."""
     advantage, sigma = th.as_tensor(stats["advantage"]), th.as_tensor(stats["sigma_raw"])
@@ -121,9 +139,13 @@ def summarize(stats: dict[str, np.ndarray], margin: float, sigma_max: float, var
     def q_error(where: np.ndarray) -> dict[str, Any]:
         if not where.any():
             return {"states": 0}
-        q, g = stats["q_executed"][where], stats["mc_return"][where]
-        return {"states": int(where.sum()), "median": round(float(np.median(q - g)), 3), "mean_q": round(float(q.mean()), 3),
-                "mean_mc_return": round(float(g.mean()), 3)}
+        q, g, ent = stats["q_executed"][where], stats["mc_return"][where], stats["entropy_return"][where]
+        error = {"states": int(where.sum()), "median": round(float(np.median(q - g)), 3), "mean_q": round(float(q.mean()), 3),
+                 "mean_mc_return": round(float(g.mean()), 3), "mean_entropy_return": round(float(ent.mean()), 3),
+                 "median_q_minus_soft_return": round(float(np.median(q - g - ent)), 3)}
+        if np.isfinite(stats["label_return"][where]).all():
+            error["mean_optimistic_label_return"] = round(float(stats["label_return"][where].mean()), 3)
+        return error
 
     return {
         "states": int(len(stats["q_z"])),

@@ -133,6 +133,9 @@ METHODS = {
     # coefficient its offline rows are H times as optimistic per unit time (Q ~ 117 against a Monte Carlo return of 6 at
     # 20k, RESULTS.md); 1/H = 0.25 for the maze entries' H = 4 OPAL.
     "spaars_supe+window_bonus": Method("spaars_sac", "spaars_gate.yml", True, (("optimistic_rnd_coef", 0.25),)),
+    # Its soft target pays pi_z's density once per H-step decision, not at every raw step (Q 120 against a soft return
+    # of 18 at 20k: the per-step entropy bonus at the early temperature, RESULTS.md).
+    "spaars_supe+charge_per_decision": Method("spaars_sac", "spaars_gate.yml", True, (("latent_charge_per_decision", True),)),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -449,6 +449,9 @@ def test_gate_stats_reproduce_the_gates_own_choices_and_count_other_margins(tmp_
     falling = record["q_minus_mc_return_on_falling_episodes"]
     assert 0 < falling["states"] <= 200 and record["falls"] > 0  # an untrained hopper falls within 200 steps
     assert np.isfinite(falling["median"]) and falling["mean_mc_return"] > 0
+    # The soft target's entropy term beside the return; no optimistic label on a model without SUPE's labeller.
+    assert np.isfinite(falling["mean_entropy_return"]) and falling["mean_entropy_return"] != 0.0
+    assert "mean_optimistic_label_return" not in falling
     assert record["q_minus_mc_return_500_steps_before_a_cut"] == {"states": 0}  # 200 steps leave no state that far from a cut
     # pi_raw alone, by its mode (what Phase 3 would play): its own states and Q, the same on a rerun.
     raw = []
@@ -556,6 +559,14 @@ def test_discounted_returns_restart_at_each_episode():
 
     g = discounted_returns(np.array([1.0, 1.0, 1.0, 2.0]), np.array([0, 0, 0, 1]), 0.5)
     np.testing.assert_allclose(g, [1.75, 1.5, 1.0, 2.0])
+
+
+def test_entropy_returns_charge_from_the_next_state_on_within_each_episode():
+    from benchmarks.gate_stats import entropy_returns
+
+    # Q(s_t, a_t) pays -gamma^k charge(s_{t+k}) for k >= 1 only: nothing at an episode's last step.
+    ent = entropy_returns(np.array([1.0, 1.0, 1.0, 2.0]), np.array([0, 0, 0, 1]), 0.5)
+    np.testing.assert_allclose(ent, [-0.75, -0.5, 0.0, 0.0])
 
 
 def test_handover_continues_a_checkpoint_with_other_settings(tmp_path, monkeypatch, capsys):
@@ -710,6 +721,13 @@ def test_spaars_supe_window_bonus_is_its_entry_with_supes_bonus_spread_over_the_
         entry, spread = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+window_bonus"].hyperparams(task)
         assert (entry.pop("optimistic_rnd_coef"), spread.pop("optimistic_rnd_coef")) == (1.0, 0.25)  # 1 / H, H = 4
         assert spread == entry and "opal4" in entry["skill_model"]
+
+
+def test_spaars_supe_charge_per_decision_is_its_entry_with_that_one_setting():
+    for task in ("maze2d-medium", "maze2d-large"):
+        entry, row = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+charge_per_decision"].hyperparams(task)
+        assert row.pop("latent_charge_per_decision") is True and "latent_charge_per_decision" not in entry
+        assert row == entry
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -377,3 +377,26 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
     assert "| 50k (1/2 seeds) |" in rows["sac"]
     assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | 0 |" in report
     assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
+
+
+def test_the_soft_target_charges_pi_z_once_per_h_step_decision_when_asked(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.spaars.equations import latent_charge_share
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
+    charges = {}
+    for per_decision in (False, True):
+        model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, offline_data=data, policy_kwargs={"net_arch": [16]},
+                       seed=0, latent_charge_per_decision=per_decision)
+        th.manual_seed(1)  # the same a' at every s' for both models (same seed, same weights)
+        with th.no_grad():
+            charges[per_decision] = model.next_behaviour(obs, model.policy.role)[1]
+    assert model.policy.role.target_charges == "latent" and charges[False].abs().min() > 0
+    th.testing.assert_close(charges[True], charges[False] / 4)  # one charge spread over the skill's H = 4 steps
+    model.save(tmp_path / "per_decision.zip")
+    loaded = SPAARS.load(tmp_path / "per_decision.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
+    assert loaded.latent_charge_per_decision
+    assert latent_charge_share(1, True) == latent_charge_share(4, False) == 1.0  # a CVAE (H = 1) decides every step

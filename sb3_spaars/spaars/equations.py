@@ -100,6 +100,7 @@ def entropy_charge(
     ent_z: th.Tensor,
     ent_raw: th.Tensor,
     uses_raw: th.Tensor,
+    latent_share: float = 1.0,
 ) -> th.Tensor:
     """What the soft TD target subtracts at s': ``temperature * log pi(a' | s')`` of the actor the phase names.
 
@@ -108,15 +109,28 @@ def entropy_charge(
     pi_raw); ``"chosen"``: per state, the actor the gate picked (``uses_raw``), so the two densities and their two
     temperatures meet in one critic. The paper does not say which density a blended or gated action is charged.
     With ``latent_divergence="prior_kl"``, ``log_prob_z`` is :func:`prior_log_ratio`'s ``log pi_z - log p``.
+    ``latent_share`` scales pi_z's charge (:func:`latent_charge_share`).
     """
     if charges == "latent":
         assert log_prob_z is not None
-        return ent_z * log_prob_z
+        return latent_share * ent_z * log_prob_z
     assert log_prob_raw is not None
     if charges == "raw":
         return ent_raw * log_prob_raw
     assert log_prob_z is not None
-    return th.where(uses_raw, ent_raw * log_prob_raw, ent_z * log_prob_z)
+    return th.where(uses_raw, ent_raw * log_prob_raw, latent_share * ent_z * log_prob_z)
+
+
+def latent_charge_share(horizon: int, per_decision: bool) -> float:
+    """Not in the paper when ``per_decision`` (``latent_charge_per_decision``): the share of pi_z's density the raw-step
+    soft target charges at each s', ``1 / H`` for a skill of H steps, else 1 (the paper's, every step).
+
+    pi_z draws one z per H-step window, so its entropy (or KL to the prior) is paid once per decision, as SUPE's
+    high-level critic pays it once per window. A critic over raw steps charges a fresh z' at every s': H charges per
+    decision, so with a positive entropy the soft target's bonus, ``temperature * entropy`` per step, is H times
+    SUPE's per unit time. Spreading one charge over the decision's H steps pays one per window, up to gamma^(H-1).
+    """
+    return 1.0 / horizon if per_decision else 1.0
 
 
 def soft_td_target(

@@ -61,6 +61,7 @@ from sb3_spaars.spaars.equations import (
     blend_action,
     ensemble_target,
     entropy_charge,
+    latent_charge_share,
     monte_carlo_floor,
     raw_actor_critic_input,
     sac_actor_loss,
@@ -366,6 +367,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         each batch's online rows (:mod:`sb3_spaars.supe.optimistic_labels`), so that the data's unvisited regions look
         rewarding until visited. Needs ``offline_data`` and ``offline_ratio``.
     :param optimistic_rnd_coef: the novelty bonus's weight in those labels (SUPE's ``rnd_coef``, 1).
+    :param latent_charge_per_decision: not in the paper (``False``: every raw step): with temporal skills (H > 1) the
+        soft target charges pi_z's density ``1 / H`` per raw step, once per H-step decision, as SUPE's critic over
+        windows does (:func:`~sb3_spaars.spaars.equations.latent_charge_share`); no effect with H = 1.
     :param critic_mc_floor: not in the paper (``False`` = the paper's soft target): the soft TD target of each
         dataset transition is held at or above the discounted return that followed it in the dataset,
         ``y = max(y_soft, G)`` (:func:`~sb3_spaars.spaars.equations.monte_carlo_floor`; Cal-QL's Monte Carlo lower
@@ -441,6 +445,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         offline_ratio: float | None = None,
         offline_reward: str = "dataset",
         optimistic_rnd_coef: float = 1.0,
+        latent_charge_per_decision: bool = False,
         critic_mc_floor: bool = False,
         critic_pretrain_steps: int = 0,
         frozen_feature_cache: bool = True,
@@ -539,6 +544,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.critic_pretrain_steps, self.critic_pretrained = critic_pretrain_steps, False
         self.offline_ratio = offline_ratio
         self.offline_reward, self.optimistic_rnd_coef = offline_reward, float(optimistic_rnd_coef)
+        self.latent_charge_per_decision = bool(latent_charge_per_decision)
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
         self.critic_mc_floor = bool(critic_mc_floor)
         self._mc_floor: np.ndarray | None = None  # per buffer row (critic_mc_floor), rebuilt from the buffer, not saved
@@ -1057,7 +1063,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         nxt = policy.behaviour_action(
             next_obs, deterministic=False, critic=critic, with_latent=False, role=role, prior=next_prior
         )
-        return nxt, entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw)
+        share = latent_charge_share(policy.skill_model.horizon, getattr(self, "latent_charge_per_decision", False))
+        return nxt, entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw, share)
 
     @th.no_grad()
     def critic_target_values(
