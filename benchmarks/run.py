@@ -136,6 +136,14 @@ METHODS = {
     # Its soft target pays pi_z's density once per H-step decision, not at every raw step (Q 120 against a soft return
     # of 18 at 20k: the per-step entropy bonus at the early temperature, RESULTS.md).
     "spaars_supe+charge_per_decision": Method("spaars_sac", "spaars_gate.yml", True, (("latent_charge_per_decision", True),)),
+    # pi_z's SAC charged its KL to the pi_z it inherited, not its entropy: by 10k the entropy's charge at SB3's starting
+    # temperature has pulled pi_z's mode from OPAL-IQL's (0.06 -> 7.9-10.4) toward the prior's centre (RESULTS.md).
+    "spaars_supe+start_kl": Method("spaars_sac", "spaars_gate.yml", True, (("latent_divergence", "start_kl"),)),
+    # With the locomotion gate entry's lockout (pi_z's KL trust region on mode episodes and its rollback, which hold
+    # pi_z until a window of probes has measured it), not its frozen pi_z: here pi_z, not pi_raw, is what improves.
+    "spaars_supe+safe_latent": Method("spaars_sac", "spaars_gate.yml", True, (
+        ("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
+        ("latent_kl_evidence", "mode"), ("latent_kl_rollback", True))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -730,6 +730,23 @@ def test_spaars_supe_charge_per_decision_is_its_entry_with_that_one_setting():
         assert row == entry
 
 
+
+def test_spaars_supe_start_kl_is_its_entry_charging_pi_zs_kl_to_its_start():
+    for task in ("maze2d-medium", "maze2d-large"):
+        entry, row = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+start_kl"].hyperparams(task)
+        assert (entry.pop("latent_divergence", "entropy"), row.pop("latent_divergence")) == ("entropy", "start_kl")
+        assert row == entry and "latent_init" in entry
+
+
+def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout():
+    settings = ("latent_divergence", "latent_kl_ramp", "latent_kl_tolerance", "latent_kl_evidence", "latent_kl_rollback")
+    locomotion = bench.METHODS["spaars_gate"].hyperparams("hopper-medium")
+    for task in ("maze2d-medium", "maze2d-large"):
+        entry, row = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
+        assert {k: row.pop(k) for k in settings} == {k: locomotion[k] for k in settings}
+        assert row == entry and entry.get("gate_latent", "train") == "train"  # pi_z goes on training after the lockout
+
+
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():
     """spaars_sac.yml's locomotion entries are the first table's with the ratcheted hand-over's settings on, exactly the
     harness row they were measured as, so `train.py --algo spaars_sac` trains what RESULTS.md reports for it."""

@@ -400,3 +400,49 @@ def test_the_soft_target_charges_pi_z_once_per_h_step_decision_when_asked(tmp_pa
     loaded = SPAARS.load(tmp_path / "per_decision.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
     assert loaded.latent_charge_per_decision
     assert latent_charge_share(1, True) == latent_charge_share(4, False) == 1.0  # a CVAE (H = 1) decides every step
+
+
+def test_the_locomotion_lockout_holds_an_inherited_pi_z_on_skills_then_lets_it_train(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    safe = dict(latent_divergence="prior_kl", latent_kl_ramp="returns", latent_kl_tolerance=2.0, latent_kl_evidence="mode",
+                latent_kl_rollback=True, latent_target_kl=5.0)  # an untrained OPAL has no report to read the posterior's KL from
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, offline_ratio=0.5,
+                   offline_reward="optimistic", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=200,
+                   warmup_steps=400, learning_starts=20, batch_size=32, policy_kwargs={"net_arch": [16], "n_critics": 2},
+                   seed=0, **safe)
+    obs = th.as_tensor(data["observations"][:64], dtype=th.float32)
+
+    def mode() -> th.Tensor:
+        with th.no_grad():
+            return model.policy.latent_action(obs, deterministic=True)[2].clone()
+
+    inherited = mode()
+    model.learn(390)  # inside the lockout, shorter than one window of 10 probes: pi_z takes no step
+    assert int(model.policy.phase) == 1 and model.kl_trust_region.reference is None
+    th.testing.assert_close(mode(), inherited)
+    model.learn(210, reset_num_timesteps=False)  # gate_latent "train": pi_z's SAC step starts with the gate
+    assert int(model.policy.phase) == 2 and not th.allclose(mode(), inherited)
+
+
+def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    kwargs = dict(skill_model=opal, variant="gate", offline_data=data, policy_kwargs={"net_arch": [16]}, seed=0,
+                  latent_divergence="start_kl", latent_target_kl=5.0)
+    cold = SPAARS("MlpPolicy", "maze2d-umaze", **kwargs)
+    warm = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=400, **kwargs)
+    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
+    actor = warm.policy.latent_actor
+    with th.no_grad():
+        start_mode = actor.mean_log_std(actor.start_trunk, obs)[0]
+        cold_start = cold.policy.latent_actor.mean_log_std(cold.policy.latent_actor.start_trunk, obs)[0]
+        assert warm.policy.latent_actor.sample(obs)[1].abs().max() == 0.0  # pi_z^0 is the inherited pi_z, not the cold one
+    th.testing.assert_close(start_mode, actor.mean_log_std(actor.trunk, obs)[0])
+    assert (start_mode - cold_start).abs().max() > 0.1

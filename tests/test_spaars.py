@@ -657,6 +657,40 @@ def test_prior_kl_temperature_steers_toward_the_target_kl(tmp_path):
     assert loaded.target_latent_entropy == -50.0
 
 
+def test_start_kl_charges_pi_zs_kl_to_the_pi_z_it_started_with(tmp_path):
+    """latent_divergence="start_kl": the charge log pi_z - log pi_z^0 is 0 while pi_z is its start, its mean is the
+    Gaussians' KL once pi_z moves, pi_z^0 never trains, and both survive save and load."""
+    model = hopper_spaars(latent_divergence="start_kl", latent_target_kl=1.0)
+    actor, obs = model.policy.latent_actor, observations(4096, seed=4)
+    assert actor.start_trunk is not None and all(not p.requires_grad for p in actor.start_trunk.parameters())
+    stepped = {id(p) for group in actor.optimizer.param_groups for p in group["params"]}
+    assert stepped == {id(p) for p in actor.trunk.parameters()}  # the optimizer steps pi_z, not pi_z^0
+    with th.no_grad():
+        assert actor.sample(obs)[1].abs().max() == 0.0
+        for param in actor.trunk.parameters():
+            param.add_(0.05 * th.randn_like(param))
+        mean, log_std = actor.mean_log_std(actor.trunk, obs)
+        start_mean, start_log_std = actor.mean_log_std(actor.start_trunk, obs)
+        kl = th.distributions.kl_divergence(th.distributions.Normal(mean, log_std.exp()),
+                                            th.distributions.Normal(start_mean, start_log_std.exp())).sum(-1)
+        th.manual_seed(0)
+        estimate = th.stack([actor.sample(obs)[1] for _ in range(50)]).mean(0)
+    assert kl.mean() > 0.05
+    th.testing.assert_close(estimate.mean(), kl.mean(), rtol=0.05, atol=0.01)  # the squash's Jacobian cancels
+    start = {k: v.clone() for k, v in actor.start_trunk.state_dict().items()}
+    model.learn(300)
+    assert all(th.equal(v, actor.start_trunk.state_dict()[k]) for k, v in start.items())
+    assert model.target_latent_entropy == -1.0  # the temperature steers the KL toward latent_target_kl
+    model.save(tmp_path / "start.zip")
+    loaded = SPAARS.load(tmp_path / "start.zip")
+    th.manual_seed(1)
+    expected = model.policy.latent_actor.sample(obs)[1]
+    th.manual_seed(1)
+    th.testing.assert_close(loaded.policy.latent_actor.sample(obs)[1], expected)
+    with pytest.raises(ValueError, match="latent_kl_ramp"):
+        hopper_spaars(latent_divergence="start_kl", latent_target_kl=1.0, latent_kl_ramp="linear")
+
+
 def test_prior_kl_target_posterior_reads_the_skill_models_report():
     cvae = hopper_cvae()
     cvae.train_report = {"kl_per_dim": [0.5, 0.25]}

@@ -15,7 +15,7 @@ from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")
-LATENT_DIVERGENCES = ("entropy", "prior_kl")
+LATENT_DIVERGENCES = ("entropy", "prior_kl", "start_kl")
 BC_TARGETS = ("buffer", "latent_actor")
 RAW_CRITIC_INPUTS = ("raw", "blend")
 RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
@@ -169,6 +169,23 @@ def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
     wide. The ratio does not (the Jacobians cancel), and it charges pi_z for leaving the data's latent distribution.
     """
     return log_prob_z - log_prior_z
+
+
+def start_log_ratio(
+    u: th.Tensor, mean: th.Tensor, log_std: th.Tensor, start_mean: th.Tensor, start_log_std: th.Tensor
+) -> th.Tensor:
+    """Not in the paper (``latent_divergence="start_kl"``): ``log pi_z(z | s) - log pi_z^0(z | s)`` at ``z ~ pi_z``, whose
+    mean is KL(pi_z(. | s) || pi_z^0(. | s)), pi_z^0 the pi_z it started with (after ``latent_init``, the inherited one).
+
+    Both squash the same pre-squash Gaussian variable u into the same prior coordinates, so the squash's Jacobian
+    cancels and the ratio is that of the two Gaussians at u, summed over z's dimensions. pi_z's SAC then pays for
+    leaving its starting policy, not for leaving the prior: at a high temperature (SB3's start, 1.0) the entropy's
+    charge pulls pi_z toward the widest squashed Gaussian, the prior's centre (maze2d-medium, RESULTS.md: the
+    inherited OPAL-IQL mode is gone by 10k), where this one holds it at its start until the critic's Q outweighs it.
+    """
+    gauss = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std
+    start = -0.5 * ((u - start_mean) / start_log_std.exp()) ** 2 - start_log_std
+    return (gauss - start).sum(-1)
 
 
 def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:

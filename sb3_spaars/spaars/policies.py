@@ -22,7 +22,14 @@ from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
 from sb3_spaars.skills.base import SkillModel
-from sb3_spaars.spaars.equations import LATENT_DIVERGENCES, blend_action, exploitation_advantage, gate_fires, prior_log_ratio
+from sb3_spaars.spaars.equations import (
+    LATENT_DIVERGENCES,
+    blend_action,
+    exploitation_advantage,
+    gate_fires,
+    prior_log_ratio,
+    start_log_ratio,
+)
 from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
 
@@ -41,6 +48,9 @@ class LatentActor(nn.Module):
     :param spread: c, the reach in prior standard deviations.
     :param relative_to_prior: :meth:`sample` returns ``log pi_z(z | s) - log p(z | s)`` (a one-sample estimate of
         KL(pi_z || p), :func:`~sb3_spaars.spaars.equations.prior_log_ratio`) instead of ``log pi_z(z | s)``.
+    :param relative_to_start: :meth:`sample` returns ``log pi_z(z | s) - log pi_z^0(z | s)``
+        (:func:`~sb3_spaars.spaars.equations.start_log_ratio`), pi_z^0 a frozen copy of the network, ``start_trunk``,
+        taken at construction and again by :meth:`restart` (after a warm start).
     """
 
     optimizer: th.optim.Optimizer
@@ -53,16 +63,36 @@ class LatentActor(nn.Module):
         net_arch: list[int],
         spread: float = 2.0,
         relative_to_prior: bool = False,
+        relative_to_start: bool = False,
     ) -> None:
         super().__init__()
         self.latent_dim, self.bound, self.spread = skill_model.latent_dim, skill_model.latent_bound, spread
+        if relative_to_prior and relative_to_start:
+            raise ValueError("pi_z's log-ratio is to the prior or to its start, not both.")
         self.relative_to_prior = relative_to_prior
         self.trunk = mlp(obs_dim, 2 * self.latent_dim, tuple(net_arch))
         last = self.trunk[-1]
         assert isinstance(last, nn.Linear)
         nn.init.zeros_(last.weight)
         nn.init.zeros_(last.bias)
+        self.start_trunk: nn.Sequential | None = None
+        if relative_to_start:
+            self.start_trunk = copy.deepcopy(self.trunk).requires_grad_(False)
         self._prior = skill_model.prior  # a bound method: the skill model stays registered once, on the policy
+
+    def restart(self) -> None:
+        """pi_z^0 becomes pi_z as it now is (``relative_to_start``: after ``latent_init``'s warm start)."""
+        assert self.start_trunk is not None, "built without relative_to_start"
+        self.start_trunk.load_state_dict(self.trunk.state_dict())
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """The parameters pi_z's optimizer steps (not pi_z^0's)."""
+        return list(self.trunk.parameters())
+
+    def mean_log_std(self, trunk: nn.Sequential, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """u's mean and (clamped) log-std from ``trunk`` (pi_z's, or pi_z^0's)."""
+        mean, log_std = trunk(obs).chunk(2, dim=-1)
+        return mean, (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
 
     def sample(
         self, obs: th.Tensor, deterministic: bool | th.Tensor = False, prior: tuple[th.Tensor, th.Tensor] | None = None
@@ -71,8 +101,7 @@ class LatentActor(nn.Module):
         ``relative_to_prior``). ``deterministic`` may be a ``(B,)`` bool tensor: those rows take pi_z's mode.
         ``prior``: p(z | s) at ``obs`` when the caller has it (:class:`~sb3_spaars.spaars.frozen_features.FrozenFeatures`)."""
         prior_mean, prior_log_std = prior if prior is not None else self._prior(obs)
-        mean, log_std = self.trunk(obs).chunk(2, dim=-1)
-        log_std = (log_std - math.log(self.spread)).clamp(*SQUASHED_LOG_STD_BOUNDS)
+        mean, log_std = self.mean_log_std(self.trunk, obs)
         if isinstance(deterministic, th.Tensor):
             u = th.where(deterministic.unsqueeze(-1), mean, mean + log_std.exp() * th.randn_like(mean))
         else:
@@ -83,6 +112,10 @@ class LatentActor(nn.Module):
         gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2) - log_std - 0.5 * math.log(2 * math.pi)
         log_det = th.log(scale * (1.0 - squashed**2) + 1e-6)
         log_prob = (gauss - log_det).sum(-1)
+        if self.start_trunk is not None:
+            with th.no_grad():
+                start_mean, start_log_std = self.mean_log_std(self.start_trunk, obs)
+            return z, start_log_ratio(u, mean, log_std, start_mean, start_log_std)
         if not self.relative_to_prior:
             return z, log_prob
         whitened = self.spread * squashed  # (z - mu_p(s)) / sigma_p(s), before the box's clamp
@@ -131,9 +164,9 @@ class SPAARSPolicy(BasePolicy):
     :param renorm_warmup_steps: critic updates that normalize with the batch's own statistics first (CrossQ's).
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
-    :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``) or
-        ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``, see :class:`LatentActor`); it is the ``log_prob_z`` of
-        every :class:`BehaviourAction`.
+    :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``),
+        ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``) or ``"start_kl"`` (``log pi_z(z | s) - log pi_z^0(z | s)``),
+        see :class:`LatentActor`; it is the ``log_prob_z`` of every :class:`BehaviourAction`.
     :param keep_accepted_latent: not in the paper (``SPAARS(latent_kl_rollback=True)`` sets it): also hold
         ``accepted_latent_actor``, a frozen copy of pi_z's weights at the KL trust region's last passed window;
         ``predict`` plays it while pi_z alone acts (Phase 1), and :meth:`rollback_latent` restores pi_z to it.
@@ -211,10 +244,16 @@ class SPAARSPolicy(BasePolicy):
         self.latent_divergence = latent_divergence
 
         def make_latent_actor() -> LatentActor:
-            return LatentActor(obs_dim, self.skill_model, pi_arch, relative_to_prior=latent_divergence == "prior_kl")
+            return LatentActor(
+                obs_dim,
+                self.skill_model,
+                pi_arch,
+                relative_to_prior=latent_divergence == "prior_kl",
+                relative_to_start=latent_divergence == "start_kl",
+            )
 
         self.latent_actor = make_latent_actor()
-        self.latent_actor.optimizer = optimizer_class(self.latent_actor.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
+        self.latent_actor.optimizer = optimizer_class(self.latent_actor.trainable_parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.keep_accepted_latent = bool(keep_accepted_latent)
         self.accepted_latent_actor: LatentActor | None = None
         if self.keep_accepted_latent:

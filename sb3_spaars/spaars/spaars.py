@@ -288,7 +288,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         temperature's step and the soft target (SPiRL/SUPE's KL to the skill prior, with its temperature learned
         toward ``latent_target_kl``; :func:`~sb3_spaars.spaars.equations.prior_log_ratio`). pi_z then pays for
         leaving the data's latent distribution, and the target no longer rewards states where the prior is wide.
-    :param latent_target_kl: the KL(pi_z || p) the temperature steers toward with ``"prior_kl"``: ``"posterior"``
+        ``"start_kl"`` (not in the paper either): the same with ``log pi_z(z | s) - log pi_z^0(z | s)``, pi_z^0 the pi_z
+        it started with, the inherited one after ``latent_init`` (:func:`~sb3_spaars.spaars.equations.start_log_ratio`):
+        at a high temperature pi_z is held at its start instead of pulled to the prior's centre (or, with
+        ``"entropy"``, to the widest squashed Gaussian, the same centre); the temperature steers toward
+        ``latent_target_kl``.
+    :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
     :param latent_kl_ramp: not in the paper unless ``False`` (``latent_target_kl`` throughout). With
@@ -615,6 +620,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             seed=self.seed,
         )
         policy.latent_actor.optimizer.state.clear()
+        if policy.latent_actor.start_trunk is not None:  # "start_kl": pi_z^0 is the inherited policy
+            policy.latent_actor.restart()
         if policy.accepted_latent_actor is not None:
             policy.accepted_latent_actor.load_state_dict(policy.latent_actor.state_dict())
         source = str(teacher) if not isinstance(teacher, BaseAlgorithm) else type(teacher).__name__
@@ -647,8 +654,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             raise ValueError(f"top_quantiles_to_drop_per_net ({drop}) must lie in [0, n_quantiles = {n_quantiles}).")
         if self.ent_coef_optimizer is None:  # a fixed SAC temperature, held like the learned one (never stepped)
             self.log_ent_coef = th.log(self.ent_coef_tensor).reshape(1)
-        if self.latent_divergence == "prior_kl":
-            # temperature_step's target enters as -target: the temperature rises while KL(pi_z || p) exceeds it.
+        if self.latent_divergence in ("prior_kl", "start_kl"):
+            # temperature_step's target enters as -target: the temperature rises while the KL exceeds it.
             self.target_latent_entropy: float | None = -self.target_kl()
             if self.latent_kl_ramp == "returns":  # the trust region's budget; None: measured at the first update
                 budget = self.kl_trust_region.budget
