@@ -446,3 +446,23 @@ def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
         assert warm.policy.latent_actor.sample(obs)[1].abs().max() == 0.0  # pi_z^0 is the inherited pi_z, not the cold one
     th.testing.assert_close(start_mode, actor.mean_log_std(actor.trunk, obs)[0])
     assert (start_mode - cold_start).abs().max() > 0.1
+
+
+def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_path, capsys):
+    from benchmarks import latent_drift
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    kwargs = dict(skill_model=opal, variant="gate", offline_data=data, policy_kwargs={"net_arch": [16]}, seed=0)
+    warm = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=400, **kwargs)
+    warm.save(tmp_path / "warm.zip")
+    argv = ["maze2d-umaze", str(tmp_path / "warm.zip"), "--states", "2000", "--out", str(tmp_path), "--label", "w"]
+    assert latent_drift.main(argv) == 0
+    record = json.loads((tmp_path / "maze2d-umaze_w.json").read_text())
+    # Every dataset state: the distance is the warm start's own final loss, well under the teacher's from the prior.
+    assert record["mode_to_teacher"] == pytest.approx(warm.latent_init_report["loss_after"], abs=1e-3)
+    assert record["mode_to_teacher"] < 0.25 * record["teacher_to_prior_mean"] and "commit" in record
+    assert latent_drift.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
+    SPAARS("MlpPolicy", "maze2d-umaze", **kwargs).save(tmp_path / "cold.zip")
+    assert latent_drift.main(["maze2d-umaze", str(tmp_path / "cold.zip"), "--out", str(tmp_path)]) == 2
+    assert "--teacher" in capsys.readouterr().err
