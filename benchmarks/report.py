@@ -58,7 +58,8 @@ def table_methods(task: str, runs: list) -> list[str]:
     on the maze2d tasks the navigation rows, elsewhere every method but the skill-only ones."""
     ran = {r.method for r in runs}
     navigation = get_task(task).family == "maze2d"
-    planned = set(NAVIGATION_ROWS) if navigation else set(METHODS) - set(SKILL_ONLY_ROWS)
+    skill_only = {m for m in METHODS if m.split("+")[0] in SKILL_ONLY_ROWS}  # their A/B rows too
+    planned = set(NAVIGATION_ROWS) if navigation else set(METHODS) - skill_only
     return [m for m in METHODS if m in ran or m in planned]
 
 
