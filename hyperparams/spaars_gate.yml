@@ -55,7 +55,7 @@ halfcheetah-medium:
 # k = 8), deciding once per H-step window and holding its choice for the window, pi_z inheriting OPAL-IQL's latent
 # policy (spaars_sac.yml's maze2d comment says how to make both files), K = 5, m = 3, sigma_max = 10, T_warm = 10k: the
 # paper's settings, SUPE's offline relabelling included (as spaars_sac.yml's maze2d entries; none of the locomotion
-# entries' safe-improvement settings: unmeasured here). Not run yet.
+# entries' safe-improvement settings: unmeasured here). Measured on maze2d-medium: benchmarks/RESULTS.md, issue 20.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
