@@ -171,21 +171,23 @@ def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
     return log_prob_z - log_prior_z
 
 
-def start_log_ratio(
-    u: th.Tensor, mean: th.Tensor, log_std: th.Tensor, start_mean: th.Tensor, start_log_std: th.Tensor
-) -> th.Tensor:
+def gaussian_log_density(u: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    """Per dimension, ``log N(u; mean, exp(log_std)^2)``: pi_z's pre-squash density (and pi_z^0's, for the ratio)."""
+    return -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+
+
+def start_log_ratio(log_density: th.Tensor, start_log_density: th.Tensor) -> th.Tensor:
     """Not in the paper (``latent_divergence="start_kl"``): ``log pi_z(z | s) - log pi_z^0(z | s)`` at ``z ~ pi_z``, whose
     mean is KL(pi_z(. | s) || pi_z^0(. | s)), pi_z^0 the pi_z it started with (after ``latent_init``, the inherited one).
 
     Both squash the same pre-squash Gaussian variable u into the same prior coordinates, so the squash's Jacobian
-    cancels and the ratio is that of the two Gaussians at u, summed over z's dimensions. pi_z's SAC then pays for
-    leaving its starting policy, not for leaving the prior: at a high temperature (SB3's start, 1.0) the entropy's
-    charge pulls pi_z toward the widest squashed Gaussian, the prior's centre (maze2d-medium, RESULTS.md: the
-    inherited OPAL-IQL mode is gone by 10k), where this one holds it at its start until the critic's Q outweighs it.
+    cancels and the ratio is that of the two Gaussians at u (:func:`gaussian_log_density`, per dimension), summed.
+    pi_z's SAC then pays for leaving its starting policy, not for leaving the prior: at a high temperature (SB3's
+    start, 1.0) the entropy's charge pulls pi_z toward the widest squashed Gaussian, the prior's centre (maze2d-medium,
+    RESULTS.md: the inherited OPAL-IQL mode is gone by 10k), where this one holds it at its start until the critic's Q
+    outweighs it.
     """
-    gauss = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std
-    start = -0.5 * ((u - start_mean) / start_log_std.exp()) ** 2 - start_log_std
-    return (gauss - start).sum(-1)
+    return (log_density - start_log_density).sum(-1)
 
 
 def latent_kl_budget(final_kl: float, step: int, ramp_steps: int) -> float:

@@ -27,6 +27,7 @@ from sb3_spaars.spaars.equations import (
     blend_action,
     exploitation_advantage,
     gate_fires,
+    gaussian_log_density,
     prior_log_ratio,
     start_log_ratio,
 )
@@ -109,13 +110,13 @@ class LatentActor(nn.Module):
         squashed = th.tanh(u)
         scale = self.spread * prior_log_std.exp()
         z = (prior_mean + scale * squashed).clamp(-self.bound, self.bound)
-        gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2) - log_std - 0.5 * math.log(2 * math.pi)
-        log_det = th.log(scale * (1.0 - squashed**2) + 1e-6)
-        log_prob = (gauss - log_det).sum(-1)
-        if self.start_trunk is not None:
+        gauss = gaussian_log_density(u, mean, log_std)
+        if self.start_trunk is not None:  # the squash's Jacobian cancels in the ratio: not computed
             with th.no_grad():
                 start_mean, start_log_std = self.mean_log_std(self.start_trunk, obs)
-            return z, start_log_ratio(u, mean, log_std, start_mean, start_log_std)
+            return z, start_log_ratio(gauss, gaussian_log_density(u, start_mean, start_log_std))
+        log_det = th.log(scale * (1.0 - squashed**2) + 1e-6)
+        log_prob = (gauss - log_det).sum(-1)
         if not self.relative_to_prior:
             return z, log_prob
         whitened = self.spread * squashed  # (z - mu_p(s)) / sigma_p(s), before the box's clamp
