@@ -129,7 +129,9 @@ def test_opal_iql_trains_offline_on_latent_windows_and_reports_success():
     opal = OPAL(4, 2, 2, env.action_space.low, env.action_space.high, horizon=5, hidden=(16,), gru_hidden=8, gru_layers=1).freeze()
     model = opal_iql("maze2d-umaze", opal, dataset=data, offline_steps=200, batch_size=64, policy_kwargs={"net_arch": [16]}, seed=0)
     assert model.gamma == pytest.approx(0.99**5)  # one latent step is five env steps
-    assert model.replay_buffer.size() == latent_transitions(data, opal, 0.99).n_transitions
+    n_windows = latent_transitions(data, opal, 0.99).n_transitions
+    assert model.replay_buffer.size() == n_windows
+    assert model.replay_buffer.buffer_size == n_windows  # sized to the data: maze2d-large's 3.9M windows fit unasked
     model.learn(0)
     assert model.offline_steps_done == 200 and model.num_timesteps == 0
     result = evaluate(model, "maze2d-umaze", episodes=2, seed=0)

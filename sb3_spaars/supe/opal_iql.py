@@ -43,9 +43,12 @@ def opal_iql(
 ) -> IQL:
     """An IQL whose actions are ``skill_model``'s latents, its buffer seeded with ``task_id``'s data as H-step latent
     transitions (``dataset``, default the task's). ``reward_scale`` 1: maze2d's sparse rewards need none. The model
-    records ``skill_model_fingerprint``, so that pi_z inheriting it (``SPAARS(latent_init=)``) can check its skill model."""
+    records ``skill_model_fingerprint``, so that pi_z inheriting it (``SPAARS(latent_init=)``) can check its skill model.
+    Without a ``buffer_size`` the buffer holds exactly the windows (maze2d-large's are 3.9M, over IQL's 2M default);
+    pass one with room for the online steps to fine-tune it online."""
     env = Monitor(LatentActionWrapper(gym.make(task_id), skill_model, gamma=gamma))
     windows = latent_transitions(dataset if dataset is not None else load_dataset(task_id), skill_model, gamma)
+    iql_kwargs.setdefault("buffer_size", windows.n_transitions)
     model = IQL(
         "MlpPolicy", env, offline_data=windows, gamma=gamma**skill_model.horizon, reward_scale=reward_scale, **iql_kwargs
     )
