@@ -96,6 +96,10 @@ _RATCHET = (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))
 # _ROLLBACK_GUARD with the gate's pi_z frozen after its lockout: spaars_gate.yml's locomotion default.
 _GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
 
+# The locomotion gate entry's lockout over the maze's pi_z: the KL trust region on mode episodes and its rollback.
+_SAFE_LATENT = (("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
+                ("latent_kl_evidence", "mode"), ("latent_kl_rollback", True))
+
 METHODS = {
     "sac": Method("sac", "sac.yml"),
     "tqc": Method("tqc", "tqc.yml"),
@@ -141,9 +145,11 @@ METHODS = {
     "spaars_supe+start_kl": Method("spaars_sac", "spaars_gate.yml", True, (("latent_divergence", "start_kl"),)),
     # With the locomotion gate entry's lockout (pi_z's KL trust region on mode episodes and its rollback, which hold
     # pi_z until a window of probes has measured it), not its frozen pi_z: here pi_z, not pi_raw, is what improves.
-    "spaars_supe+safe_latent": Method("spaars_sac", "spaars_gate.yml", True, (
-        ("latent_divergence", "prior_kl"), ("latent_kl_ramp", "returns"), ("latent_kl_tolerance", 2.0),
-        ("latent_kl_evidence", "mode"), ("latent_kl_rollback", True))),
+    "spaars_supe+safe_latent": Method("spaars_sac", "spaars_gate.yml", True, _SAFE_LATENT),
+    # ... with pi_z's temperature starting at OPAL-IQL's AWR temperature 1 / beta, where the inherited policy is already
+    # its loss's optimum, not SB3's 1.0: the safe_latent rows' dip comes the moment pi_z starts training (RESULTS.md).
+    "spaars_supe+safe_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
+                                              (*_SAFE_LATENT, ("latent_ent_coef", "auto_inherit"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

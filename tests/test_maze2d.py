@@ -468,3 +468,22 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     SPAARS("MlpPolicy", "maze2d-umaze", **kwargs).save(tmp_path / "cold.zip")
     assert latent_drift.main(["maze2d-umaze", str(tmp_path / "cold.zip"), "--out", str(tmp_path)]) == 2
     assert "--teacher" in capsys.readouterr().err
+
+
+def test_auto_inherit_starts_pi_zs_temperature_at_the_inherited_iqls_awr_temperature(tmp_path):
+    from sb3_spaars import SPAARS
+
+    opal, data, teacher = _opal_and_opal_iql(tmp_path)
+    kwargs = dict(skill_model=opal, variant="gate", offline_data=data, policy_kwargs={"net_arch": [16]}, seed=0,
+                  latent_divergence="prior_kl", latent_target_kl=3.0, latent_ent_coef="auto_inherit")
+    model = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=10, **kwargs)
+    assert teacher.beta == 3.0  # IQL's default: AWR fits pi_beta exp(3 A)
+    assert float(model.log_latent_ent_coef.exp()) == pytest.approx(1 / 3) and model.latent_ent_coef_optimizer is not None
+    assert model.latent_init_report["temperature"] == pytest.approx(1 / 3)
+    model.save(tmp_path / "inherit.zip")
+    loaded = SPAARS.load(tmp_path / "inherit.zip", env=gym.make("maze2d-umaze"), offline_data=data)
+    assert float(loaded.log_latent_ent_coef.exp()) == pytest.approx(1 / 3)  # the saved temperature, not the 1.0 placeholder
+    with pytest.raises(ValueError, match="give latent_init"):
+        SPAARS("MlpPolicy", "maze2d-umaze", **kwargs)
+    with pytest.raises(ValueError, match="latent_divergence='prior_kl'"):
+        SPAARS("MlpPolicy", "maze2d-umaze", **{**kwargs, "latent_divergence": "entropy"}, latent_init=str(tmp_path / "opal_iql.zip"))

@@ -171,6 +171,19 @@ def prior_log_ratio(log_prob_z: th.Tensor, log_prior_z: th.Tensor) -> th.Tensor:
     return log_prob_z - log_prior_z
 
 
+def inherited_temperature(awr_beta: float) -> float:
+    """Not in the paper (``latent_ent_coef="auto_inherit"``): the temperature of ``"prior_kl"``'s actor loss,
+    ``temperature * KL(pi_z || p) - Q``, at which a latent policy inherited from IQL is already its optimum.
+
+    IQL's AWR step fits ``pi_beta(z | s) exp(beta A(s, z)) / Z(s)``, the maximiser of
+    ``E_pi[A] - KL(pi || pi_beta) / beta``; with the skill prior as pi_beta that is pi_z's own loss at temperature
+    ``1 / beta``. SB3's starting 1.0 is beta times it and pulls the inherited mode toward the prior's.
+    """
+    if not awr_beta > 0:
+        raise ValueError(f"an AWR inverse temperature must be > 0, got {awr_beta}")
+    return 1.0 / awr_beta
+
+
 def gaussian_log_density(u: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
     """Per dimension, ``log N(u; mean, exp(log_std)^2)``: pi_z's pre-squash density (and pi_z^0's, for the ratio)."""
     return -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)

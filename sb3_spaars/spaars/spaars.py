@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import math
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -61,6 +62,7 @@ from sb3_spaars.spaars.equations import (
     blend_action,
     ensemble_target,
     entropy_charge,
+    inherited_temperature,
     latent_charge_share,
     monte_carlo_floor,
     raw_actor_critic_input,
@@ -119,6 +121,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
 
 
 LATENT_KL_RAMPS = (False, True, "linear", "returns")
+INHERITED_TEMPERATURE = "auto_inherit"  # latent_ent_coef: learned, starting at latent_init's 1 / beta
 LATENT_KL_EVIDENCE = ("training", "mode")
 
 
@@ -191,9 +194,15 @@ def check_settings(**settings: Any) -> None:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
     coef = settings.get("latent_ent_coef", "auto")
     init = _number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else _number(coef)
-    if coef != "auto" and not (init is not None and init > 0):
+    if coef not in ("auto", INHERITED_TEMPERATURE) and not (init is not None and init > 0):
         raise ValueError(
-            f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a positive number."
+            f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1'), "
+            f"'{INHERITED_TEMPERATURE}' or a positive number."
+        )
+    if coef == INHERITED_TEMPERATURE and settings.get("latent_divergence", "entropy") != "prior_kl":
+        raise ValueError(
+            f"latent_ent_coef='{INHERITED_TEMPERATURE}' is the temperature of the KL to the skill prior that an "
+            "inherited AWR policy optimises: set latent_divergence='prior_kl' too."
         )
     target = settings.get("latent_target_entropy", "prior")
     if target not in ("prior", "auto") and _number(target) is None:
@@ -279,7 +288,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param gate_margin: m >= 0.
     :param gate_sigma_max: sigma_max >= 0.
     :param warmup_steps: T_warm, the gate variant's lockout.
-    :param latent_ent_coef: pi_z's entropy coefficient (``"auto"`` to learn it).
+    :param latent_ent_coef: pi_z's entropy coefficient (``"auto"`` to learn it, from SB3's 1.0; ``"auto_<init>"``
+        from ``init``). ``"auto_inherit"`` (not in the paper; with ``latent_init`` an IQL and ``"prior_kl"``) learns it
+        from the inherited policy's AWR temperature 1 / beta, at which that policy is already the optimum of pi_z's
+        loss (:func:`~sb3_spaars.spaars.equations.inherited_temperature`).
     :param latent_target_entropy: pi_z's target entropy: ``"prior"`` (the entropy pi_z starts with, i.e. the
         prior's, measured on the first batch), ``"auto"`` (SAC's ``-k``) or a number. With ``-k`` the temperature
         drives z over the whole latent box, far outside where the decoder was trained. Unused with ``"prior_kl"``.
@@ -462,6 +474,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         **kwargs: Any,
     ) -> None:
         # Every setting is checked here, before Phase 0 spends minutes pretraining a CVAE.
+        if latent_ent_coef == INHERITED_TEMPERATURE and latent_init is None:
+            raise ValueError(
+                f"latent_ent_coef='{INHERITED_TEMPERATURE}' starts pi_z's temperature at that of the policy it inherits: "
+                "give latent_init (an OPAL-IQL saved by sb3_spaars.supe.opal_iql --save), or use 'auto'."
+            )
         check_settings(
             variant=variant,
             alpha_kind=alpha_kind,
@@ -612,9 +629,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``observations`` (:func:`~sb3_spaars.spaars.warm_start.warm_start_latent_actor`); the accepted copy of pi_z, if
         kept, starts as the inherited one, and pi_z's optimizer starts with fresh moments."""
         policy = self.policy
+        teacher_model = load_latent_teacher(teacher, policy.skill_model, self.observation_space)
         report = warm_start_latent_actor(
             policy.latent_actor,
-            load_latent_teacher(teacher, policy.skill_model, self.observation_space),
+            teacher_model,
             observations,
             steps,
             seed=self.seed,
@@ -626,11 +644,28 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             policy.accepted_latent_actor.load_state_dict(policy.latent_actor.state_dict())
         source = str(teacher) if not isinstance(teacher, BaseAlgorithm) else type(teacher).__name__
         self.latent_init_report = {"source": source, **report}
+        if self.latent_ent_coef == INHERITED_TEMPERATURE:
+            self.latent_init_report["temperature"] = self.inherit_temperature(teacher_model)
         print(
             f"[SPAARS] pi_z inherits {source}: mode distance {report['loss_before']:.3g} -> {report['loss_after']:.3g} "
             f"on {report['states']} dataset states ({report['teacher_beyond_reach']:.0%} of its z beyond pi_z's reach)",
             flush=True,
         )
+
+    def inherit_temperature(self, teacher: BaseAlgorithm) -> float:
+        """``latent_ent_coef="auto_inherit"``: pi_z's temperature starts at the inherited AWR policy's own
+        (:func:`~sb3_spaars.spaars.equations.inherited_temperature`), then is learned as ``"auto"``'s."""
+        beta = getattr(teacher, "beta", None)
+        if beta is None:
+            raise ValueError(
+                f"latent_ent_coef='{INHERITED_TEMPERATURE}' reads the AWR inverse temperature (beta) of the policy pi_z "
+                f"inherits, and {type(teacher).__name__} has none: give latent_init an IQL (sb3_spaars.supe.opal_iql "
+                "--save), or a number ('auto_<initial value>')."
+            )
+        temperature = inherited_temperature(float(beta))
+        with th.no_grad():
+            self.log_latent_ent_coef.fill_(math.log(temperature))
+        return temperature
 
     def _task_id(self, task_id: str | None) -> str:
         """The task whose dataset Phase 0 and ``offline_data=True`` use: ``task_id``, else the env's id."""
@@ -668,7 +703,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.target_latent_entropy = float(self.latent_target_entropy)
         self.latent_ent_coef_optimizer: th.optim.Optimizer | None = None
         if isinstance(self.latent_ent_coef, str) and self.latent_ent_coef.startswith("auto"):
-            init = float(self.latent_ent_coef.split("_")[1]) if "_" in self.latent_ent_coef else 1.0
+            # "auto_inherit" starts at 1.0 until inherit_latent_policy reads the teacher's beta.
+            init = _number(self.latent_ent_coef[len("auto_") :]) or 1.0
             self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * init).requires_grad_(True)
             self.latent_ent_coef_optimizer = th.optim.Adam([self.log_latent_ent_coef], lr=self.lr_schedule(1), fused=True)
         else:
