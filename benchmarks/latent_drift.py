@@ -6,7 +6,8 @@ skill prior, at the dataset's states:
 Reports the mean squared z-space distance of pi_z's mode from the teacher's mode (the warm start's own loss, so 0.056
 just after ``latent_init`` on maze2d-medium), from the prior's mean, and the teacher's from the prior's mean; what
 pi_z's SAC charges on average (``log pi_z`` for ``latent_divergence="entropy"``, so minus its entropy; the log-ratio to
-the prior or to pi_z's start for the KL divergences) and its temperature. Writes
+the prior or to pi_z's start for the KL divergences), its temperature, and the critic's Q at pi_z's mode, at the
+teacher's and at the prior's mean. Writes
 ``benchmarks/results/latent_drift/<task>_<label>.json`` with the provenance.
 """
 
@@ -55,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
         mode = policy.latent_actor.sample(obs_t, deterministic=True)[0]
         charge = policy.latent_actor.sample(obs_t)[1]
         prior_mean = policy.skill_model.prior(obs_t)[0]
+
+        def q_at(z: th.Tensor) -> th.Tensor:  # the ensemble's mean Q of the first action z decodes to
+            return policy.critic(obs_t, policy.to_unit_scale(policy.skill_model.decode(z, obs_t))).mean(-1)
+
+        q_mode, q_teacher, q_prior = q_at(mode), q_at(teacher_mode), q_at(prior_mean)
     record = {
         **saved_model_record(parser.prog, args, model, argv),
         "teacher": str(source),
@@ -65,11 +71,19 @@ def main(argv: list[str] | None = None) -> int:
         "teacher_to_prior_mean": round(float(distillation_loss(teacher_mode, prior_mean)), 4),
         "mean_charged_log_prob": round(float(charge.mean()), 4),
         "latent_temperature": round(float(model.log_latent_ent_coef.detach().exp()), 5),
+        # What the critic says about the move: Q at the three latents, and how often it ranks the prior's mean above
+        # the inherited mode (pi_z's SAC ascends that ranking).
+        "q_at_mode": round(float(q_mode.mean()), 3),
+        "q_at_teacher_mode": round(float(q_teacher.mean()), 3),
+        "q_at_prior_mean": round(float(q_prior.mean()), 3),
+        "share_prior_mean_above_teacher": round(float((q_prior > q_teacher).float().mean()), 4),
         "latent_init_report": model.latent_init_report,
     }
     write_record(path, record)
     print(json.dumps({k: record[k] for k in ("mode_to_teacher", "mode_to_prior_mean", "teacher_to_prior_mean",
-                                              "mean_charged_log_prob", "latent_temperature")}))  # fmt: skip
+                                              "mean_charged_log_prob", "latent_temperature", "q_at_mode",
+                                              "q_at_teacher_mode", "q_at_prior_mean",
+                                              "share_prior_mean_above_teacher")}))  # fmt: skip
     print(f"-> {path}")
     return 0
 

@@ -451,6 +451,8 @@ def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
 
 
 def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_path, capsys):
+    import torch as th
+
     from benchmarks import latent_drift
     from sb3_spaars import SPAARS
 
@@ -464,6 +466,12 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     # Every dataset state: the distance is the warm start's own final loss, well under the teacher's from the prior.
     assert record["mode_to_teacher"] == pytest.approx(warm.latent_init_report["loss_after"], abs=1e-3)
     assert record["mode_to_teacher"] < 0.25 * record["teacher_to_prior_mean"] and "commit" in record
+    obs = th.as_tensor(data["observations"], dtype=th.float32)  # all 2000 states: the record's mean over them
+    with th.no_grad():
+        policy = warm.policy
+        q_prior = policy.critic(obs, policy.to_unit_scale(policy.skill_model.decode(policy.skill_model.prior(obs)[0], obs)))
+    assert record["q_at_prior_mean"] == pytest.approx(float(q_prior.mean()), abs=2e-3)
+    assert 0.0 <= record["share_prior_mean_above_teacher"] <= 1.0
     assert latent_drift.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     SPAARS("MlpPolicy", "maze2d-umaze", **kwargs).save(tmp_path / "cold.zip")
     assert latent_drift.main(["maze2d-umaze", str(tmp_path / "cold.zip"), "--out", str(tmp_path)]) == 2
