@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         prior_mean = policy.skill_model.prior(obs_t)[0]
 
         def q_at(z: th.Tensor) -> th.Tensor:  # the ensemble's mean Q of the first action z decodes to
-            return policy.critic(obs_t, policy.to_unit_scale(policy.skill_model.decode(z, obs_t))).mean(-1)
+            return policy.critic(obs_t, policy.decode(z, obs_t)).mean(-1)
 
         q_mode, q_teacher, q_prior = q_at(mode), q_at(teacher_mode), q_at(prior_mean)
     record = {

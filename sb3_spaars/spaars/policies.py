@@ -342,6 +342,10 @@ class SPAARSPolicy(BasePolicy):
         low, high = self.skill_model.action_low, self.skill_model.action_high
         return low + 0.5 * (unit_action + 1.0) * (high - low)
 
+    def decode(self, z: th.Tensor, obs: th.Tensor) -> th.Tensor:
+        """Dec(z, s), the frozen decoder's action for latent ``z``, in SB3's [-1, 1] scale."""
+        return self.to_unit_scale(self.skill_model.decode(z, obs))
+
     def latent_action(
         self,
         obs: th.Tensor,
@@ -358,7 +362,7 @@ class SPAARSPolicy(BasePolicy):
         actor = self.accepted_latent_actor if accepted else self.latent_actor
         assert actor is not None, "accepted=True needs a policy built with keep_accepted_latent"
         z, log_prob = actor.sample(obs, deterministic, prior)
-        return z, log_prob, self.to_unit_scale(self.skill_model.decode(z, obs))
+        return z, log_prob, self.decode(z, obs)
 
     def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
         """Whether ``caller`` plays the accepted copies: ``predict`` does, where the policy keeps one for the actor
@@ -500,7 +504,7 @@ class SPAARSPolicy(BasePolicy):
             z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent", prior)
             if probes is not None and role.acts == "latent" and self.accepted_latent_actor is not None:
                 z_c, _ = self.candidate("latent").sample(obs, True)
-                a_c = self.to_unit_scale(self.skill_model.decode(z_c, obs))
+                a_c = self.decode(z_c, obs)
                 z, a_z = th.where(probes.unsqueeze(-1), z_c, z), th.where(probes.unsqueeze(-1), a_c, a_z)
         probe_alpha = None
         if role.needs_raw:
@@ -603,7 +607,7 @@ class SPAARSPolicy(BasePolicy):
         if out.gate is not None:
             held["raw"] = th.where(fresh, out.gate, held["raw"].to(obs.device))
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
-        out.a_z = self.to_unit_scale(self.skill_model.decode(held["z"], obs))
+        out.a_z = self.decode(held["z"], obs)
         fired = held["raw"] if out.gate is not None else None
         out.action = self.executed_action(out.a_z, out.a_raw, fired, role, accepted, out.alpha)
         if fired is not None:  # what the window executes is what the gate's tallies and logs count

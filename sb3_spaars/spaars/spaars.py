@@ -161,6 +161,12 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
 
+def latent_temperature_start(coef: str | float) -> float | None:
+    """The number in ``latent_ent_coef`` (``0.2`` or ``"auto_0.2"``), ``None`` where it holds none (``"auto"``,
+    ``"auto_inherit"``, a typo)."""
+    return _number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else _number(coef)
+
+
 def check_settings(**settings: Any) -> None:
     """Fail on a bad value among the SPAARS settings given (construction and ``load`` both check before any work).
 
@@ -193,7 +199,7 @@ def check_settings(**settings: Any) -> None:
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
     coef = settings.get("latent_ent_coef", "auto")
-    init = _number(coef[len("auto_") :]) if isinstance(coef, str) and coef.startswith("auto_") else _number(coef)
+    init = latent_temperature_start(coef)
     if coef not in ("auto", INHERITED_TEMPERATURE) and not (init is not None and init > 0):
         raise ValueError(
             f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1'), "
@@ -703,8 +709,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.target_latent_entropy = float(self.latent_target_entropy)
         self.latent_ent_coef_optimizer: th.optim.Optimizer | None = None
         if isinstance(self.latent_ent_coef, str) and self.latent_ent_coef.startswith("auto"):
-            # "auto_inherit" starts at 1.0 until inherit_latent_policy reads the teacher's beta.
-            init = _number(self.latent_ent_coef[len("auto_") :]) or 1.0
+            # "auto" starts at SB3's 1.0, and so does "auto_inherit" until inherit_latent_policy reads the teacher's beta.
+            init = latent_temperature_start(self.latent_ent_coef) or 1.0
             self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * init).requires_grad_(True)
             self.latent_ent_coef_optimizer = th.optim.Adam([self.log_latent_ent_coef], lr=self.lr_schedule(1), fused=True)
         else:
