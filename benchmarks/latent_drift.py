@@ -7,7 +7,9 @@ Reports the mean squared z-space distance of pi_z's mode from the teacher's mode
 just after ``latent_init`` on maze2d-medium), from the prior's mean, and the teacher's from the prior's mean; what
 pi_z's SAC charges on average (``log pi_z`` for ``latent_divergence="entropy"``, so minus its entropy; the log-ratio to
 the prior or to pi_z's start for the KL divergences), its temperature, and the critic's Q at pi_z's mode, at the
-teacher's and at the prior's mean. Writes
+teacher's and at the prior's mean. With temporal skills (H > 1) it also decodes pi_z's and the teacher's latent along the
+dataset's own H-step windows, as a held skill is executed (Dec(z, s_{t+k}) for the z chosen at s_t), and reports their
+mean action distance at each step k of the window: the critic Q(s, a) pi_z ascends sees only step 0. Writes
 ``benchmarks/results/latent_drift/<task>_<label>.json`` with the provenance.
 """
 
@@ -26,6 +28,18 @@ from sb3_spaars.data import load_dataset
 from sb3_spaars.spaars.warm_start import distillation_loss, load_latent_teacher
 
 OUT_DIR = Path("benchmarks/results/latent_drift")
+
+
+def window_starts(ends: np.ndarray, horizon: int, count: int, seed: int) -> np.ndarray:
+    """``count`` dataset rows t whose H-step window t .. t+H-1 lies in one episode (no end before its last row)."""
+    ends = ends.astype(bool)
+    ok = np.ones(len(ends) - horizon + 1, dtype=bool)
+    for k in range(horizon - 1):
+        ok &= ~ends[k : len(ends) - horizon + 1 + k]
+    candidates = np.flatnonzero(ok)
+    if len(candidates) < count:
+        raise ValueError(f"only {len(candidates)} dataset rows start a whole {horizon}-step window; ask for fewer --states")
+    return np.random.default_rng(seed).choice(candidates, count, replace=False)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,8 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     data = load_dataset(args.task, generate=False)
-    rows = np.random.default_rng(args.seed).choice(len(data["observations"]), args.states, replace=False)
-    obs = np.asarray(data["observations"])[rows]
+    horizon = policy.skill_model.horizon
+    observations = np.asarray(data["observations"])
+    try:
+        rows = window_starts(np.asarray(data["terminals"]) | np.asarray(data["timeouts"]), horizon, args.states, args.seed)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    obs = observations[rows]
     obs_t = th.as_tensor(obs, dtype=th.float32)
     th.manual_seed(args.seed)
     with th.no_grad():
@@ -57,10 +77,18 @@ def main(argv: list[str] | None = None) -> int:
         charge = policy.latent_actor.sample(obs_t)[1]
         prior_mean = policy.skill_model.prior(obs_t)[0]
 
-        def q_at(z: th.Tensor) -> th.Tensor:  # the ensemble's mean Q of the first action z decodes to
-            return policy.critic(obs_t, policy.decode(z, obs_t)).mean(-1)
+        def q_at(z: th.Tensor) -> th.Tensor:  # every member's Q of the first action z decodes to, (K, B)
+            return policy.critic(obs_t, policy.decode(z, obs_t))
 
-        q_mode, q_teacher, q_prior = q_at(mode), q_at(teacher_mode), q_at(prior_mean)
+        members = {"mode": q_at(mode), "teacher_mode": q_at(teacher_mode), "prior_mean": q_at(prior_mean)}
+        q_mode, q_teacher, q_prior = (members[name].mean(0) for name in ("mode", "teacher_mode", "prior_mean"))
+        # The held skill along the data's window: step k decodes the z chosen at s_t at s_{t+k}.
+        gaps = {"mode": [], "prior_mean": []}
+        for k in range(horizon):
+            obs_k = th.as_tensor(observations[rows + k], dtype=th.float32)
+            teacher_k = policy.decode(teacher_mode, obs_k)
+            for name, z in (("mode", mode), ("prior_mean", prior_mean)):
+                gaps[name].append(round(float((policy.decode(z, obs_k) - teacher_k).norm(dim=-1).mean()), 4))
     record = {
         **saved_model_record(parser.prog, args, model, argv),
         "teacher": str(source),
@@ -77,13 +105,22 @@ def main(argv: list[str] | None = None) -> int:
         "q_at_teacher_mode": round(float(q_teacher.mean()), 3),
         "q_at_prior_mean": round(float(q_prior.mean()), 3),
         "share_prior_mean_above_teacher": round(float((q_prior > q_teacher).float().mean()), 4),
+        # The ensemble's spread there (std over members, mean over states), against the mode's advantage over the
+        # teacher's: a pessimistic actor (mean - std) would not move on an advantage inside it.
+        **{f"q_std_at_{name}": round(float(q.std(0).mean()), 4) for name, q in members.items()},
+        "share_mode_above_teacher": round(float((q_mode > q_teacher).float().mean()), 4),
+        # Mean |Dec(z, s_{t+k}) - Dec(z_teacher, s_{t+k})| in SB3's action scale at each step k of the held window.
+        "action_gap_by_step": gaps["mode"],
+        "prior_mean_action_gap_by_step": gaps["prior_mean"],
         "latent_init_report": model.latent_init_report,
     }
     write_record(path, record)
     print(json.dumps({k: record[k] for k in ("mode_to_teacher", "mode_to_prior_mean", "teacher_to_prior_mean",
                                               "mean_charged_log_prob", "latent_temperature", "q_at_mode",
                                               "q_at_teacher_mode", "q_at_prior_mean",
-                                              "share_prior_mean_above_teacher")}))  # fmt: skip
+                                              "share_prior_mean_above_teacher", "q_std_at_mode", "q_std_at_teacher_mode",
+                                              "q_std_at_prior_mean", "share_mode_above_teacher", "action_gap_by_step",
+                                              "prior_mean_action_gap_by_step")}))  # fmt: skip
     print(f"-> {path}")
     return 0
 

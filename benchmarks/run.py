@@ -150,6 +150,9 @@ METHODS = {
     # its loss's optimum, not SB3's 1.0: the safe_latent rows' dip comes the moment pi_z starts training (RESULTS.md).
     "spaars_supe+safe_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
                                               (*_SAFE_LATENT, ("latent_ent_coef", "auto_inherit"))),
+    # ... with the trust region still deciding after the lockout (gate_latent='guarded'): pi_z trains under the gate,
+    # each window of probes accepts or rolls it back, and evaluations play the accepted pi_z.
+    "spaars_supe+guarded_latent": Method("spaars_sac", "spaars_gate.yml", True, (*_SAFE_LATENT, ("gate_latent", "guarded"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -746,6 +746,8 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         entry, row = bench.METHODS["spaars_supe"].hyperparams(task), bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
         assert {k: row.pop(k) for k in settings} == {k: locomotion[k] for k in settings}
         assert row == entry and entry.get("gate_latent", "train") == "train"  # pi_z goes on training after the lockout
+        guarded = bench.METHODS["spaars_supe+guarded_latent"].hyperparams(task)
+        assert guarded.pop("gate_latent") == "guarded" and guarded == bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -10,6 +10,7 @@ import sb3_spaars
 from sb3_spaars.data import load_dataset
 from sb3_spaars.data.generate import main as generate_main
 from sb3_spaars.data.maze2d import WaypointController, shortest_paths
+from sb3_spaars.spaars.warm_start import load_latent_teacher
 from sb3_spaars.tasks import get_task
 from sb3_spaars.tasks.maze2d_maps import MAPS
 
@@ -460,18 +461,32 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     kwargs = dict(skill_model=opal, variant="gate", offline_data=data, policy_kwargs={"net_arch": [16]}, seed=0)
     warm = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=400, **kwargs)
     warm.save(tmp_path / "warm.zip")
-    argv = ["maze2d-umaze", str(tmp_path / "warm.zip"), "--states", "2000", "--out", str(tmp_path), "--label", "w"]
+    argv = ["maze2d-umaze", str(tmp_path / "warm.zip"), "--states", "1500", "--out", str(tmp_path), "--label", "w"]
     assert latent_drift.main(argv) == 0
     record = json.loads((tmp_path / "maze2d-umaze_w.json").read_text())
-    # Every dataset state: the distance is the warm start's own final loss, well under the teacher's from the prior.
-    assert record["mode_to_teacher"] == pytest.approx(warm.latent_init_report["loss_after"], abs=1e-3)
+    # The distance is about the warm start's own final loss, well under the teacher's from the prior.
+    assert record["mode_to_teacher"] == pytest.approx(warm.latent_init_report["loss_after"], rel=0.3)
     assert record["mode_to_teacher"] < 0.25 * record["teacher_to_prior_mean"] and "commit" in record
-    obs = th.as_tensor(data["observations"], dtype=th.float32)  # all 2000 states: the record's mean over them
+    ends = np.asarray(data["terminals"]) | np.asarray(data["timeouts"])
+    rows = latent_drift.window_starts(ends, opal.horizon, 1500, 0)  # the record's states: whole H-step windows
+    assert not any(ends[rows + k].any() for k in range(opal.horizon - 1))
+    obs = th.as_tensor(data["observations"][rows], dtype=th.float32)
+    teacher = load_latent_teacher(str(tmp_path / "opal_iql.zip"), warm.policy.skill_model, warm.observation_space)
     with th.no_grad():
         policy = warm.policy
-        q_prior = policy.critic(obs, policy.to_unit_scale(policy.skill_model.decode(policy.skill_model.prior(obs)[0], obs)))
+        z_teacher = th.as_tensor(teacher.predict(obs.numpy(), deterministic=True)[0], dtype=th.float32)
+        z_prior = policy.skill_model.prior(obs)[0]
+        q_prior, q_teacher = policy.critic(obs, policy.decode(z_prior, obs)), policy.critic(obs, policy.decode(z_teacher, obs))
+        gap = (policy.decode(z_prior, obs) - policy.decode(z_teacher, obs)).norm(dim=-1).mean()
     assert record["q_at_prior_mean"] == pytest.approx(float(q_prior.mean()), abs=2e-3)
-    assert 0.0 <= record["share_prior_mean_above_teacher"] <= 1.0
+    assert record["q_std_at_prior_mean"] == pytest.approx(float(q_prior.std(0).mean()), abs=2e-3)
+    # Per state, over the ensemble's mean: not per member over the states.
+    share = float((q_prior.mean(0) > q_teacher.mean(0)).float().mean())
+    assert record["share_prior_mean_above_teacher"] == pytest.approx(share, abs=1e-3)
+    assert len(record["action_gap_by_step"]) == opal.horizon
+    assert record["prior_mean_action_gap_by_step"][0] == pytest.approx(float(gap), abs=2e-3)
+    assert latent_drift.main([*argv[:3], "100000", *argv[4:], "--overwrite"]) == 2  # more windows than the data hold
+    assert "whole" in capsys.readouterr().err
     assert latent_drift.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     SPAARS("MlpPolicy", "maze2d-umaze", **kwargs).save(tmp_path / "cold.zip")
     assert latent_drift.main(["maze2d-umaze", str(tmp_path / "cold.zip"), "--out", str(tmp_path)]) == 2

@@ -1089,6 +1089,45 @@ def test_gate_latent_frozen_keeps_the_lockouts_pi_z_and_its_temperature(tmp_path
         hopper_spaars(variant="gate", gate_latent="fixed")
 
 
+def test_gate_latent_guarded_keeps_the_trust_region_deciding_after_the_lockout(tmp_path):
+    """gate_latent="guarded": the lockout ends inside the reference window, the window goes on under the gate (pi_z
+    held until it closes), then pi_z trains and every later window accepts or rolls it back as in Phase 1; the probes
+    play the candidate pi_z through the gate, predict plays the accepted pi_z, and the setting survives a save. It
+    needs latent_kl_rollback and refuses the hand-over guard, whose windows would want the same probes."""
+    model = hopper_spaars(variant="gate", warmup_steps=30, learning_starts=0, gate_latent="guarded", gate_margin=1e6,
+                          latent_divergence="prior_kl", latent_target_kl=1.0, latent_kl_ramp="returns",
+                          latent_kl_evidence="mode", latent_kl_tolerance=2.0, latent_kl_rollback=True, latent_kl_window=2)  # fmt: skip
+    hold, decisions = HoldLog(), DecisionLog()
+    model.learn(1500, callback=[hold, decisions])
+    region, policy = model.kl_trust_region, model.policy
+    assert model.phase == 2 and region.reference is not None and region.decisions >= 2  # decided under the gate
+    assert len(decisions.matched) == region.decisions and all(decisions.matched)  # accept / roll back, as in Phase 1
+    held = [unchanged for no_reference, unchanged in hold.steps if no_reference]
+    assert len(held) > 30 and all(held)  # past the 30-step lockout, pi_z held until the reference window closed
+    assert not same_weights(weights(policy.latent_actor), weights(policy.accepted_latent_actor))  # then it trained
+    obs = np.random.default_rng(0).normal(size=(8, 11)).astype(np.float32)
+    obs_t = th.as_tensor(obs)
+    with th.no_grad():
+        accepted_mode = policy.to_env_scale(policy.latent_action(obs_t, True, accepted=True)[2]).numpy()
+        current_mode = policy.to_env_scale(policy.latent_action(obs_t, True)[2]).numpy()
+        out = policy.act(obs_t[:2], deterministic=th.tensor([True, False]))
+        z_c, _ = policy.candidate("latent").sample(obs_t[:2], True)
+    np.testing.assert_allclose(out.z[0].numpy(), z_c[0].numpy(), atol=1e-6)  # the probe plays the candidate
+    assert not out.gate.any()  # the margin keeps pi_raw out: what predict plays below is pi_z's
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(action, accepted_mode, atol=1e-5)
+    assert not np.allclose(action, current_mode, atol=1e-4)
+    model.save(tmp_path / "guarded.zip")
+    loaded = SPAARS.load(tmp_path / "guarded.zip")
+    assert loaded.gate_latent == "guarded" and loaded.policy.guard_gated_latent
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+    with pytest.raises(ValueError, match="set latent_kl_rollback=True"):
+        hopper_spaars(variant="gate", gate_latent="guarded")
+    with pytest.raises(ValueError, match="and not handover_guard"):
+        hopper_spaars(variant="gate", gate_latent="guarded", latent_divergence="prior_kl", latent_kl_ramp="returns",
+                      latent_kl_evidence="mode", latent_kl_rollback=True, handover_guard=True)  # fmt: skip
+
+
 def test_handover_guard_can_be_turned_on_when_a_phase_1_checkpoint_is_loaded(tmp_path):
     """A hand-over replayed from a Phase-1 checkpoint with the guard on: the loaded policy gains pi_raw's accepted copy,
     the guard starts with Phase 2, and a save of the result reloads with the copy."""

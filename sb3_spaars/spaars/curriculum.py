@@ -209,6 +209,9 @@ class CurriculumHost(Protocol):
     @property
     def phase_start(self) -> int: ...
 
+    @property
+    def latent_on_trial(self) -> bool: ...
+
     def set_alpha(self, alpha: float) -> None: ...
 
     def start_phase(self, phase: int, reason: str) -> None: ...
@@ -300,7 +303,8 @@ class GateLockoutCallback(BaseCallback):
 class LatentKLBudgetCallback(BaseCallback):
     """Not in the paper: sets the KL(pi_z || p) that ``"prior_kl"``'s temperature steers toward at every env step,
     linear in the env steps (``latent_kl_ramp="linear"``) or by the trust region on Phase 1's returns
-    (``"returns"``, fed each finished training episode's return while pi_z alone acts)."""
+    (``"returns"``, fed each finished training episode's return while pi_z alone acts, and in the gate's phase with
+    ``gate_latent="guarded"``)."""
 
     model: CurriculumHost  # type: ignore[assignment]
 
@@ -312,7 +316,7 @@ class LatentKLBudgetCallback(BaseCallback):
                 if model.target_latent_entropy is None:  # pi_z's first update has not measured its KL yet
                     return True
                 region.start(-model.target_latent_entropy, model.target_kl())
-            if model.phase == 1:
+            if model.latent_on_trial:
                 for i, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
                     if done and region.counts(i):  # the finished episode's extrinsic return
                         what = "latent_kl_ramp='returns' (or use 'linear')"

@@ -171,6 +171,10 @@ class SPAARSPolicy(BasePolicy):
     :param keep_accepted_latent: not in the paper (``SPAARS(latent_kl_rollback=True)`` sets it): also hold
         ``accepted_latent_actor``, a frozen copy of pi_z's weights at the KL trust region's last passed window;
         ``predict`` plays it while pi_z alone acts (Phase 1), and :meth:`rollback_latent` restores pi_z to it.
+    :param guard_gated_latent: not in the paper (``SPAARS(gate_latent="guarded")`` sets it): the accepted copy of pi_z
+        and its probes' candidate stand for pi_z in the gate's phase too, not only while pi_z acts alone, so
+        ``predict`` plays the accepted pi_z beside pi_raw and the probes play the candidate pi_z by its mode (pi_raw's
+        mode beside it). Needs ``keep_accepted_latent`` and excludes ``keep_accepted_raw`` (one guard owns the probes).
     :param keep_accepted_raw: not in the paper (``SPAARS(handover_guard=True)`` sets it): also hold
         ``accepted_actor``, a frozen copy of pi_raw's weights, and ``accepted_alpha``, both at the hand-over guard's
         last passed window; ``predict`` plays them once pi_raw acts (Phases 2 and 3), and :meth:`rollback_raw`
@@ -207,6 +211,7 @@ class SPAARSPolicy(BasePolicy):
         gate_sigma_max: float = 10.0,
         latent_divergence: str = "entropy",
         keep_accepted_latent: bool = False,
+        guard_gated_latent: bool = False,
         keep_accepted_raw: bool = False,
         keep_trailing_raw: bool = False,
         rnd_hidden: tuple[int, ...] = (128, 128),
@@ -256,6 +261,12 @@ class SPAARSPolicy(BasePolicy):
         self.latent_actor = make_latent_actor()
         self.latent_actor.optimizer = optimizer_class(self.latent_actor.trainable_parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.keep_accepted_latent = bool(keep_accepted_latent)
+        if guard_gated_latent and not (self.keep_accepted_latent and variant == "gate" and not keep_accepted_raw):
+            raise ValueError(
+                "guard_gated_latent guards the gate's pi_z with its accepted copy: it needs variant='gate' and "
+                "keep_accepted_latent=True, and not keep_accepted_raw (whose probes test pi_raw instead)."
+            )
+        self.guard_gated_latent = bool(guard_gated_latent)
         self.accepted_latent_actor: LatentActor | None = None
         if self.keep_accepted_latent:
             self.accepted_latent_actor = make_latent_actor()
@@ -313,6 +324,7 @@ class SPAARSPolicy(BasePolicy):
             gate_sigma_max=self.gate_sigma_max,
             latent_divergence=self.latent_divergence,
             keep_accepted_latent=self.keep_accepted_latent,
+            guard_gated_latent=self.guard_gated_latent,
             keep_accepted_raw=self.keep_accepted_raw,
             keep_trailing_raw=self.keep_trailing_raw,
             rnd_hidden=self.rnd_hidden,
@@ -364,14 +376,21 @@ class SPAARSPolicy(BasePolicy):
         z, log_prob = actor.sample(obs, deterministic, prior)
         return z, log_prob, self.decode(z, obs)
 
-    def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
-        """Whether ``caller`` plays the accepted copies: ``predict`` does, where the policy keeps one for the actor
-        that acts (pi_z's while it acts alone, pi_raw's and alpha once pi_raw acts)."""
-        if caller != "predict":
+    def guards_latent(self, role: PhaseRole) -> bool:
+        """Whether the accepted pi_z and its probes' candidate stand for pi_z in ``role``'s phase: while pi_z acts
+        alone, and in the gate's phase with ``guard_gated_latent``."""
+        if self.accepted_latent_actor is None:
             return False
-        if role.acts == "latent":
-            return self.accepted_latent_actor is not None
+        return role.acts == "latent" or (role.acts == "gate" and self.guard_gated_latent)
+
+    def guards_raw(self, role: PhaseRole) -> bool:
+        """Whether the accepted pi_raw and alpha, and their candidate, stand for them in ``role``'s phase."""
         return role.acts in ("blend", "raw", "gate") and self.accepted_actor is not None
+
+    def plays_accepted(self, caller: str, role: PhaseRole) -> bool:
+        """Whether ``caller`` plays the accepted copies: ``predict`` does, where the policy keeps one for an actor
+        that acts (pi_z's while it acts alone or with ``guard_gated_latent``, pi_raw's and alpha once pi_raw acts)."""
+        return caller == "predict" and (self.guards_latent(role) or self.guards_raw(role))
 
     def add_accepted_raw(self) -> None:
         """Start holding pi_raw's accepted copy (its current weights) and ``accepted_alpha`` (the current alpha): at
@@ -497,20 +516,26 @@ class SPAARSPolicy(BasePolicy):
         obs = obs.float()
         role = role if role is not None else self.role
         z = a_z = lp_z = a_raw = lp_raw = None
-        # A per-row mask names the probes of the KL trust region (Phase 1) or of the hand-over guard (Phases 2-3):
+        # A per-row mask names the probes of the KL trust region (Phase 1; with guard_gated_latent the gate's phase too)
+        # or of the hand-over guard (Phases 2-3):
         # they play the window's candidate by its mode, where the policy keeps accepted copies to test it for.
         probes = deterministic if isinstance(deterministic, th.Tensor) else None
+        raw_accepted = accepted and self.guards_raw(role)
         if with_latent or role.needs_latent:
-            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and role.acts == "latent", prior)
-            if probes is not None and role.acts == "latent" and self.accepted_latent_actor is not None:
+            z, lp_z, a_z = self.latent_action(obs, deterministic, accepted and self.guards_latent(role), prior)
+            if probes is not None and self.guards_latent(role):
                 z_c, _ = self.candidate("latent").sample(obs, True)
                 a_c = self.decode(z_c, obs)
                 z, a_z = th.where(probes.unsqueeze(-1), z_c, z), th.where(probes.unsqueeze(-1), a_c, a_z)
         probe_alpha = None
         if role.needs_raw:
-            assert probes is None or self.accepted_actor is not None, "pi_raw's probes need handover_guard's candidate"
-            a_raw, lp_raw = self.raw_action(obs, isinstance(deterministic, bool) and deterministic, accepted)
-            if probes is not None:
+            raw_probes = probes is not None and not self.guards_latent(role)
+            assert not raw_probes or self.accepted_actor is not None, "pi_raw's probes need handover_guard's candidate"
+            a_raw, lp_raw = self.raw_action(obs, isinstance(deterministic, bool) and deterministic, raw_accepted)
+            if probes is not None and not raw_probes:  # pi_z's probes in the gate's phase: pi_raw by its mode beside it
+                a_raw = th.where(probes.unsqueeze(-1), self.raw_action(obs, True)[0], a_raw)
+            if raw_probes:
+                assert probes is not None
                 a_c = self.candidate("raw")(obs, deterministic=True)
                 a_raw = th.where(probes.unsqueeze(-1), a_c, a_raw)
                 probe_alpha = th.where(probes, self._candidates["alpha"], self.alpha).unsqueeze(-1)
@@ -525,14 +550,14 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
-            action = self.executed_action(a_z, a_raw, fired, role, accepted, probe_alpha)
+            action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)
             return BehaviourAction(
                 action, z, a_z, a_raw, lp_z, lp_raw, fired, fired, advantage, sigma, q_chosen, alpha=probe_alpha
             )
         uses_raw = th.ones(batch, dtype=th.bool, device=obs.device)
-        action = self.executed_action(a_z, a_raw, role=role, accepted=accepted, alpha=probe_alpha)
+        action = self.executed_action(a_z, a_raw, role=role, accepted=raw_accepted, alpha=probe_alpha)
         return BehaviourAction(action, z, a_z, a_raw, lp_z, lp_raw, uses_raw, alpha=probe_alpha)
 
     def executed_action(
@@ -547,7 +572,7 @@ class SPAARSPolicy(BasePolicy):
         """The action the phase executes given both actors' actions: a_z, the blend, a_raw, or the gate's pick
         (``fired``: per state, pi_raw's; with ``keep_accepted_raw``, the guarded gate's, the blend). The blend mixes at
         ``alpha`` when given (per row: the probes' candidate alpha), else at ``accepted_alpha`` with ``accepted``
-        (``keep_accepted_raw``), else at the curriculum's."""
+        (pi_raw's accepted copy plays, :meth:`guards_raw`), else at the curriculum's."""
         acts = (role if role is not None else self.role).acts
         if acts == "latent":
             assert a_z is not None
@@ -609,7 +634,7 @@ class SPAARSPolicy(BasePolicy):
         held["left"] = np.where(held["left"] <= 0, horizon, held["left"]) - 1
         out.a_z = self.decode(held["z"], obs)
         fired = held["raw"] if out.gate is not None else None
-        out.action = self.executed_action(out.a_z, out.a_raw, fired, role, accepted, out.alpha)
+        out.action = self.executed_action(out.a_z, out.a_raw, fired, role, accepted and self.guards_raw(role), out.alpha)
         if fired is not None:  # what the window executes is what the gate's tallies and logs count
             out.gate = out.uses_raw = fired
             out.q_values = None  # read at this step's own pick, not at the window's

@@ -103,7 +103,7 @@ CHECKED_SETTINGS = (
 )
 
 HANDOVER_REFERENCES = ("handover", "accepted")
-GATE_LATENTS = ("train", "frozen")
+GATE_LATENTS = ("train", "frozen", "guarded")
 OFFLINE_REWARDS = ("dataset", "optimistic")
 
 # The settings that name one of a few choices: each setting's default and its choices.
@@ -161,6 +161,21 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
 
 
+def _check_gate_latent(settings: dict[str, Any]) -> None:
+    """``check_settings``'s part for ``gate_latent``: the gate variant's, and ``"guarded"`` with its trust region."""
+    if settings.get("gate_latent", "train") != "train" and settings.get("variant", "gate") != "gate":
+        raise ValueError(
+            "gate_latent acts on the gate variant's Phase 2; the schedule variant's pi_z is frozen after Phase 1 "
+            "already (drop gate_latent, or set variant='gate')."
+        )
+    if settings.get("gate_latent") == "guarded" and (not settings.get("latent_kl_rollback") or settings.get("handover_guard")):
+        raise ValueError(
+            "gate_latent='guarded' keeps latent_kl_rollback's trust region testing pi_z after the lockout: set "
+            "latent_kl_rollback=True (with latent_kl_ramp='returns', latent_kl_evidence='mode'), and not handover_guard, "
+            "whose windows test pi_raw with the same probes."
+        )
+
+
 def latent_temperature_start(coef: str | float) -> float | None:
     """The number in ``latent_ent_coef`` (``0.2`` or ``"auto_0.2"``), ``None`` where it holds none (``"auto"``,
     ``"auto_inherit"``, a typo)."""
@@ -188,11 +203,7 @@ def check_settings(**settings: Any) -> None:
             "raw_anchor_target='accepted' pulls pi_raw toward the hand-over guard's accepted copy: set handover_guard=True "
             "(or use raw_anchor_target='trailing')."
         )
-    if settings.get("gate_latent", "train") != "train" and settings.get("variant", "gate") != "gate":
-        raise ValueError(
-            "gate_latent acts on the gate variant's Phase 2; the schedule variant's pi_z is frozen after Phase 1 "
-            "already (drop gate_latent, or set variant='gate')."
-        )
+    _check_gate_latent(settings)
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
     for name in ("gate_margin", "gate_sigma_max"):
@@ -370,7 +381,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         does after Phase 1, and the gate chooses between that fixed policy and pi_raw. Under a KL budget the lockout
         left undecided, a training pi_z only pushes at the budget while its temperature climbs, and the soft target
         charges that temperature on every state where pi_z is picked (RESULTS.md, hopper: 1.4 -> 387 over 10k-50k,
-        Q below zero by 50k).
+        Q below zero by 50k). ``"guarded"`` (not in the paper; needs ``latent_kl_rollback``): it trains, and the KL
+        trust region goes on deciding windows of probes after the lockout (the gated policy by its mode, pi_z's
+        candidate in it), accepting or rolling back pi_z as in Phase 1; ``predict`` plays the accepted pi_z. On
+        maze2d-medium a pi_z trained after the lockout leaves the inherited policy within 10k steps (RESULTS.md).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -522,6 +536,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("gate_sigma_max", gate_sigma_max)
         policy_kwargs.setdefault("latent_divergence", latent_divergence)
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
+        policy_kwargs.setdefault("guard_gated_latent", gate_latent == "guarded")
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
         if raw_anchor_target == "trailing" and not policy_kwargs["keep_trailing_raw"]:
@@ -803,7 +818,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
                        latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target,
                        handover_guard=model.handover_guard, handover_reference=model.handover_reference,
-                       gate_latent=model.gate_latent)  # fmt: skip
+                       gate_latent=model.gate_latent, latent_kl_rollback=model.latent_kl_rollback)  # fmt: skip
         if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
             model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
@@ -869,9 +884,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """pi_z takes no step: in ``latent_kl_rollback``'s reference window, until the trust region has measured the
         starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one); and after
         the gate's lockout with ``gate_latent="frozen"``."""
-        if self.phase >= 2:
+        if self.phase >= 2 and self.gate_latent != "guarded":
             return self.gate_latent == "frozen"
         return self.latent_kl_rollback and self.kl_trust_region.reference is None
+
+    @property
+    def latent_on_trial(self) -> bool:
+        """Whether the KL trust region's windows are deciding: while pi_z acts alone, and with
+        ``gate_latent="guarded"`` in the gate's phase too."""
+        return self.phase == 1 or (self.phase >= 2 and self.gate_latent == "guarded")
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the
@@ -995,8 +1016,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     # -- rollouts ---------------------------------------------------------------------------------------------
     @property
     def probe_windows(self) -> ReturnWindows | None:
-        """Whose windows choose this phase's probes: the KL trust region's in Phase 1, the hand-over guard's after."""
-        if self.phase == 1:
+        """Whose windows choose this phase's probes: the KL trust region's while it decides (:attr:`latent_on_trial`),
+        else the hand-over guard's."""
+        if self.latent_on_trial:
             return self.kl_trust_region if self.latent_kl_ramp == "returns" else None
         return self.handover_windows if self.handover_guard else None
 
