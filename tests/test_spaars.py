@@ -1121,6 +1121,9 @@ def test_gate_latent_guarded_keeps_the_trust_region_deciding_after_the_lockout(t
     loaded = SPAARS.load(tmp_path / "guarded.zip")
     assert loaded.gate_latent == "guarded" and loaded.policy.guard_gated_latent
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+    trained = SPAARS.load(tmp_path / "guarded.zip", gate_latent="train")  # the setting may change at load
+    assert not trained.policy.guard_gated_latent
+    np.testing.assert_allclose(trained.predict(obs, deterministic=True)[0], current_mode, atol=1e-5)
     with pytest.raises(ValueError, match="set latent_kl_rollback=True"):
         hopper_spaars(variant="gate", gate_latent="guarded")
     with pytest.raises(ValueError, match="and not handover_guard"):

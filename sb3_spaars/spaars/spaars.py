@@ -168,7 +168,9 @@ def _check_gate_latent(settings: dict[str, Any]) -> None:
             "gate_latent acts on the gate variant's Phase 2; the schedule variant's pi_z is frozen after Phase 1 "
             "already (drop gate_latent, or set variant='gate')."
         )
-    if settings.get("gate_latent") == "guarded" and (not settings.get("latent_kl_rollback") or settings.get("handover_guard")):
+    # load() checks its keywords alone before it reads the saved model: only a rollback given as off is refused there.
+    rollback_off = "latent_kl_rollback" in settings and not settings["latent_kl_rollback"]
+    if settings.get("gate_latent") == "guarded" and (rollback_off or settings.get("handover_guard")):
         raise ValueError(
             "gate_latent='guarded' keeps latent_kl_rollback's trust region testing pi_z after the lockout: set "
             "latent_kl_rollback=True (with latent_kl_ramp='returns', latent_kl_evidence='mode'), and not handover_guard, "
@@ -812,13 +814,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 f"{path} holds a '{model.variant}'-variant SPAARS model; loading cannot make it '{variant}'. "
                 f"Train a new model for the '{variant}' variant (rl-zoo3: without -i, or with the -conf of the saved one)."
             )
-        # What only the saved model can tell: a gate model given an anchor, a ramp on an entropy model.
-        model.raw_anchor_target = getattr(model, "raw_anchor_target", "latent_actor")  # saved before the setting
-        model.gate_latent = getattr(model, "gate_latent", "train")
-        check_settings(variant=model.variant, raw_anchor_coef=model.raw_anchor_coef, latent_kl_ramp=model.latent_kl_ramp,
-                       latent_divergence=model.latent_divergence, raw_anchor_target=model.raw_anchor_target,
-                       handover_guard=model.handover_guard, handover_reference=model.handover_reference,
-                       gate_latent=model.gate_latent, latent_kl_rollback=model.latent_kl_rollback)  # fmt: skip
+        model.check_loaded_settings()
         if model.raw_anchor_target == "trailing" and model.policy.trailing_actor is None:
             model.enable_trailing_anchor()
         model.phase_log = [(int(step), int(phase), str(reason)) for step, phase, reason in model.phase_log]  # JSON made lists
@@ -828,6 +824,19 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             setattr(model.policy, key, value)
             model.policy_kwargs[key] = value  # the next save keeps it
         return model
+
+    def check_loaded_settings(self) -> None:
+        """After ``load``: what only the saved model can tell (a gate model given an anchor, a ramp on an entropy
+        model), and the policy's flag for a ``gate_latent`` given at load."""
+        self.raw_anchor_target = getattr(self, "raw_anchor_target", "latent_actor")  # saved before the setting
+        self.gate_latent = getattr(self, "gate_latent", "train")
+        check_settings(variant=self.variant, raw_anchor_coef=self.raw_anchor_coef, latent_kl_ramp=self.latent_kl_ramp,
+                       latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
+                       handover_guard=self.handover_guard, handover_reference=self.handover_reference,
+                       gate_latent=self.gate_latent, latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
+        guarded = self.gate_latent == "guarded"
+        if self.policy.guard_gated_latent != guarded:  # SB3 built the policy from the saved kwargs
+            self.policy.guard_gated_latent = self.policy_kwargs["guard_gated_latent"] = guarded
 
     def check_offline_reward(self, path: Any, offline_reward: str) -> None:
         """``load(offline_reward=...)`` may only repeat the saved setting: the labeller is in the file, or absent."""
