@@ -10,6 +10,17 @@ import numpy as np
 from sb3_spaars.skills.base import SkillModel
 
 
+def wrapped_latent_env(env: Any) -> tuple[SkillModel, float] | None:
+    """The skill model and in-window ``gamma`` of the :class:`LatentActionWrapper` inside an SB3 VecEnv ``env``
+    (``None``: no env, or not wrapped), for algorithms that train on its latent MDP (SUPE, OPAL-IQL)."""
+    if env is None:
+        return None
+    try:
+        return env.get_attr("skill_model")[0], float(env.get_attr("gamma")[0])
+    except AttributeError:
+        return None
+
+
 class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Acts in the skill model's latent space: ``step(z)`` executes ``a = Dec(z, s)`` on the wrapped env.
 

@@ -68,3 +68,9 @@ def latent_transitions(
         dataset["timeouts"][last],
         metadata=metadata,
     )
+
+
+def as_latent_transitions(dataset: OfflineDataset, skill_model: SkillModel, gamma: float) -> OfflineDataset:
+    """``dataset`` as :func:`latent_transitions`, unless it holds them already (made by it: its metadata says so).
+    The action width cannot tell: a skill model's latent may be as wide as the raw action."""
+    return dataset if "relabelled" in dataset.metadata else latent_transitions(dataset, skill_model, gamma)

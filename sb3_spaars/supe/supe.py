@@ -21,8 +21,9 @@ from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.rlpd.policies import RLPDPolicy
 from sb3_spaars.rlpd.rlpd import RLPD
 from sb3_spaars.skills.base import SkillModel
-from sb3_spaars.skills.relabel import latent_transitions
+from sb3_spaars.skills.relabel import as_latent_transitions
 from sb3_spaars.supe.optimistic_labels import OptimisticLabeller
+from sb3_spaars.wrappers import wrapped_latent_env
 
 
 class SUPE(RLPD):
@@ -61,13 +62,12 @@ class SUPE(RLPD):
     @property
     def skill_model(self) -> SkillModel:
         assert self.env is not None, "SUPE needs its env (LatentActionWrapper) to know the skill model"
-        try:
-            return self.env.get_attr("skill_model")[0]
-        except AttributeError as err:
+        if (latent := wrapped_latent_env(self.env)) is None:
             raise TypeError(
                 "SUPE acts in a skill model's latent space: wrap the env in sb3_spaars.wrappers.LatentActionWrapper "
                 "(in rl-zoo3 YAML: env_wrapper: [{sb3_spaars.wrappers.LatentActionWrapper: {skill_model: PATH}}])."
-            ) from err
+            )
+        return latent[0]
 
     def _setup_model(self) -> None:
         if self.env is not None:  # loaded without an env (to predict only), the saved gamma stands
@@ -79,9 +79,7 @@ class SUPE(RLPD):
 
     def add_offline_data(self, dataset: OfflineDataset) -> None:
         """The dataset as the skill model's H-step latent transitions (their rewards are relabelled when sampled)."""
-        if dataset["actions"].shape[-1] != self.action_space.shape[0]:  # type: ignore[index]
-            dataset = latent_transitions(dataset, self.skill_model, self.step_gamma)
-        super().add_offline_data(dataset)
+        super().add_offline_data(as_latent_transitions(dataset, self.skill_model, self.step_gamma))
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "labeller"]
