@@ -108,6 +108,8 @@ METHODS = {
     # RLPD nearer its reference's UTD 20 (issue 21): 5 critic and actor updates per env step, 5x the compute of `rlpd`.
     "rlpd_utd5": Method("rlpd", "rlpd.yml", overrides=(("gradient_steps", 5),)),
     "iql": Method("iql", "iql.yml"),
+    # On the maze tasks, issue 20's iql row: OPAL-IQL fine-tuned (IQL over the SUPE OPAL's skill windows).
+    "opal_iql": Method("opal_iql", "opal_iql.yml"),
     "latent_sac": Method("sac", "latent_sac.yml", uses_skill_model=True),
     "spaars": Method("spaars_sac", "spaars_sac.yml", uses_skill_model=True),  # the default: the ratcheted hand-over
     # The default at RLPD's rlpd_utd5 update ratio (issue 17's suspect for the Phase-3 plateau): 5 critic updates per step.

@@ -31,7 +31,7 @@ from sb3_spaars.hyperparams_opt import convert_spaars_params, sample_spaars_para
 from sb3_spaars.iql import IQL
 from sb3_spaars.rlpd import RLPD
 from sb3_spaars.spaars import SPAARS, SPAARSTQC, SPAARSCrossQ
-from sb3_spaars.supe import SUPE
+from sb3_spaars.supe import OPALIQL, SUPE
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 ALGOS["spaars_sac"] = SPAARS
@@ -40,6 +40,7 @@ ALGOS["spaars_crossq"] = SPAARSCrossQ
 ALGOS["rlpd"] = RLPD
 ALGOS["iql"] = IQL
 ALGOS["supe"] = SUPE
+ALGOS["opal_iql"] = OPALIQL
 for _algo in ("spaars_sac", "spaars_tqc", "spaars_crossq"):  # the same search space: the paper's knobs, whichever critic
     HYPERPARAMS_SAMPLER[_algo] = sample_spaars_params
     HYPERPARAMS_CONVERTER[_algo] = convert_spaars_params  # type: ignore[assignment]  # its argument name differs

@@ -512,10 +512,10 @@ def test_auto_inherit_starts_pi_zs_temperature_at_the_inherited_iqls_awr_tempera
         SPAARS("MlpPolicy", "maze2d-umaze", **{**kwargs, "latent_divergence": "entropy"}, latent_init=str(tmp_path / "opal_iql.zip"))
 
 
-def test_iql_on_the_latent_env_is_opal_iql_and_fine_tunes_through_the_harness(tmp_path, harness_workspace):
-    """The `iql` row on the maze tasks, OPAL-IQL fine-tuned: IQL given the task's raw dataset on a LatentActionWrapper
-    env fills its buffer with the very windows opal_iql trains on, refuses a gamma that is not the wrapper's ** H,
-    and runs through the harness in env steps with its offline score at step 0."""
+def test_opal_iql_fine_tunes_on_the_latent_env_through_the_harness(tmp_path, harness_workspace):
+    """OPAL-IQL fine-tuned (zoo algo and harness row `opal_iql`): given the task's raw dataset on a LatentActionWrapper
+    env it fills its buffer with the very windows opal_iql trains on, refuses a gamma that is not the wrapper's ** H
+    and an env without the wrapper, and runs through the harness in env steps with its offline score at step 0."""
     import csv
     import json
 
@@ -523,8 +523,8 @@ def test_iql_on_the_latent_env_is_opal_iql_and_fine_tunes_through_the_harness(tm
     from stable_baselines3.common.env_util import make_vec_env
 
     from benchmarks import run as bench
-    from sb3_spaars import IQL
     from sb3_spaars.skills import OPAL
+    from sb3_spaars.supe import OPALIQL
     from sb3_spaars.supe.opal_iql import opal_iql
     from sb3_spaars.wrappers import LatentActionWrapper
 
@@ -534,25 +534,28 @@ def test_iql_on_the_latent_env_is_opal_iql_and_fine_tunes_through_the_harness(tm
     th.manual_seed(0)
     opal = OPAL(4, 2, 2, space.low, space.high, horizon=4, hidden=(16,), gru_hidden=8, gru_layers=1).freeze()
     env = make_vec_env("maze2d-umaze", wrapper_class=LatentActionWrapper, wrapper_kwargs={"skill_model": opal, "gamma": 0.99})
-    model = IQL("MlpPolicy", env, offline_data=data, gamma=0.99**4, reward_scale=1.0, buffer_size=5000, policy_kwargs={"net_arch": [16]})
+    model = OPALIQL("MlpPolicy", env, offline_data=data, gamma=0.99**4, reward_scale=1.0, buffer_size=5000, policy_kwargs={"net_arch": [16]})
     reference = opal_iql("maze2d-umaze", opal, dataset=data, policy_kwargs={"net_arch": [16]})
     n = reference.replay_buffer.size()
     assert model.replay_buffer.size() == n and model.replay_buffer.actions.shape[-1] == opal.latent_dim
+    assert model.skill_model_fingerprint == reference.skill_model_fingerprint == opal.fingerprint()
     for field in ("observations", "actions", "rewards", "next_observations", "dones"):
         np.testing.assert_array_equal(getattr(model.replay_buffer, field)[:n], getattr(reference.replay_buffer, field)[:n])
     with pytest.raises(ValueError, match=r"set gamma=0\.96059601"):
-        IQL("MlpPolicy", env, offline_data=data, reward_scale=1.0, buffer_size=5000)
+        OPALIQL("MlpPolicy", env, offline_data=data, reward_scale=1.0, buffer_size=5000)
+    with pytest.raises(TypeError, match="wrap the env in sb3_spaars.wrappers.LatentActionWrapper"):
+        OPALIQL("MlpPolicy", "maze2d-umaze", offline_data=data, buffer_size=5000)
 
     harness_workspace(
-        "maze2d-umaze", "iql.yml",
+        "maze2d-umaze", "opal_iql.yml",
         "maze2d-umaze:\n  n_timesteps: 100\n  policy: 'MlpPolicy'\n  offline_data: true\n  offline_steps: 50\n"
         "  reward_scale: 1.0\n  gamma: 0.96059601\n  buffer_size: 5000\n  batch_size: 32\n"
         "  policy_kwargs: 'dict(net_arch=[16])'\n  env_wrapper:\n    - sb3_spaars.wrappers.LatentActionWrapper:\n"
         "        skill_model: logs/skills/maze2d-umaze_opal4.pt\n        gamma: 0.99\n")
     opal.save("logs/skills/maze2d-umaze_opal4.pt")
-    assert bench.main(["--tasks", "maze2d-umaze", "--methods", "iql", "--seeds", "0", "--steps", "400", "--eval-every", "200",
+    assert bench.main(["--tasks", "maze2d-umaze", "--methods", "opal_iql", "--seeds", "0", "--steps", "400", "--eval-every", "200",
                        "--eval-episodes", "1", "--out", str(tmp_path / "runs")]) == 0
-    csv_path = tmp_path / "runs" / "maze2d-umaze" / "iql" / "seed0.csv"
+    csv_path = tmp_path / "runs" / "maze2d-umaze" / "opal_iql" / "seed0.csv"
     assert [int(r["step"]) for r in csv.DictReader(csv_path.open())] == [0, 200, 400]  # env steps
     meta = json.loads(csv_path.with_suffix(".json").read_text())
-    assert meta["status"] == "finished" and meta["algo"] == "iql"
+    assert meta["status"] == "finished" and meta["algo"] == "opal_iql"

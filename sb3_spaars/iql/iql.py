@@ -19,8 +19,6 @@ from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, s
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
 from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.iql.policies import IQLActor, IQLPolicy, ValueMLP
-from sb3_spaars.skills.relabel import as_latent_transitions
-from sb3_spaars.wrappers import wrapped_latent_env
 
 
 def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
@@ -165,24 +163,7 @@ class IQL(OfflineDataLoadMixin, OffPolicyAlgorithm):
         )
 
     def add_offline_data(self, dataset: OfflineDataset) -> None:
-        """Put the dataset's transitions into the replay buffer (offline training and fine-tuning both sample it).
-
-        On an env under :class:`~sb3_spaars.wrappers.LatentActionWrapper` (OPAL-IQL, fine-tuned online) a dataset of
-        raw actions is first relabelled into the skill model's H-step latent transitions, summed with the wrapper's
-        in-window gamma, as :func:`~sb3_spaars.supe.opal_iql.opal_iql` trains it offline; IQL's own ``gamma`` must
-        then be that gamma ** H, one bootstrap per window.
-        """
-        latent = wrapped_latent_env(self.env)
-        if latent is not None:
-            skill_model, step_gamma = latent
-            window_gamma = step_gamma**skill_model.horizon
-            if abs(self.gamma - window_gamma) > 1e-9:
-                raise ValueError(
-                    f"IQL on a {skill_model.horizon}-step latent env bootstraps once per skill window: set "
-                    f"gamma={window_gamma!r} (the LatentActionWrapper's gamma {step_gamma} ** {skill_model.horizon}), "
-                    f"not {self.gamma}."
-                )
-            dataset = as_latent_transitions(dataset, skill_model, step_gamma)
+        """Put the dataset's transitions into the replay buffer (offline training and fine-tuning both sample it)."""
         seed_replay_buffer(self, dataset)
 
     def _excluded_save_params(self) -> list[str]:

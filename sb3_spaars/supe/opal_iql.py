@@ -29,8 +29,34 @@ from sb3_spaars.data.dataset import OfflineDataset
 from sb3_spaars.iql.iql import IQL
 from sb3_spaars.provenance import provenance
 from sb3_spaars.skills.base import SkillModel
-from sb3_spaars.skills.relabel import latent_transitions
-from sb3_spaars.wrappers import LatentActionWrapper
+from sb3_spaars.skills.relabel import as_latent_transitions, latent_transitions
+from sb3_spaars.wrappers import LatentActionWrapper, wrapped_latent_env
+
+
+class OPALIQL(IQL):
+    """IQL over a frozen skill model's latent actions (zoo algo ``opal_iql``): the env is the task under
+    :class:`~sb3_spaars.wrappers.LatentActionWrapper`, and a dataset of raw actions is relabelled into the skill
+    model's H-step latent transitions, summed with the wrapper's in-window gamma, before it fills the buffer. IQL's
+    own ``gamma`` must be that gamma ** H, one bootstrap per window. Fine-tuned online it is issue 20's OPAL-IQL row;
+    ``skill_model_fingerprint`` lets a SPAARS pi_z inheriting it (``latent_init``) check its skill model.
+    """
+
+    def add_offline_data(self, dataset: OfflineDataset) -> None:
+        if (latent := wrapped_latent_env(self.env)) is None:
+            raise TypeError(
+                "OPAL-IQL acts in a skill model's latent space: wrap the env in sb3_spaars.wrappers.LatentActionWrapper "
+                "(in rl-zoo3 YAML: env_wrapper: [{sb3_spaars.wrappers.LatentActionWrapper: {skill_model: PATH}}])."
+            )
+        skill_model, step_gamma = latent
+        window_gamma = step_gamma**skill_model.horizon
+        if abs(self.gamma - window_gamma) > 1e-9:
+            raise ValueError(
+                f"OPAL-IQL on a {skill_model.horizon}-step latent env bootstraps once per skill window: set "
+                f"gamma={window_gamma!r} (the LatentActionWrapper's gamma {step_gamma} ** {skill_model.horizon}), "
+                f"not {self.gamma}."
+            )
+        self.skill_model_fingerprint = skill_model.fingerprint()  # saved with it: SPAARS(latent_init=) checks it
+        super().add_offline_data(as_latent_transitions(dataset, skill_model, step_gamma))
 
 
 def opal_iql(
@@ -49,11 +75,9 @@ def opal_iql(
     env = Monitor(LatentActionWrapper(gym.make(task_id), skill_model, gamma=gamma))
     windows = latent_transitions(dataset if dataset is not None else load_dataset(task_id), skill_model, gamma)
     iql_kwargs.setdefault("buffer_size", windows.n_transitions)
-    model = IQL(
+    return OPALIQL(
         "MlpPolicy", env, offline_data=windows, gamma=gamma**skill_model.horizon, reward_scale=reward_scale, **iql_kwargs
     )
-    model.skill_model_fingerprint = skill_model.fingerprint()  # saved with it: SPAARS(latent_init=) checks it
-    return model
 
 
 def evaluate(model: IQL, task_id: str, episodes: int, seed: int) -> dict[str, Any]:
