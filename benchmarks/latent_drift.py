@@ -25,18 +25,15 @@ import torch as th
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
 from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
+from sb3_spaars.skills.training_data import chunk_starts
 from sb3_spaars.spaars.warm_start import distillation_loss, load_latent_teacher
 
 OUT_DIR = Path("benchmarks/results/latent_drift")
 
 
-def window_starts(ends: np.ndarray, horizon: int, count: int, seed: int) -> np.ndarray:
-    """``count`` dataset rows t whose H-step window t .. t+H-1 lies in one episode (no end before its last row)."""
-    ends = ends.astype(bool)
-    ok = np.ones(len(ends) - horizon + 1, dtype=bool)
-    for k in range(horizon - 1):
-        ok &= ~ends[k : len(ends) - horizon + 1 + k]
-    candidates = np.flatnonzero(ok)
+def window_starts(episode_ends: np.ndarray, horizon: int, count: int, seed: int) -> np.ndarray:
+    """``count`` dataset rows t whose H-step window t .. t+H-1 lies in one episode (the skills' own chunks)."""
+    candidates = chunk_starts(episode_ends, horizon)
     if len(candidates) < count:
         raise ValueError(f"only {len(candidates)} dataset rows start a whole {horizon}-step window; ask for fewer --states")
     return np.random.default_rng(seed).choice(candidates, count, replace=False)
@@ -64,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     horizon = policy.skill_model.horizon
     observations = np.asarray(data["observations"])
     try:
-        rows = window_starts(np.asarray(data["terminals"]) | np.asarray(data["timeouts"]), horizon, args.states, args.seed)
+        rows = window_starts(data.episode_ends, horizon, args.states, args.seed)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -10,15 +10,16 @@ import numpy as np
 from sb3_spaars.skills.base import SkillModel
 
 
-def wrapped_latent_env(env: Any) -> tuple[SkillModel, float] | None:
-    """The skill model and in-window ``gamma`` of the :class:`LatentActionWrapper` inside an SB3 VecEnv ``env``
-    (``None``: no env, or not wrapped), for algorithms that train on its latent MDP (SUPE, OPAL-IQL)."""
-    if env is None:
-        return None
+def wrapped_latent_env(env: Any, algo: str) -> tuple[SkillModel, float]:
+    """The skill model and in-window ``gamma`` of the :class:`LatentActionWrapper` inside an SB3 VecEnv ``env``, for
+    algorithms that train on its latent MDP (``algo``: SUPE, OPAL-IQL); a clear error where there is none."""
     try:
         return env.get_attr("skill_model")[0], float(env.get_attr("gamma")[0])
-    except AttributeError:
-        return None
+    except AttributeError as err:
+        raise TypeError(
+            f"{algo} acts in a skill model's latent space: wrap the env in sb3_spaars.wrappers.LatentActionWrapper "
+            "(in rl-zoo3 YAML: env_wrapper: [{sb3_spaars.wrappers.LatentActionWrapper: {skill_model: PATH}}])."
+        ) from err
 
 
 class LatentActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -468,7 +468,7 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     assert record["mode_to_teacher"] == pytest.approx(warm.latent_init_report["loss_after"], rel=0.3)
     assert record["mode_to_teacher"] < 0.25 * record["teacher_to_prior_mean"] and "commit" in record
     ends = np.asarray(data["terminals"]) | np.asarray(data["timeouts"])
-    rows = latent_drift.window_starts(ends, opal.horizon, 1500, 0)  # the record's states: whole H-step windows
+    rows = latent_drift.window_starts(data.episode_ends, opal.horizon, 1500, 0)  # the record's states: whole H-step windows
     assert not any(ends[rows + k].any() for k in range(opal.horizon - 1))
     obs = th.as_tensor(data["observations"][rows], dtype=th.float32)
     teacher = load_latent_teacher(str(tmp_path / "opal_iql.zip"), warm.policy.skill_model, warm.observation_space)

@@ -467,13 +467,21 @@ class SPAARSPolicy(BasePolicy):
         self.latent_actor.load_state_dict(self.accepted_latent_actor.state_dict())
         self.latent_actor.optimizer.state.clear()
 
-    def raw_action(self, obs: th.Tensor, deterministic: bool = False, accepted: bool = False) -> tuple[th.Tensor, th.Tensor]:
-        """``a ~ pi_raw(s)`` and its log-prob (0 for its mode).
+    def raw_action(
+        self, obs: th.Tensor, deterministic: bool | th.Tensor = False, accepted: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi_raw(s)`` and its log-prob (0 for its mode). ``deterministic`` may be a ``(B,)`` bool tensor: those
+        rows take pi_raw's mode, from the same forward pass.
 
         :param accepted: the accepted copy of pi_raw acts instead (``keep_accepted_raw``).
         """
         actor = self.accepted_actor if accepted else self.actor
         assert actor is not None, "accepted=True needs a policy built with keep_accepted_raw"
+        if isinstance(deterministic, th.Tensor):
+            mean, log_std, kwargs = actor.get_action_dist_params(obs)
+            action, log_prob = actor.action_dist.log_prob_from_params(mean, log_std, **kwargs)
+            mode = actor.action_dist.mode()  # the squashed mean of the distribution just built
+            return th.where(deterministic.unsqueeze(-1), mode, action), th.where(deterministic, 0.0, log_prob)
         if deterministic:
             action = actor(obs, deterministic=True)
             return action, th.zeros(action.shape[0], device=action.device)
@@ -531,9 +539,10 @@ class SPAARSPolicy(BasePolicy):
         if role.needs_raw:
             raw_probes = probes is not None and not self.guards_latent(role)
             assert not raw_probes or self.accepted_actor is not None, "pi_raw's probes need handover_guard's candidate"
-            a_raw, lp_raw = self.raw_action(obs, isinstance(deterministic, bool) and deterministic, raw_accepted)
-            if probes is not None and not raw_probes:  # pi_z's probes in the gate's phase: pi_raw by its mode beside it
-                a_raw = th.where(probes.unsqueeze(-1), self.raw_action(obs, True)[0], a_raw)
+            raw_deterministic: bool | th.Tensor = deterministic is True
+            if probes is not None and not raw_probes:  # pi_z's probes in the gate's phase: pi_raw's mode beside them
+                raw_deterministic = probes
+            a_raw, lp_raw = self.raw_action(obs, raw_deterministic, raw_accepted)
             if raw_probes:
                 assert probes is not None
                 a_c = self.candidate("raw")(obs, deterministic=True)

@@ -893,7 +893,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """pi_z takes no step: in ``latent_kl_rollback``'s reference window, until the trust region has measured the
         starting pi_z's own return (the policy a candidate must not fall below, and the first accepted one); and after
         the gate's lockout with ``gate_latent="frozen"``."""
-        if self.phase >= 2 and self.gate_latent != "guarded":
+        if not self.latent_on_trial:
             return self.gate_latent == "frozen"
         return self.latent_kl_rollback and self.kl_trust_region.reference is None
 
@@ -901,7 +901,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def latent_on_trial(self) -> bool:
         """Whether the KL trust region's windows are deciding: while pi_z acts alone, and with
         ``gate_latent="guarded"`` in the gate's phase too."""
-        return self.phase == 1 or (self.phase >= 2 and self.gate_latent == "guarded")
+        return self.gate_latent == "guarded" or self.phase == 1  # the string first: phase reads a buffer
 
     def trust_region_decided(self, passed: bool) -> None:
         """The KL trust region decided a window (``passed``: its test held); ``latent_kl_rollback`` accepts the

@@ -41,13 +41,11 @@ class OPALIQL(IQL):
     ``skill_model_fingerprint`` lets a SPAARS pi_z inheriting it (``latent_init``) check its skill model.
     """
 
-    def add_offline_data(self, dataset: OfflineDataset) -> None:
-        if (latent := wrapped_latent_env(self.env)) is None:
-            raise TypeError(
-                "OPAL-IQL acts in a skill model's latent space: wrap the env in sb3_spaars.wrappers.LatentActionWrapper "
-                "(in rl-zoo3 YAML: env_wrapper: [{sb3_spaars.wrappers.LatentActionWrapper: {skill_model: PATH}}])."
-            )
-        skill_model, step_gamma = latent
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self.env is None:  # loaded without an env (to predict only): the saved gamma and fingerprint stand
+            return
+        skill_model, step_gamma = wrapped_latent_env(self.env, "OPAL-IQL")
         window_gamma = step_gamma**skill_model.horizon
         if abs(self.gamma - window_gamma) > 1e-9:
             raise ValueError(
@@ -56,6 +54,9 @@ class OPALIQL(IQL):
                 f"not {self.gamma}."
             )
         self.skill_model_fingerprint = skill_model.fingerprint()  # saved with it: SPAARS(latent_init=) checks it
+
+    def add_offline_data(self, dataset: OfflineDataset) -> None:
+        skill_model, step_gamma = wrapped_latent_env(self.env, "OPAL-IQL")
         super().add_offline_data(as_latent_transitions(dataset, skill_model, step_gamma))
 
 

@@ -62,12 +62,7 @@ class SUPE(RLPD):
     @property
     def skill_model(self) -> SkillModel:
         assert self.env is not None, "SUPE needs its env (LatentActionWrapper) to know the skill model"
-        if (latent := wrapped_latent_env(self.env)) is None:
-            raise TypeError(
-                "SUPE acts in a skill model's latent space: wrap the env in sb3_spaars.wrappers.LatentActionWrapper "
-                "(in rl-zoo3 YAML: env_wrapper: [{sb3_spaars.wrappers.LatentActionWrapper: {skill_model: PATH}}])."
-            )
-        return latent[0]
+        return wrapped_latent_env(self.env, "SUPE")[0]
 
     def _setup_model(self) -> None:
         if self.env is not None:  # loaded without an env (to predict only), the saved gamma stands
