@@ -155,6 +155,11 @@ METHODS = {
     # ... with the trust region still deciding after the lockout (gate_latent='guarded'): pi_z trains under the gate,
     # each window of probes accepts or rolls it back, and evaluations play the accepted pi_z.
     "spaars_supe+guarded_latent": Method("spaars_sac", "spaars_gate.yml", True, (*_SAFE_LATENT, ("gate_latent", "guarded"))),
+    # ... with pi_z learning by advantage-weighted regression onto the buffer's latents instead of SAC at its own samples
+    # (latent_actor_loss='awr'): by 20k the critic ranks pi_z's drifted mode above OPAL-IQL's at 88-97% of states, and
+    # OPAL-IQL fine-tuned by its own in-sample update holds its success (RESULTS.md).
+    "spaars_supe+awr_latent": Method("spaars_sac", "spaars_gate.yml", True,
+                                     (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),
@@ -179,6 +184,7 @@ METHODS = {
     "spaars+mc_floor": Method("spaars_sac", _UNGUARDED, True, (("critic_mc_floor", True),)),
     "spaars+bc_latent": Method("spaars_sac", _UNGUARDED, True, (("bc_target", "latent_actor"),)),
     "spaars+blend_critic": Method("spaars_sac", _UNGUARDED, True, (("raw_critic_input", "blend"),)),
+    "spaars+awr_latent": Method("spaars_sac", _UNGUARDED, True, (("latent_actor_loss", "awr"),)),
 }
 
 

@@ -748,6 +748,8 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         assert row == entry and entry.get("gate_latent", "train") == "train"  # pi_z goes on training after the lockout
         guarded = bench.METHODS["spaars_supe+guarded_latent"].hyperparams(task)
         assert guarded.pop("gate_latent") == "guarded" and guarded == bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
+        awr = bench.METHODS["spaars_supe+awr_latent"].hyperparams(task)
+        assert awr.pop("latent_actor_loss") == "awr" and awr == bench.METHODS["spaars_supe+guarded_latent"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -1341,3 +1341,59 @@ def test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was():
     for part in ("latent_actor", "actor", "critic", "rnd"):
         assert same_weights(weights(getattr(plain.policy, part)), weights(getattr(fixed.policy, part))), part
     assert fixed.policy.accepted_actor is not None and plain.policy.accepted_actor is None
+
+
+def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(tmp_path):
+    """latent_actor_loss="awr": log_prob_at is the density sample() reports; under Q = 20 a[0] for every member, the
+    loss pulls pi_z's mode toward the latents of the batch actions with the larger a[0] (their advantage over the mode
+    is positive, their weight at the cap) and away from the others; a short learn trains pi_z otherwise than SAC does,
+    and the setting survives a save."""
+    model = hopper_spaars(latent_actor_loss="awr")
+    policy, actor = model.policy, model.policy.latent_actor
+    th.manual_seed(3)
+    with th.no_grad():
+        for param in actor.trunk.parameters():
+            param.normal_(0.0, 0.3)
+    obs = observations(256, seed=4)
+    z, log_prob = actor.sample(obs)
+    prior_mean, prior_log_std = policy.skill_model.prior(obs)
+    inside = (z.abs() < actor.bound - 1e-3).all(-1) & (((z - prior_mean) / (actor.spread * prior_log_std.exp())).abs() < 0.99).all(-1)
+    assert inside.float().mean() > 0.5
+    th.testing.assert_close(actor.log_prob_at(obs, z)[inside], log_prob[inside].detach(), rtol=1e-4, atol=1e-4)
+
+    model = hopper_spaars(latent_actor_loss="awr")  # pi_z at the prior again
+    policy, actor = model.policy, model.policy.latent_actor
+    model.policy.critic = model.critic = linear_ensemble([20.0, 20.0], [0.0, 0.0])
+    obs = observations(128, seed=6)
+    up, down = th.zeros(64, 3), th.zeros(64, 3)
+    up[:, 0], down[:, 0] = 0.9, -0.9
+    actions, states = th.cat([up, down]), th.cat([obs[:64], obs[:64]])
+    with th.no_grad():
+        z_up, z_down = policy.action_embedding(obs[:64], up), policy.action_embedding(obs[:64], down)
+
+    def distances():
+        with th.no_grad():
+            mode = actor.sample(obs[:64], deterministic=True)[0]
+        return float((mode - z_up).norm(dim=-1).mean()), float((mode - z_down).norm(dim=-1).mean())
+
+    before = distances()
+    for _ in range(300):
+        _, log_prob_z, a_z = policy.latent_action(states)
+        loss = model.latent_loss(states, actions, None, None, th.tensor(1.0), log_prob_z, a_z)
+        actor.optimizer.zero_grad()
+        loss.backward()
+        actor.optimizer.step()
+    after = distances()
+    assert before[0] > before[1] and after[0] < after[1]  # from nearer the down latents to nearer the up latents
+    assert after[0] < 0.7 * before[0]
+
+    trained = {}
+    for kind in ("sac", "awr"):
+        run = hopper_spaars(latent_actor_loss=kind)
+        run.learn(200)
+        trained[kind] = weights(run.policy.latent_actor)
+    assert not same_weights(trained["sac"], trained["awr"])
+    run.save(tmp_path / "awr.zip")
+    assert SPAARS.load(tmp_path / "awr.zip").latent_actor_loss == "awr"
+    with pytest.raises(ValueError, match="Unknown latent_actor_loss 'ppo'"):
+        hopper_spaars(latent_actor_loss="ppo")

@@ -15,6 +15,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.choices import check_choice
+from sb3_spaars.common.advantage_weights import awr_weights
 from sb3_spaars.common.ensemble import EnsembleCritic, critic_regression_loss, subset_min
 from sb3_spaars.common.offline_buffer import OfflineDataLoadMixin, env_task_id, resolve_offline_data, seed_replay_buffer
 from sb3_spaars.data.dataset import OfflineDataset
@@ -25,11 +26,6 @@ def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
     """IQL's L_2^tau: ``|tau - 1(u < 0)| u^2`` with u = Q(s, a) - V(s), averaged; tau > 0.5 makes V an upper expectile."""
     weight = th.abs(expectile - (diff < 0).float())
     return (weight * diff**2).mean()
-
-
-def awr_weights(advantage: th.Tensor, beta: float, max_weight: float) -> th.Tensor:
-    """Advantage-weighted regression's ``exp(beta (Q - V))``, clipped at ``max_weight``."""
-    return th.exp(beta * advantage).clamp(max=max_weight)
 
 
 def return_range_scale(dataset: OfflineDataset, target: float = 1000.0) -> float:

@@ -12,6 +12,7 @@ import math
 import torch as th
 
 from sb3_spaars.choices import check_choice
+from sb3_spaars.common.advantage_weights import awr_weights
 from sb3_spaars.common.ensemble import subset_min
 
 ALPHA_KINDS = ("linear", "cosine")
@@ -19,6 +20,8 @@ LATENT_DIVERGENCES = ("entropy", "prior_kl", "start_kl")
 BC_TARGETS = ("buffer", "latent_actor")
 RAW_CRITIC_INPUTS = ("raw", "blend")
 RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
+LATENT_ACTOR_LOSSES = ("sac", "awr")
+AWR_MAX_WEIGHT = 100.0  # IQL's and AWAC's cap on exp(A / temperature)
 
 
 # -- the curriculum -------------------------------------------------------------------------------------------
@@ -261,6 +264,27 @@ def sac_actor_loss(coef: th.Tensor, log_prob: th.Tensor, q_value: th.Tensor) -> 
     """SAC's actor loss ``E[temperature * log pi(a | s) - Q(s, a)]``: pi_z's in z-space (through the frozen decoder)
     and pi_raw's in action space, the paper's both."""
     return (coef * log_prob - q_value).mean()
+
+
+def latent_awr_loss(
+    log_prob_data: th.Tensor, advantage: th.Tensor, temperature: float | th.Tensor, max_weight: float = AWR_MAX_WEIGHT
+) -> th.Tensor:
+    """Not in the paper (``latent_actor_loss="awr"``): pi_z by advantage-weighted regression onto the latents of the
+    buffer's own actions, ``-E_B[min(exp(A(s, a) / temperature), w_max) log pi_z(z_a | s)]`` with
+    ``z_a = E q(z | s, a)`` and ``A(s, a) = mean_k Q_k(s, a) - mean_k Q_k(s, Dec(mode pi_z(s), s))``.
+
+    SAC's loss at temperature ``t`` with the KL to the data's latent distribution has the maximiser
+    ``p(z | s) exp(Q / t) / Z(s)`` (:func:`inherited_temperature`); SAC reaches it by ascending Q at pi_z's own samples,
+    where the critic may have no data and overrate (maze2d-medium, RESULTS.md: by 20k the critic ranks pi_z's drifted
+    mode above OPAL-IQL's at 88-97% of states). This fits the same target from the buffer's latents alone (AWAC's and
+    IQL's policy extraction), so Q is read only at actions the critic was fitted on.
+
+    :param log_prob_data: ``(B,)`` log pi_z(z_a | s) (:meth:`~sb3_spaars.spaars.policies.LatentActor.log_prob_at`).
+    :param advantage: ``(B,)`` A(s, a), no gradient.
+    :param temperature: pi_z's temperature, the one its SAC loss would charge.
+    """
+    weights = awr_weights(advantage.detach(), 1.0 / temperature, max_weight)
+    return -(weights * log_prob_data).mean()
 
 
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:

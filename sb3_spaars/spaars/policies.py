@@ -123,6 +123,17 @@ class LatentActor(nn.Module):
         log_prior = (-0.5 * whitened**2 - prior_log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         return z, prior_log_ratio(log_prob, log_prior)
 
+    def log_prob_at(self, obs: th.Tensor, z: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None = None) -> th.Tensor:
+        """``log pi_z(z | s)`` in z-space of given latents, ``(B,)`` (the density itself, whatever :meth:`sample`
+        charges). A latent beyond pi_z's reach is taken just inside its edge (``tanh(u) = +-(1 - 1e-3)``), the
+        nearest z pi_z can give it."""
+        prior_mean, prior_log_std = prior if prior is not None else self._prior(obs)
+        mean, log_std = self.mean_log_std(self.trunk, obs)
+        scale = self.spread * prior_log_std.exp()
+        squashed = ((z - prior_mean) / scale).clamp(-1.0 + 1e-3, 1.0 - 1e-3)
+        u = th.atanh(squashed)
+        return (gaussian_log_density(u, mean, log_std) - th.log(scale * (1.0 - squashed**2) + 1e-6)).sum(-1)
+
 
 @dataclass
 class BehaviourAction:

@@ -50,6 +50,7 @@ from sb3_spaars.spaars.curriculum import (
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
+    LATENT_ACTOR_LOSSES,
     LATENT_DIVERGENCES,
     RAW_ANCHOR_TARGETS,
     RAW_CRITIC_INPUTS,
@@ -63,6 +64,7 @@ from sb3_spaars.spaars.equations import (
     ensemble_target,
     entropy_charge,
     inherited_temperature,
+    latent_awr_loss,
     latent_charge_share,
     monte_carlo_floor,
     raw_actor_critic_input,
@@ -86,6 +88,7 @@ CHECKED_SETTINGS = (
     "latent_ent_coef",
     "latent_target_entropy",
     "latent_divergence",
+    "latent_actor_loss",
     "latent_target_kl",
     "latent_kl_ramp",
     "latent_kl_window",
@@ -111,6 +114,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "variant": ("schedule", VARIANTS),
     "alpha_kind": ("linear", ALPHA_KINDS),
     "latent_divergence": ("entropy", LATENT_DIVERGENCES),
+    "latent_actor_loss": ("sac", LATENT_ACTOR_LOSSES),
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
@@ -324,6 +328,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         at a high temperature pi_z is held at its start instead of pulled to the prior's centre (or, with
         ``"entropy"``, to the widest squashed Gaussian, the same centre); the temperature steers toward
         ``latent_target_kl``.
+    :param latent_actor_loss: how pi_z learns from the shared critic: ``"sac"`` (the paper's, ascending Q at its own
+        samples through the decoder) or ``"awr"`` (not in the paper: advantage-weighted regression onto the latents of
+        the buffer's actions, ``q(z | s, a)``'s mean, weighted by ``exp(A / temperature)`` at pi_z's own temperature,
+        AWAC's and IQL's extraction; :func:`~sb3_spaars.spaars.equations.latent_awr_loss`). Both aim at the same
+        policy; ``"awr"`` reads Q only at actions the critic was fitted on. Temperature, its target and the soft target
+        are as with ``"sac"``. With temporal skills the latent of one buffer step is its one-step chunk's posterior
+        mean, an approximation of the window's z.
     :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
@@ -469,6 +480,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_ent_coef: str | float = "auto",
         latent_target_entropy: str | float = "prior",
         latent_divergence: str = "entropy",
+        latent_actor_loss: str = "sac",
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool | str = False,
         latent_kl_window: int = 10,
@@ -512,6 +524,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_ent_coef=latent_ent_coef,
             latent_target_entropy=latent_target_entropy,
             latent_divergence=latent_divergence,
+            latent_actor_loss=latent_actor_loss,
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
             latent_kl_window=latent_kl_window,
@@ -570,6 +583,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
+        self.latent_actor_loss = latent_actor_loss
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
         self.latent_kl_rollback = bool(latent_kl_rollback)
         self.kl_trust_region = LatentKLTrustRegion(
@@ -1264,8 +1278,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             sac_step = self._n_updates % self.policy_delay == 0
             if update_actors and (sac_step or role.raw_loss == "bc"):
                 critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
-                # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic
-                # (log_prob_z is log pi_z - log p with latent_divergence="prior_kl").
+                # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic, or AWR on
+                # the buffer's latents (latent_actor_loss); log_prob_z is log pi_z - log p with "prior_kl".
                 trains_z = role.trains_latent and sac_step
                 if trains_z and (self.target_latent_entropy is None or not latent_holds):
                     _, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
@@ -1276,8 +1290,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
-                    q_z = critic(obs, a_z, sample_members(k, device=self.device))
-                    latent_loss = sac_actor_loss(coef_z, log_prob_z, actor_q_value(q_z, k, quantile_critic))
+                    latent_loss = self.latent_loss(obs, actions, prior, embedding, coef_z, log_prob_z, a_z)
                     policy.latent_actor.optimizer.zero_grad()
                     latent_loss.backward()
                     policy.latent_actor.optimizer.step()
@@ -1326,6 +1339,30 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
         self.follow_trailing_average()
         self._record_update(logs, phase)
+
+    def latent_loss(
+        self,
+        obs: th.Tensor,
+        unit_actions: th.Tensor,
+        prior: tuple[th.Tensor, th.Tensor] | None,
+        embedding: th.Tensor | None,
+        temperature: th.Tensor,
+        log_prob_z: th.Tensor,
+        a_z: th.Tensor,
+    ) -> th.Tensor:
+        """pi_z's loss on a batch, by ``latent_actor_loss``: SAC's at its samples ``a_z = Dec(z, s)`` (their
+        ``log_prob_z``), or AWR's on the buffer actions' latents (``embedding``, when the frozen-feature cache has
+        them), weighted by their advantage over pi_z's decoded mode under the ensemble's mean."""
+        critic, policy = self.critic, self.policy
+        if getattr(self, "latent_actor_loss", "sac") == "sac":  # a model saved before the setting: "sac"
+            k = critic.n_critics
+            q_z = critic(obs, a_z, sample_members(k, device=self.device))
+            return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k, critic.n_quantiles > 1))
+        with th.no_grad():
+            z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
+            a_mode = policy.latent_action(obs, deterministic=True, prior=prior)[2]
+            advantage = critic(obs, unit_actions).mean(0) - critic(obs, a_mode).mean(0)
+        return latent_awr_loss(policy.latent_actor.log_prob_at(obs.float(), z_data, prior), advantage, temperature)
 
     def follow_trailing_average(self) -> None:
         """``raw_anchor_target="trailing"``: pi_bar takes a Polyak step toward pi_raw for the env steps since its last
