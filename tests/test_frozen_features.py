@@ -7,7 +7,7 @@ import torch as th
 
 from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, OPAL
-from sb3_spaars.spaars.frozen_features import FrozenFeatureCache
+from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, chunk_latents
 
 
 def skill(kind):
@@ -75,3 +75,43 @@ def test_buffers_whose_batches_are_not_their_rows_are_computed_per_batch():
     plain = hopper_spaars()
     plain.learn(60)
     assert plain.sample_batch(16)[2] is not None
+
+
+def test_chunk_latents_encode_the_next_h_rows_cut_at_episode_ends_the_write_head_and_the_offline_rows_end():
+    """A buffer of 8 written rows out of 12, an episode ending at row 4: each row's latent is the posterior mean of the
+    chunk it starts, up to H = 4 rows, cut where its episode ends, at the first unwritten row, and at the first online
+    row; a full buffer's chunks wrap around its end but stop at the oldest row."""
+    model = hopper_spaars("opal", buffer_size=12, learning_starts=0)
+    model.learn(8)  # 8 real transitions; a chunk that crossed the written rows would read zeros
+    buffer, policy = model.replay_buffer, model.policy
+    opal = policy.skill_model
+    buffer.dones[:, 0] = 0.0
+    buffer.dones[4, 0] = 1.0
+
+    def encoded(steps):
+        obs = th.as_tensor(buffer.observations[steps, 0]).float().unsqueeze(0)
+        actions = policy.to_env_scale(th.as_tensor(buffer.actions[steps, 0]).unsqueeze(0))
+        with th.no_grad():
+            return opal.encode(obs, actions)[0][0]
+
+    rows = np.array([0, 2, 4, 5, 6, 7])
+    expected = [[0, 1, 2, 3], [2, 3, 4], [4], [5, 6, 7], [6, 7], [7]]
+    got = chunk_latents(opal, buffer, rows, policy.to_env_scale)
+    for row, steps in enumerate(expected):
+        th.testing.assert_close(got[row], encoded(steps))
+    got = chunk_latents(opal, buffer, np.array([5]), policy.to_env_scale, stop_row=6)
+    th.testing.assert_close(got[0], encoded([5]))  # the one-step chunk: the step's own embedding
+    th.testing.assert_close(got[0], opal.embed_step(th.as_tensor(buffer.observations[[5], 0]).float(),
+                                                    policy.to_env_scale(th.as_tensor(buffer.actions[[5], 0])))[0])
+    buffer.pos, buffer.full = 1, True  # row 0 is the newest, row 1 the oldest: a chunk from row 10 wraps to 0, then stops
+    th.testing.assert_close(chunk_latents(opal, buffer, np.array([10]), policy.to_env_scale)[0], encoded([10, 11, 0]))
+    cvae = hopper_spaars("cvae", buffer_size=12, learning_starts=0)
+    cvae.learn(8)
+    with th.no_grad():
+        obs, actions = th.as_tensor(cvae.replay_buffer.observations[rows, 0]).float(), th.as_tensor(cvae.replay_buffer.actions[rows, 0])
+        want = cvae.policy.action_embedding(obs, actions)
+    th.testing.assert_close(chunk_latents(cvae.policy.skill_model, cvae.replay_buffer, rows, cvae.policy.to_env_scale), want)
+    awr = hopper_spaars("opal", latent_actor_loss="awr")  # a real learn through the chunks' path
+    before = [p.clone() for p in awr.policy.latent_actor.parameters()]
+    awr.learn(200)
+    assert any(not th.equal(a, b) for a, b in zip(before, awr.policy.latent_actor.parameters(), strict=True))

@@ -1309,7 +1309,7 @@ def test_critic_mc_floor_holds_dataset_targets_at_their_returns_and_leaves_onlin
     np.testing.assert_allclose(model.mc_floor()[:n], 7.0 * (1 - gamma**to_go) / (1 - gamma), rtol=1e-5)
     assert np.isneginf(model.mc_floor()[n:]).all()
     model.learn(60)
-    data, floor, _ = model.sample_batch(256)
+    data, floor, _, _ = model.sample_batch(256)
     online = data.rewards.squeeze(-1) != 7.0
     assert online.any() and th.isneginf(floor[online]).all() and (floor[~online] >= 7.0).all()
     # The floor enters the critic's target: a floor above every soft target is the target.
@@ -1379,7 +1379,7 @@ def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(t
     before = distances()
     for _ in range(300):
         _, log_prob_z, a_z = policy.latent_action(states)
-        loss = model.latent_loss(states, actions, None, None, th.tensor(1.0), log_prob_z, a_z)
+        loss = model.latent_loss(states, actions, None, None, None, th.tensor(1.0), log_prob_z, a_z)
         actor.optimizer.zero_grad()
         loss.backward()
         actor.optimizer.step()

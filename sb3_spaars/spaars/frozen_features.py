@@ -99,3 +99,38 @@ class FrozenFeatureCache:
             features = th.cat([*prior(obs), *prior(next_obs), self.action_embedding(obs, actions)], dim=-1)
             self.table[th.as_tensor(chunk)] = features[: len(chunk)]
         self.valid[rows] = True
+
+
+@th.no_grad()
+def chunk_latents(
+    skill_model: SkillModel,
+    buffer: ReplayBuffer,
+    rows: np.ndarray,
+    to_env_scale: Callable[[th.Tensor], th.Tensor],
+    stop_row: int | None = None,
+) -> th.Tensor:
+    """The posterior mean of the chunk each of ``rows`` starts: its own step and the next ``H - 1`` rows of the buffer,
+    cut short where the episode ends (``dones``), at the write head (the next row is unwritten, or the oldest one) and
+    at ``stop_row`` (the first online row after the offline data): the latent of the skill that the buffer's next
+    steps executed. With temporal skills one step's own posterior is a poor stand-in for it (maze2d-medium's H = 4
+    OPAL: 2.3 prior standard deviations from the window's latent, as far as the prior's mean). H = 1: ``embed_step``.
+
+    :param to_env_scale: the buffer's [-1, 1] actions to the skill model's action bounds.
+    """
+    device, horizon = skill_model.action_low.device, skill_model.horizon
+    first_obs = th.as_tensor(buffer.observations[rows, 0], device=device).float()
+    if horizon == 1:
+        return skill_model.embed_step(first_obs, to_env_scale(th.as_tensor(buffer.actions[rows, 0], device=device)))
+    index = (rows[:, None] + np.arange(horizon)) % buffer.buffer_size  # (B, H)
+    breaks = buffer.dones[index[:, :-1], 0].astype(bool) | (index[:, 1:] == buffer.pos)
+    if stop_row is not None:
+        breaks |= index[:, 1:] == stop_row
+    lengths = 1 + np.cumprod(~breaks, axis=1).sum(1)
+    obs, actions = buffer.observations[index, 0], buffer.actions[index, 0]
+    latents = th.empty(len(rows), skill_model.latent_dim, device=device)
+    for length in np.unique(lengths):
+        chosen = lengths == length
+        chunk_obs = th.as_tensor(obs[chosen, :length], device=device).float()
+        chunk_actions = to_env_scale(th.as_tensor(actions[chosen, :length], device=device))
+        latents[th.as_tensor(chosen, device=device)] = skill_model.encode(chunk_obs, chunk_actions)[0]
+    return latents

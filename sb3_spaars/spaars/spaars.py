@@ -72,7 +72,7 @@ from sb3_spaars.spaars.equations import (
     soft_td_target,
     trailing_rate,
 )
-from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures
+from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures, chunk_latents
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 from sb3_spaars.spaars.warm_start import load_latent_teacher, warm_start_latent_actor
@@ -333,8 +333,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         the buffer's actions, ``q(z | s, a)``'s mean, weighted by ``exp(A / temperature)`` at pi_z's own temperature,
         AWAC's and IQL's extraction; :func:`~sb3_spaars.spaars.equations.latent_awr_loss`). Both aim at the same
         policy; ``"awr"`` reads Q only at actions the critic was fitted on. Temperature, its target and the soft target
-        are as with ``"sac"``. With temporal skills the latent of one buffer step is its one-step chunk's posterior
-        mean, an approximation of the window's z.
+        are as with ``"sac"``. With temporal skills a row's latent is the posterior mean of the H-step chunk it starts
+        in the buffer (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`), weighted by its first step's advantage.
     :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
@@ -1252,7 +1252,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 logs.setdefault(key, []).append(value)
 
         for _ in range(gradient_steps):
-            data, floor, frozen = self.sample_batch(batch_size, with_features)
+            data, floor, frozen, rows = self.sample_batch(batch_size, with_features)
             obs, actions, next_obs = data.observations, data.actions, data.next_observations
             prior, next_prior, embedding = (frozen.prior, frozen.next_prior, frozen.embedding) if frozen else (None,) * 3
             rewards, not_done = data.rewards.squeeze(-1), 1.0 - data.dones.squeeze(-1)
@@ -1290,7 +1290,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
-                    latent_loss = self.latent_loss(obs, actions, prior, embedding, coef_z, log_prob_z, a_z)
+                    latent_loss = self.latent_loss(obs, actions, prior, embedding, rows, coef_z, log_prob_z, a_z)
                     policy.latent_actor.optimizer.zero_grad()
                     latent_loss.backward()
                     policy.latent_actor.optimizer.step()
@@ -1346,20 +1346,30 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         unit_actions: th.Tensor,
         prior: tuple[th.Tensor, th.Tensor] | None,
         embedding: th.Tensor | None,
+        rows: np.ndarray | None,
         temperature: th.Tensor,
         log_prob_z: th.Tensor,
         a_z: th.Tensor,
     ) -> th.Tensor:
         """pi_z's loss on a batch, by ``latent_actor_loss``: SAC's at its samples ``a_z = Dec(z, s)`` (their
-        ``log_prob_z``), or AWR's on the buffer actions' latents (``embedding``, when the frozen-feature cache has
-        them), weighted by their advantage over pi_z's decoded mode under the ensemble's mean."""
+        ``log_prob_z``), or AWR's on the buffer actions' latents, weighted by their advantage over pi_z's decoded mode
+        under the ensemble's mean. Those latents are the posterior means of the chunks the batch's ``rows`` start in the
+        buffer (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`); with H = 1, or where the rows are unknown
+        (a buffer the cache does not support), each step's own (``embedding`` when the cache has it)."""
         critic, policy = self.critic, self.policy
         if getattr(self, "latent_actor_loss", "sac") == "sac":  # a model saved before the setting: "sac"
             k = critic.n_critics
             q_z = critic(obs, a_z, sample_members(k, device=self.device))
             return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k, critic.n_quantiles > 1))
+        buffer, skill_model = self.replay_buffer, policy.skill_model
         with th.no_grad():
-            z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
+            chunks = rows is not None and FrozenFeatureCache.supports(buffer, self._vec_normalize_env)
+            if skill_model.horizon > 1 and chunks:
+                assert buffer is not None and rows is not None
+                stop = self.offline_rows[1] if self.offline_rows is not None else None
+                z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, stop)
+            else:
+                z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
             a_mode = policy.latent_action(obs, deterministic=True, prior=prior)[2]
             advantage = critic(obs, unit_actions).mean(0) - critic(obs, a_mode).mean(0)
         return latent_awr_loss(policy.latent_actor.log_prob_at(obs.float(), z_data, prior), advantage, temperature)
@@ -1388,25 +1398,26 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def sample_batch(
         self, batch_size: int, with_features: bool = True
-    ) -> tuple[ReplayBufferSamples, th.Tensor | None, FrozenFeatures | None]:
+    ) -> tuple[ReplayBufferSamples, th.Tensor | None, FrozenFeatures | None, np.ndarray | None]:
         """One training batch: uniform over the buffer, or split between offline and online rows (``offline_ratio``,
         :func:`~sb3_spaars.common.offline_buffer.batch_indices`); with ``critic_mc_floor`` each row's Monte Carlo
         floor (``-inf`` on online rows), else ``None``; and the rows' :class:`FrozenFeatures` where the cache holds
         (``frozen_feature_cache``) and ``with_features`` asks for them (the phase reads pi_z or RND), else ``None``.
         With ``offline_reward="optimistic"`` the offline rows carry :meth:`relabel_offline`'s labels, which takes one step
-        of the labeller on the batch's online rows: each call trains it."""
+        of the labeller on the batch's online rows: each call trains it. Last, the batch's buffer rows (``None`` when
+        the buffer class drew them)."""
         buffer, env = self.replay_buffer, self._vec_normalize_env
         assert buffer is not None
         cache = with_features and self.frozen_feature_cache and FrozenFeatureCache.supports(buffer, env)
         if not cache and not self.critic_mc_floor and (self.offline_ratio is None or self.offline_rows is None):
-            return buffer.sample(batch_size, env=env), None, None  # the paper's buffer, whatever its class
+            return buffer.sample(batch_size, env=env), None, None, None  # the paper's buffer, whatever its class
         rows = batch_indices(buffer, batch_size, self.offline_rows, self.offline_ratio)  # uniform: SB3's own draw
         floor = th.as_tensor(self.mc_floor()[rows], device=self.device) if self.critic_mc_floor else None
         frozen = self.frozen_features.lookup(buffer, rows) if cache else None
         data = buffer._get_samples(rows, env=env)
         if self.labeller is not None and self.offline_rows is not None:
             data = self.relabel_offline(data, (rows >= self.offline_rows[0]) & (rows < self.offline_rows[1]))
-        return data, floor, frozen
+        return data, floor, frozen, rows
 
     def relabel_offline(self, data: ReplayBufferSamples, offline: np.ndarray) -> ReplayBufferSamples:
         """``offline_reward="optimistic"``: fit the labeller on the batch's online rows, then give its ``offline`` rows
