@@ -160,6 +160,11 @@ METHODS = {
     # OPAL-IQL fine-tuned by its own in-sample update holds its success (RESULTS.md).
     "spaars_supe+awr_latent": Method("spaars_sac", "spaars_gate.yml", True,
                                      (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"))),
+    # ... with pi_z's temperature held at OPAL-IQL's 1 / beta, where the inherited policy is AWR's fixed point: the row
+    # above's learned temperature ran from 1 to 12 by 20k and flattened AWR's weights into cloning the buffer.
+    "spaars_supe+awr_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
+                                             (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
+                                              ("latent_ent_coef", "inherit"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

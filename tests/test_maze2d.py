@@ -510,6 +510,14 @@ def test_auto_inherit_starts_pi_zs_temperature_at_the_inherited_iqls_awr_tempera
         SPAARS("MlpPolicy", "maze2d-umaze", **kwargs)
     with pytest.raises(ValueError, match="latent_divergence='prior_kl'"):
         SPAARS("MlpPolicy", "maze2d-umaze", **{**kwargs, "latent_divergence": "entropy"}, latent_init=str(tmp_path / "opal_iql.zip"))
+    held = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=10,
+                  **{**kwargs, "latent_ent_coef": "inherit"}, learning_starts=0)  # "inherit": held at 1 / beta
+    assert held.latent_ent_coef_optimizer is None and float(held.log_latent_ent_coef.exp()) == pytest.approx(1 / 3)
+    held.learn(60)
+    held.save(tmp_path / "held.zip")
+    assert float(SPAARS.load(tmp_path / "held.zip", offline_data=data).log_latent_ent_coef.exp()) == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="give latent_init"):
+        SPAARS("MlpPolicy", "maze2d-umaze", **{**kwargs, "latent_ent_coef": "inherit"})
 
 
 def test_opal_iql_fine_tunes_on_the_latent_env_through_the_harness(tmp_path, harness_workspace):

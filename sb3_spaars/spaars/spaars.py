@@ -126,6 +126,8 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
 
 LATENT_KL_RAMPS = (False, True, "linear", "returns")
 INHERITED_TEMPERATURE = "auto_inherit"  # latent_ent_coef: learned, starting at latent_init's 1 / beta
+FIXED_INHERITED_TEMPERATURE = "inherit"  # latent_ent_coef: held at latent_init's 1 / beta
+INHERITED_TEMPERATURES = (INHERITED_TEMPERATURE, FIXED_INHERITED_TEMPERATURE)
 LATENT_KL_EVIDENCE = ("training", "mode")
 
 
@@ -217,14 +219,14 @@ def check_settings(**settings: Any) -> None:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
     coef = settings.get("latent_ent_coef", "auto")
     init = latent_temperature_start(coef)
-    if coef not in ("auto", INHERITED_TEMPERATURE) and not (init is not None and init > 0):
+    if coef not in ("auto", *INHERITED_TEMPERATURES) and not (init is not None and init > 0):
         raise ValueError(
             f"latent_ent_coef {coef!r}: give 'auto', 'auto_<initial value>' (e.g. 'auto_0.1'), "
-            f"'{INHERITED_TEMPERATURE}' or a positive number."
+            f"'{INHERITED_TEMPERATURE}', '{FIXED_INHERITED_TEMPERATURE}' or a positive number."
         )
-    if coef == INHERITED_TEMPERATURE and settings.get("latent_divergence", "entropy") != "prior_kl":
+    if coef in INHERITED_TEMPERATURES and settings.get("latent_divergence", "entropy") != "prior_kl":
         raise ValueError(
-            f"latent_ent_coef='{INHERITED_TEMPERATURE}' is the temperature of the KL to the skill prior that an "
+            f"latent_ent_coef='{coef}' is the temperature of the KL to the skill prior that an "
             "inherited AWR policy optimises: set latent_divergence='prior_kl' too."
         )
     target = settings.get("latent_target_entropy", "prior")
@@ -314,7 +316,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_ent_coef: pi_z's entropy coefficient (``"auto"`` to learn it, from SB3's 1.0; ``"auto_<init>"``
         from ``init``). ``"auto_inherit"`` (not in the paper; with ``latent_init`` an IQL and ``"prior_kl"``) learns it
         from the inherited policy's AWR temperature 1 / beta, at which that policy is already the optimum of pi_z's
-        loss (:func:`~sb3_spaars.spaars.equations.inherited_temperature`).
+        loss (:func:`~sb3_spaars.spaars.equations.inherited_temperature`); ``"inherit"`` holds it there (with
+        ``latent_actor_loss="awr"`` the inherited policy is then the fixed point of pi_z's update; a learned temperature
+        steered toward a KL budget is SAC's control loop, which AWR's regression does not close: on maze2d-medium it
+        ran from 1 to 12 by 20k and AWR's weights flattened to behaviour cloning of the buffer, RESULTS.md).
     :param latent_target_entropy: pi_z's target entropy: ``"prior"`` (the entropy pi_z starts with, i.e. the
         prior's, measured on the first batch), ``"auto"`` (SAC's ``-k``) or a number. With ``-k`` the temperature
         drives z over the whole latent box, far outside where the decoder was trained. Unused with ``"prior_kl"``.
@@ -508,9 +513,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         **kwargs: Any,
     ) -> None:
         # Every setting is checked here, before Phase 0 spends minutes pretraining a CVAE.
-        if latent_ent_coef == INHERITED_TEMPERATURE and latent_init is None:
+        if latent_ent_coef in INHERITED_TEMPERATURES and latent_init is None:
             raise ValueError(
-                f"latent_ent_coef='{INHERITED_TEMPERATURE}' starts pi_z's temperature at that of the policy it inherits: "
+                f"latent_ent_coef='{latent_ent_coef}' takes pi_z's temperature at that of the policy it inherits: "
                 "give latent_init (an OPAL-IQL saved by sb3_spaars.supe.opal_iql --save), or use 'auto'."
             )
         check_settings(
@@ -681,7 +686,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             policy.accepted_latent_actor.load_state_dict(policy.latent_actor.state_dict())
         source = str(teacher) if not isinstance(teacher, BaseAlgorithm) else type(teacher).__name__
         self.latent_init_report = {"source": source, **report}
-        if self.latent_ent_coef == INHERITED_TEMPERATURE:
+        if self.latent_ent_coef in INHERITED_TEMPERATURES:
             self.latent_init_report["temperature"] = self.inherit_temperature(teacher_model)
         print(
             f"[SPAARS] pi_z inherits {source}: mode distance {report['loss_before']:.3g} -> {report['loss_after']:.3g} "
@@ -690,12 +695,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         )
 
     def inherit_temperature(self, teacher: BaseAlgorithm) -> float:
-        """``latent_ent_coef="auto_inherit"``: pi_z's temperature starts at the inherited AWR policy's own
-        (:func:`~sb3_spaars.spaars.equations.inherited_temperature`), then is learned as ``"auto"``'s."""
+        """``latent_ent_coef="auto_inherit"`` / ``"inherit"``: pi_z's temperature starts at (is held at) the inherited
+        AWR policy's own (:func:`~sb3_spaars.spaars.equations.inherited_temperature`); ``"auto_inherit"`` then learns
+        it as ``"auto"`` does."""
         beta = getattr(teacher, "beta", None)
         if beta is None:
             raise ValueError(
-                f"latent_ent_coef='{INHERITED_TEMPERATURE}' reads the AWR inverse temperature (beta) of the policy pi_z "
+                f"latent_ent_coef='{self.latent_ent_coef}' reads the AWR inverse temperature (beta) of the policy pi_z "
                 f"inherits, and {type(teacher).__name__} has none: give latent_init an IQL (sb3_spaars.supe.opal_iql "
                 "--save), or a number ('auto_<initial value>')."
             )
@@ -744,8 +750,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             init = latent_temperature_start(self.latent_ent_coef) or 1.0
             self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * init).requires_grad_(True)
             self.latent_ent_coef_optimizer = th.optim.Adam([self.log_latent_ent_coef], lr=self.lr_schedule(1), fused=True)
-        else:
-            self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * float(self.latent_ent_coef))
+        else:  # "inherit": 1.0 until inherit_latent_policy reads the teacher's beta
+            fixed = 1.0 if self.latent_ent_coef == FIXED_INHERITED_TEMPERATURE else float(self.latent_ent_coef)
+            self.log_latent_ent_coef = th.log(th.ones(1, device=self.device) * fixed)
 
     def target_kl(self) -> float:
         """The KL(pi_z || p) in nats that ``"prior_kl"``'s temperature steers toward (see ``latent_target_kl``)."""
