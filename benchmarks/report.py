@@ -289,11 +289,22 @@ def unfinished_section(runs_dir: Path, runs: list) -> list[str]:
     return [*lines, ""]
 
 
+def method_colors() -> dict[str, str]:
+    """A colour per method, the same in every figure and no two alike: matplotlib's 10-colour cycle ("C<i>") repeats
+    every 10 methods, so sac and supe drew in one colour on the maze figures."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_hex
+
+    palette = [to_hex(c) for name in ("tab20", "tab20b", "tab20c") for c in colormaps[name].colors]  # type: ignore[attr-defined]
+    assert len(METHODS) <= len(palette), "more methods than distinct colours: extend the palette"
+    return {method: palette[i] for i, method in enumerate(METHODS)}
+
+
 def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
     everything = [(r, run_meta(runs_dir, r.task, r.method, r.name.split("/")[1])) for r in load_runs(runs_dir)]
     runs = [up_to(r, meta.get("steps")) for r, meta in everything if meta.get("status") == "finished"]
     unfinished = [r for r, meta in everything if meta.get("status") != "finished"]
-    colors = {method: f"C{i}" for i, method in enumerate(METHODS)}  # the same colour for a method in every figure
+    colors = method_colors()
     (out.parent / "results").mkdir(parents=True, exist_ok=True)
     tasks = sorted({r.task for r in runs})
     lines = ["# Benchmark results", "", preamble, ""] if preamble else ["# Benchmark results", ""]

@@ -11,7 +11,7 @@ import pytest
 import torch as th
 
 from benchmarks import run as bench
-from benchmarks.report import up_to, write_report
+from benchmarks.report import method_colors, up_to, write_report
 from sb3_spaars import IQL, RLPD
 from sb3_spaars.common import EnsembleCritic
 from sb3_spaars.data import OfflineDataset
@@ -808,3 +808,8 @@ def test_exit_test_plateau_statistics_tell_a_plateau_from_a_trend():
     assert 0.05 < noisy["share_passed"] < 0.6 and noisy["relative_change_quantiles"]["50"] > 0.01
     with pytest.raises(ValueError, match="roll out more"):
         plateau_statistics([1.0] * 20, tau=0.01, window=20, ema_coef=0.9)
+
+
+def test_every_method_draws_in_its_own_colour():
+    colors = method_colors()
+    assert set(colors) == set(bench.METHODS) and len(set(colors.values())) == len(colors)
