@@ -60,8 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     th.set_num_threads(1)
     model = SkillModel.load(args.skill_model)
     data = load_dataset(args.task)
-    ends = np.flatnonzero(data["terminals"] | data["timeouts"]) + 1
-    starts = chunk_starts(ends, model.horizon)
+    starts = chunk_starts(data.episode_ends, model.horizon)
     starts = np.random.default_rng(args.seed).choice(starts, min(args.chunks, len(starts)), replace=False)
     record = {**provenance(), "task": args.task, "skill_model": str(args.skill_model), "horizon": model.horizon,
               "chunks": len(starts), "seed": args.seed, "dataset": data.metadata,

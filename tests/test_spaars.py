@@ -1344,7 +1344,7 @@ def test_the_hand_over_fixes_leave_phase_1_bit_for_bit_as_it_was():
 
 
 def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(tmp_path):
-    """latent_actor_loss="awr": log_prob_at is the density sample() reports; under Q = 20 a[0] for every member, the
+    """latent_actor_loss="awr": log_prob_and_mode gives the density sample() reports and the mode sample() plays; under Q = 20 a[0] for every member, the
     loss pulls pi_z's mode toward the latents of the batch actions with the larger a[0] (their advantage over the mode
     is positive, their weight at the cap) and away from the others; a short learn trains pi_z otherwise than SAC does,
     and the setting survives a save."""
@@ -1359,7 +1359,9 @@ def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(t
     prior_mean, prior_log_std = policy.skill_model.prior(obs)
     inside = (z.abs() < actor.bound - 1e-3).all(-1) & (((z - prior_mean) / (actor.spread * prior_log_std.exp())).abs() < 0.99).all(-1)
     assert inside.float().mean() > 0.5
-    th.testing.assert_close(actor.log_prob_at(obs, z)[inside], log_prob[inside].detach(), rtol=1e-4, atol=1e-4)
+    log_prob_at, mode = actor.log_prob_and_mode(obs, z)
+    th.testing.assert_close(log_prob_at[inside], log_prob[inside].detach(), rtol=1e-4, atol=1e-4)
+    th.testing.assert_close(mode, actor.sample(obs, deterministic=True)[0])
 
     model = hopper_spaars(latent_actor_loss="awr")  # pi_z at the prior again
     policy, actor = model.policy, model.policy.latent_actor

@@ -279,7 +279,7 @@ def latent_awr_loss(
     mode above OPAL-IQL's at 88-97% of states). This fits the same target from the buffer's latents alone (AWAC's and
     IQL's policy extraction), so Q is read only at actions the critic was fitted on.
 
-    :param log_prob_data: ``(B,)`` log pi_z(z_a | s) (:meth:`~sb3_spaars.spaars.policies.LatentActor.log_prob_at`).
+    :param log_prob_data: ``(B,)`` log pi_z(z_a | s) (:meth:`~sb3_spaars.spaars.policies.LatentActor.log_prob_and_mode`).
     :param advantage: ``(B,)`` A(s, a), no gradient.
     :param temperature: pi_z's temperature, the one its SAC loss would charge.
     """

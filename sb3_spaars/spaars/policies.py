@@ -34,6 +34,12 @@ from sb3_spaars.spaars.equations import (
 from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
 
+def squash_log_jacobian(scale: th.Tensor, squashed: th.Tensor) -> th.Tensor:
+    """Per dimension, ``log |dz / du|`` of ``z = mu_p(s) + scale tanh(u)`` (``squashed`` = tanh(u)): what pi_z's
+    density in z-space subtracts from the pre-squash Gaussian's."""
+    return th.log(scale * (1.0 - squashed**2) + 1e-6)
+
+
 class LatentActor(nn.Module):
     """pi_z(z | s): a squashed Gaussian in the prior's own coordinates, ``z = mu_p(s) + sigma_p(s) * c * tanh(u)``.
 
@@ -109,30 +115,35 @@ class LatentActor(nn.Module):
             u = mean if deterministic else mean + log_std.exp() * th.randn_like(mean)
         squashed = th.tanh(u)
         scale = self.spread * prior_log_std.exp()
-        z = (prior_mean + scale * squashed).clamp(-self.bound, self.bound)
+        z = self.latent(prior_mean, scale, squashed)
         gauss = gaussian_log_density(u, mean, log_std)
         if self.start_trunk is not None:  # the squash's Jacobian cancels in the ratio: not computed
             with th.no_grad():
                 start_mean, start_log_std = self.mean_log_std(self.start_trunk, obs)
             return z, start_log_ratio(gauss, gaussian_log_density(u, start_mean, start_log_std))
-        log_det = th.log(scale * (1.0 - squashed**2) + 1e-6)
-        log_prob = (gauss - log_det).sum(-1)
+        log_prob = (gauss - squash_log_jacobian(scale, squashed)).sum(-1)
         if not self.relative_to_prior:
             return z, log_prob
         whitened = self.spread * squashed  # (z - mu_p(s)) / sigma_p(s), before the box's clamp
         log_prior = (-0.5 * whitened**2 - prior_log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         return z, prior_log_ratio(log_prob, log_prior)
 
-    def log_prob_at(self, obs: th.Tensor, z: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None = None) -> th.Tensor:
+    def latent(self, prior_mean: th.Tensor, scale: th.Tensor, squashed: th.Tensor) -> th.Tensor:
+        """``z = mu_p(s) + c sigma_p(s) tanh(u)`` (``scale`` = c sigma_p(s), ``squashed`` = tanh(u)), inside the box."""
+        return (prior_mean + scale * squashed).clamp(-self.bound, self.bound)
+
+    def log_prob_and_mode(
+        self, obs: th.Tensor, z: th.Tensor, prior: tuple[th.Tensor, th.Tensor] | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
         """``log pi_z(z | s)`` in z-space of given latents, ``(B,)`` (the density itself, whatever :meth:`sample`
-        charges). A latent beyond pi_z's reach is taken just inside its edge (``tanh(u) = +-(1 - 1e-3)``), the
-        nearest z pi_z can give it."""
+        charges), and pi_z's mode at ``obs``, from one forward pass. A latent beyond pi_z's reach is taken just inside
+        its edge (``tanh(u) = +-(1 - 1e-3)``), the nearest z pi_z can give it."""
         prior_mean, prior_log_std = prior if prior is not None else self._prior(obs)
         mean, log_std = self.mean_log_std(self.trunk, obs)
         scale = self.spread * prior_log_std.exp()
         squashed = ((z - prior_mean) / scale).clamp(-1.0 + 1e-3, 1.0 - 1e-3)
-        u = th.atanh(squashed)
-        return (gaussian_log_density(u, mean, log_std) - th.log(scale * (1.0 - squashed**2) + 1e-6)).sum(-1)
+        log_prob = (gaussian_log_density(th.atanh(squashed), mean, log_std) - squash_log_jacobian(scale, squashed)).sum(-1)
+        return log_prob, self.latent(prior_mean, scale, th.tanh(mean))
 
 
 @dataclass

@@ -1377,9 +1377,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, stop)
             else:
                 z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
-            a_mode = policy.latent_action(obs, deterministic=True, prior=prior)[2]
+        log_prob, z_mode = policy.latent_actor.log_prob_and_mode(obs.float(), z_data, prior)
+        with th.no_grad():
+            a_mode = policy.decode(z_mode, obs.float())
             advantage = critic(obs, unit_actions).mean(0) - critic(obs, a_mode).mean(0)
-        return latent_awr_loss(policy.latent_actor.log_prob_at(obs.float(), z_data, prior), advantage, temperature)
+        return latent_awr_loss(log_prob, advantage, temperature)
 
     def follow_trailing_average(self) -> None:
         """``raw_anchor_target="trailing"``: pi_bar takes a Polyak step toward pi_raw for the env steps since its last
