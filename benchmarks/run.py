@@ -165,6 +165,12 @@ METHODS = {
     "spaars_supe+awr_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
                                              (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                               ("latent_ent_coef", "inherit"))),
+    # ... with each row weighed by the advantage of the H-step chunk whose latent it regresses onto (its summed rewards
+    # and V after it, OPAL-IQL's window-level quantity), not its first step's: the row above's probes all fell to 0 from
+    # 20k to 30k on three seeds (RESULTS.md).
+    "spaars_supe+awr_window": Method("spaars_sac", "spaars_gate.yml", True,
+                                     (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
+                                      ("latent_ent_coef", "inherit"), ("latent_awr_advantage", "window"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

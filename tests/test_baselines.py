@@ -752,6 +752,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         assert awr.pop("latent_actor_loss") == "awr" and awr == bench.METHODS["spaars_supe+guarded_latent"].hyperparams(task)
         held = bench.METHODS["spaars_supe+awr_latent_inherit"].hyperparams(task)
         assert held.pop("latent_ent_coef") == "inherit" and held == bench.METHODS["spaars_supe+awr_latent"].hyperparams(task)
+        window = bench.METHODS["spaars_supe+awr_window"].hyperparams(task)
+        assert window.pop("latent_awr_advantage") == "window"
+        assert window == bench.METHODS["spaars_supe+awr_latent_inherit"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -115,3 +115,48 @@ def test_chunk_latents_encode_the_next_h_rows_cut_at_episode_ends_the_write_head
     before = [p.clone() for p in awr.policy.latent_actor.parameters()]
     awr.learn(200)
     assert any(not th.equal(a, b) for a, b in zip(before, awr.policy.latent_actor.parameters(), strict=True))
+
+
+def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless_it_ended_in_a_terminal(tmp_path):
+    """latent_awr_advantage="window": under a critic worth c everywhere (V = c), the advantage of the chunk a row starts
+    is its discounted reward sum plus gamma^L c after it (none where the chunk ends in a terminal, a timeout
+    bootstraps) minus c, over the chunk rows :func:`chunk_rows` names; the rewards are the critic's own, the RND bonus
+    added in Phase 1; the setting needs AWR and survives a save."""
+    from sb3_spaars.spaars.frozen_features import chunk_rows
+    from tests.test_spaars import linear_ensemble
+
+    model = hopper_spaars("opal", buffer_size=12, learning_starts=0, latent_actor_loss="awr",
+                          latent_awr_advantage="window", rnd_coef=0.0)  # fmt: skip
+    model.learn(8)
+    buffer, c, g = model.replay_buffer, 7.0, model.gamma
+    model.policy.critic = model.critic = linear_ensemble([0.0, 0.0], [c, c])
+    buffer.dones[:, 0], buffer.timeouts[:, 0] = 0.0, 0.0
+    buffer.dones[4, 0] = 1.0
+    buffer.rewards[:8, 0] = np.arange(1.0, 9.0)  # row i earns i + 1
+    rows = np.array([0, 2, 5])
+    index, lengths = chunk_rows(buffer, rows, 4)
+    assert lengths.tolist() == [4, 3, 3] and index[1, :3].tolist() == [2, 3, 4]
+    v = th.full((3,), c)
+    want = [1 + 2 * g + 3 * g**2 + 4 * g**3 + g**4 * c - c, 3 + 4 * g + 5 * g**2 - c, 6 + 7 * g + 8 * g**2 + g**3 * c - c]
+    th.testing.assert_close(model.chunk_advantage(rows, None, v), th.tensor(want), rtol=1e-5, atol=1e-4)
+    buffer.timeouts[4, 0] = 1.0  # the episode was cut, not ended: the chunk from row 2 bootstraps
+    th.testing.assert_close(model.chunk_advantage(rows[1:2], None, v)[0], th.tensor(want[1] + g**3 * c), rtol=1e-5, atol=1e-4)
+    th.testing.assert_close(model.chunk_advantage(rows[:1], 2, v)[0], th.tensor(1 + 2 * g + g**2 * c - c), rtol=1e-5, atol=1e-4)
+
+    model.rnd_coef = 0.5  # Phase 1's reward carries the RND bonus over (s, z)
+    obs, actions = th.as_tensor(buffer.observations[:8, 0]).float(), th.as_tensor(buffer.actions[:8, 0])
+    bonus = model.policy.rnd.bonus(model.policy.rnd_input(obs, actions))
+    th.testing.assert_close(model.critic_rewards(np.arange(8)), th.arange(1.0, 9.0) + 0.5 * bonus)
+
+    trained = {}
+    for kind in ("step", "window"):  # a real learn through the windows' path, from the same seed
+        model = hopper_spaars("opal", latent_actor_loss="awr", latent_awr_advantage=kind)
+        model.learn(200)
+        trained[kind] = [p.clone() for p in model.policy.latent_actor.parameters()]
+    assert any(not th.equal(a, b) for a, b in zip(trained["step"], trained["window"], strict=True))
+    model.save(tmp_path / "window.zip")
+    assert SPAARS.load(tmp_path / "window.zip").latent_awr_advantage == "window"
+    with pytest.raises(ValueError, match="latent_awr_advantage weighs the regression of latent_actor_loss='awr'"):
+        hopper_spaars(latent_awr_advantage="window")
+    with pytest.raises(ValueError, match="Unknown latent_awr_advantage 'episode'"):
+        hopper_spaars(latent_actor_loss="awr", latent_awr_advantage="episode")

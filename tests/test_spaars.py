@@ -1236,6 +1236,15 @@ def test_optimistic_offline_rewards_relabel_the_datasets_rows_from_the_online_ro
         lift = offline - model.labeller.reward_model(x)[:, 0]  # the label minus R_phi: the novelty bonus
     assert (lift > 0).all()  # optimistic: never below what the reward model predicts
     th.testing.assert_close(offline, model.labeller.label(data.observations[32:], data.actions[32:])[:, 0].to(offline.dtype))
+    # The window advantage's rewards are the critic's: the labels on offline rows, the stored rewards on online ones.
+    start, stop = model.offline_rows
+    rows = np.array([start, start + 1, stop - 1, stop, stop + 1])
+    buffer, model.rnd_coef = model.replay_buffer, 0.0
+    obs, actions = th.as_tensor(buffer.observations[rows, 0]).float(), th.as_tensor(buffer.actions[rows, 0])
+    want = th.as_tensor(buffer.rewards[rows, 0]).float()
+    want[:3] = model.labeller.label(obs[:3], actions[:3])[:, 0].float()
+    th.testing.assert_close(model.critic_rewards(rows), want)
+    model.rnd_coef = 0.1
     model.save(tmp_path / "optimistic.zip")
     loaded = SPAARS.load(tmp_path / "optimistic.zip", env=gym.make("hopper-medium"), offline_data=dataset)
     for name, tensor in model.labeller.state_dict().items():

@@ -21,6 +21,7 @@ BC_TARGETS = ("buffer", "latent_actor")
 RAW_CRITIC_INPUTS = ("raw", "blend")
 RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
 LATENT_ACTOR_LOSSES = ("sac", "awr")
+LATENT_AWR_ADVANTAGES = ("step", "window")  # latent_actor_loss="awr"'s weights: the first step's, or the chunk's
 AWR_MAX_WEIGHT = 100.0  # IQL's and AWAC's cap on exp(A / temperature)
 
 
@@ -285,6 +286,32 @@ def latent_awr_loss(
     """
     weights = awr_weights(advantage.detach(), 1.0 / temperature, max_weight)
     return -(weights * log_prob_data).mean()
+
+
+def window_advantage(
+    rewards: th.Tensor,
+    lengths: th.Tensor,
+    gamma: float,
+    v_start: th.Tensor,
+    v_end: th.Tensor,
+    not_done_end: th.Tensor,
+) -> th.Tensor:
+    """Not in the paper (``latent_awr_advantage="window"``): the advantage of the H-step chunk a buffer row starts,
+    ``A_H = sum_{i<L} gamma^i r_{t+i} + gamma^L (1 - d_{t+L-1}) V(s_{t+L}) - V(s_t)`` with ``L <= H`` the chunk's
+    length and ``V(s) = mean_k Q_k(s, Dec(mode pi_z(s), s))``: the quantity OPAL-IQL's latent policy was extracted with
+    (a window's summed reward, ``gamma^H`` bootstrap), for the latent that AWR regresses onto (the chunk's), where the
+    one-step ``Q(s_t, a_t) - V(s_t)`` rates only the chunk's first action. No density is charged inside the window: no
+    skill is drawn there.
+
+    :param rewards: ``(B, H)`` the critic's rewards of the chunk's rows; columns at or past ``lengths`` are ignored.
+    :param lengths: ``(B,)`` each chunk's length L, 1 to H.
+    :param v_start: ``(B,)`` V(s_t). :param v_end: ``(B,)`` V at the state after the chunk's last step.
+    :param not_done_end: ``(B,)`` 0 where the chunk ends in a terminal state, else 1.
+    """
+    steps = th.arange(rewards.shape[1], device=rewards.device)
+    inside = steps < lengths.unsqueeze(-1)
+    returns = (th.where(inside, rewards, th.zeros_like(rewards)) * gamma**steps).sum(-1)
+    return returns + gamma ** lengths.to(v_end.dtype) * not_done_end * v_end - v_start
 
 
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:

@@ -101,6 +101,20 @@ class FrozenFeatureCache:
         self.valid[rows] = True
 
 
+def chunk_rows(
+    buffer: ReplayBuffer, rows: np.ndarray, horizon: int, stop_row: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The buffer rows of the chunk each of ``rows`` starts, ``(B, H)``, and each chunk's length ``(B,)``: its own step
+    and the next ``H - 1`` rows, cut short where the episode ends (``dones``), at the write head (the next row is
+    unwritten, or the oldest one) and at ``stop_row`` (the first online row after the offline data). Columns past a
+    chunk's length name rows outside it."""
+    index = (rows[:, None] + np.arange(horizon)) % buffer.buffer_size
+    breaks = buffer.dones[index[:, :-1], 0].astype(bool) | (index[:, 1:] == buffer.pos)
+    if stop_row is not None:
+        breaks |= index[:, 1:] == stop_row
+    return index, 1 + np.cumprod(~breaks, axis=1).sum(1)
+
+
 @th.no_grad()
 def chunk_latents(
     skill_model: SkillModel,
@@ -109,11 +123,10 @@ def chunk_latents(
     to_env_scale: Callable[[th.Tensor], th.Tensor],
     stop_row: int | None = None,
 ) -> th.Tensor:
-    """The posterior mean of the chunk each of ``rows`` starts: its own step and the next ``H - 1`` rows of the buffer,
-    cut short where the episode ends (``dones``), at the write head (the next row is unwritten, or the oldest one) and
-    at ``stop_row`` (the first online row after the offline data): the latent of the skill that the buffer's next
-    steps executed. With temporal skills one step's own posterior is a poor stand-in for it (maze2d-medium's H = 4
-    OPAL: 2.3 prior standard deviations from the window's latent, as far as the prior's mean). H = 1: ``embed_step``.
+    """The posterior mean of the chunk each of ``rows`` starts (:func:`chunk_rows`): the latent of the skill that the
+    buffer's next steps executed. With temporal skills one step's own posterior is a poor stand-in for it
+    (maze2d-medium's H = 4 OPAL: 2.3 prior standard deviations from the window's latent, as far as the prior's mean).
+    H = 1: ``embed_step``.
 
     :param to_env_scale: the buffer's [-1, 1] actions to the skill model's action bounds.
     """
@@ -121,11 +134,7 @@ def chunk_latents(
     first_obs = th.as_tensor(buffer.observations[rows, 0], device=device).float()
     if horizon == 1:
         return skill_model.embed_step(first_obs, to_env_scale(th.as_tensor(buffer.actions[rows, 0], device=device)))
-    index = (rows[:, None] + np.arange(horizon)) % buffer.buffer_size  # (B, H)
-    breaks = buffer.dones[index[:, :-1], 0].astype(bool) | (index[:, 1:] == buffer.pos)
-    if stop_row is not None:
-        breaks |= index[:, 1:] == stop_row
-    lengths = 1 + np.cumprod(~breaks, axis=1).sum(1)
+    index, lengths = chunk_rows(buffer, rows, horizon, stop_row)
     obs, actions = buffer.observations[index, 0], buffer.actions[index, 0]
     latents = th.empty(len(rows), skill_model.latent_dim, device=device)
     for length in np.unique(lengths):

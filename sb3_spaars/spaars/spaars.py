@@ -51,6 +51,7 @@ from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
     LATENT_ACTOR_LOSSES,
+    LATENT_AWR_ADVANTAGES,
     LATENT_DIVERGENCES,
     RAW_ANCHOR_TARGETS,
     RAW_CRITIC_INPUTS,
@@ -71,8 +72,9 @@ from sb3_spaars.spaars.equations import (
     sac_actor_loss,
     soft_td_target,
     trailing_rate,
+    window_advantage,
 )
-from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures, chunk_latents
+from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures, chunk_latents, chunk_rows
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
 from sb3_spaars.spaars.warm_start import load_latent_teacher, warm_start_latent_actor
@@ -89,6 +91,7 @@ CHECKED_SETTINGS = (
     "latent_target_entropy",
     "latent_divergence",
     "latent_actor_loss",
+    "latent_awr_advantage",
     "latent_target_kl",
     "latent_kl_ramp",
     "latent_kl_window",
@@ -115,6 +118,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "alpha_kind": ("linear", ALPHA_KINDS),
     "latent_divergence": ("entropy", LATENT_DIVERGENCES),
     "latent_actor_loss": ("sac", LATENT_ACTOR_LOSSES),
+    "latent_awr_advantage": ("step", LATENT_AWR_ADVANTAGES),
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
@@ -212,6 +216,8 @@ def check_settings(**settings: Any) -> None:
             "(or use raw_anchor_target='trailing')."
         )
     _check_gate_latent(settings)
+    if settings.get("latent_awr_advantage", "step") != "step" and settings.get("latent_actor_loss", "awr") != "awr":
+        raise ValueError("latent_awr_advantage weighs the regression of latent_actor_loss='awr': set that too, or drop it.")
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
     for name in ("gate_margin", "gate_sigma_max"):
@@ -339,7 +345,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         AWAC's and IQL's extraction; :func:`~sb3_spaars.spaars.equations.latent_awr_loss`). Both aim at the same
         policy; ``"awr"`` reads Q only at actions the critic was fitted on. Temperature, its target and the soft target
         are as with ``"sac"``. With temporal skills a row's latent is the posterior mean of the H-step chunk it starts
-        in the buffer (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`), weighted by its first step's advantage.
+        in the buffer (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`), weighted by its first step's advantage
+        (``latent_awr_advantage``).
+    :param latent_awr_advantage: what weighs AWR's rows: ``"step"``, the first step's ``Q(s, a) - V(s)``, or
+        ``"window"`` (not in the paper), the advantage of the chunk whose latent the row regresses onto, its summed
+        rewards plus the discounted V after it (:func:`~sb3_spaars.spaars.equations.window_advantage`), as OPAL-IQL
+        weighed the windows its latent policy was extracted from. ``V(s)`` is the ensemble's mean at Dec(mode pi_z(s), s).
+        Reads the buffer's next rows: needs the frozen-feature cache's buffer (SB3's ``ReplayBuffer``, one env).
     :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
         may be as specific as the posterior of one dataset action) or a number of nats.
@@ -486,6 +498,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_target_entropy: str | float = "prior",
         latent_divergence: str = "entropy",
         latent_actor_loss: str = "sac",
+        latent_awr_advantage: str = "step",
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool | str = False,
         latent_kl_window: int = 10,
@@ -530,6 +543,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_target_entropy=latent_target_entropy,
             latent_divergence=latent_divergence,
             latent_actor_loss=latent_actor_loss,
+            latent_awr_advantage=latent_awr_advantage,
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
             latent_kl_window=latent_kl_window,
@@ -588,7 +602,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_ent_coef = latent_ent_coef
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
-        self.latent_actor_loss = latent_actor_loss
+        self.latent_actor_loss, self.latent_awr_advantage = latent_actor_loss, latent_awr_advantage
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
         self.latent_kl_rollback = bool(latent_kl_rollback)
         self.kl_trust_region = LatentKLTrustRegion(
@@ -1369,19 +1383,69 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             q_z = critic(obs, a_z, sample_members(k, device=self.device))
             return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k, critic.n_quantiles > 1))
         buffer, skill_model = self.replay_buffer, policy.skill_model
+        by_window = getattr(self, "latent_awr_advantage", "step") == "window"  # a model saved before it: "step"
         with th.no_grad():
             chunks = rows is not None and FrozenFeatureCache.supports(buffer, self._vec_normalize_env)
+            if by_window and not chunks:
+                raise ValueError(
+                    "latent_awr_advantage='window' reads each batch row's next H rows of the buffer: it needs SB3's "
+                    "ReplayBuffer with one env, no optimize_memory_usage and no VecNormalize, and "
+                    "frozen_feature_cache=True (or offline_ratio set); else use latent_awr_advantage='step'."
+                )
+            stop = self.offline_rows[1] if self.offline_rows is not None else None
             if skill_model.horizon > 1 and chunks:
                 assert buffer is not None and rows is not None
-                stop = self.offline_rows[1] if self.offline_rows is not None else None
                 z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, stop)
             else:
                 z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
         log_prob, z_mode = policy.latent_actor.log_prob_and_mode(obs.float(), z_data, prior)
         with th.no_grad():
-            a_mode = policy.decode(z_mode, obs.float())
-            advantage = critic(obs, unit_actions).mean(0) - critic(obs, a_mode).mean(0)
+            v_start = critic(obs, policy.decode(z_mode, obs.float())).mean(0)
+            if by_window:
+                assert rows is not None
+                advantage = self.chunk_advantage(rows, stop, v_start)
+            else:
+                advantage = critic(obs, unit_actions).mean(0) - v_start
         return latent_awr_loss(log_prob, advantage, temperature)
+
+    @th.no_grad()
+    def chunk_advantage(self, rows: np.ndarray, stop_row: int | None, v_start: th.Tensor) -> th.Tensor:
+        """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of the chunk each
+        of ``rows`` starts (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`), on the rewards the critic is fitted
+        to (:meth:`critic_rewards`), V after the chunk at pi_z's decoded mode there; ``v_start`` is V at the rows."""
+        buffer, policy, critic = self.replay_buffer, self.policy, self.critic
+        assert buffer is not None
+        index, lengths = chunk_rows(buffer, rows, policy.skill_model.horizon, stop_row)
+        rewards = self.critic_rewards(index.reshape(-1)).view(index.shape)
+        last = index[np.arange(len(rows)), lengths - 1]
+        end_obs = th.as_tensor(buffer.next_observations[last, 0], device=self.device).float()
+        terminal = (
+            buffer.dones[last, 0] * (1.0 - buffer.timeouts[last, 0])
+            if buffer.handle_timeout_termination
+            else buffer.dones[last, 0]
+        )
+        v_end = critic(end_obs, policy.latent_action(end_obs, deterministic=True)[2]).mean(0)
+        not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=v_end.dtype)
+        steps = th.as_tensor(lengths, device=self.device)
+        return window_advantage(rewards.to(v_end.dtype), steps, float(self.gamma), v_start, v_end, not_done)
+
+    @th.no_grad()
+    def critic_rewards(self, rows: np.ndarray) -> th.Tensor:
+        """The rewards the critic is fitted to at buffer ``rows``, ``(N,)``, without training anything: the stored
+        reward, the labeller's label on offline rows (``offline_reward="optimistic"``), plus ``rnd_coef`` times RND's
+        bonus in a phase with the intrinsic reward."""
+        buffer, policy = self.replay_buffer, self.policy
+        assert buffer is not None
+        obs = th.as_tensor(buffer.observations[rows, 0], device=self.device).float()
+        actions = th.as_tensor(buffer.actions[rows, 0], device=self.device)
+        rewards = th.as_tensor(buffer.rewards[rows, 0], device=self.device).float()
+        if self.labeller is not None and self.offline_rows is not None:
+            offline = th.as_tensor((rows >= self.offline_rows[0]) & (rows < self.offline_rows[1]), device=self.device)
+            if offline.any():
+                rewards[offline] = self.labeller.label(obs[offline], actions[offline]).view(-1).float()
+        if policy.role.intrinsic_reward and self.rnd_coef > 0:
+            rewards = rewards + self.rnd_coef * policy.rnd.bonus(policy.rnd_input(obs, actions))
+        return rewards
 
     def follow_trailing_average(self) -> None:
         """``raw_anchor_target="trailing"``: pi_bar takes a Polyak step toward pi_raw for the env steps since its last
