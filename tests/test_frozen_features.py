@@ -99,8 +99,9 @@ def test_chunk_latents_encode_the_next_h_rows_cut_at_episode_ends_the_write_head
     got = chunk_latents(opal, buffer, rows, policy.to_env_scale)
     for row, steps in enumerate(expected):
         th.testing.assert_close(got[row], encoded(steps))
-    got = chunk_latents(opal, buffer, np.array([5]), policy.to_env_scale, stop_row=6)
+    got = chunk_latents(opal, buffer, np.array([5, 0]), policy.to_env_scale, sources=(2, 6))
     th.testing.assert_close(got[0], encoded([5]))  # the one-step chunk: the step's own embedding
+    th.testing.assert_close(got[1], encoded([0, 1]))  # online rows before the offline rows begin at 2
     th.testing.assert_close(got[0], opal.embed_step(th.as_tensor(buffer.observations[[5], 0]).float(),
                                                     policy.to_env_scale(th.as_tensor(buffer.actions[[5], 0])))[0])
     buffer.pos, buffer.full = 1, True  # row 0 is the newest, row 1 the oldest: a chunk from row 10 wraps to 0, then stops
@@ -128,20 +129,34 @@ def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless
     model = hopper_spaars("opal", buffer_size=12, learning_starts=0, latent_actor_loss="awr",
                           latent_awr_advantage="window", rnd_coef=0.0)  # fmt: skip
     model.learn(8)
-    buffer, c, g = model.replay_buffer, 7.0, model.gamma
-    model.policy.critic = model.critic = linear_ensemble([0.0, 0.0], [c, c])
+    buffer, c, w, g = model.replay_buffer, 7.0, 3.0, model.gamma
+    critic = model.policy.critic = model.critic = linear_ensemble([0.0, 0.0], [c, c])
+    with th.no_grad():
+        critic.weights[0][:, 0, 0] = w  # V(s) = c + w s[0]: which state the bootstrap reads shows
+
+    def v(obs_rows, next_obs=True):
+        return c + w * float((buffer.next_observations if next_obs else buffer.observations)[obs_rows, 0, 0])
+
     buffer.dones[:, 0], buffer.timeouts[:, 0] = 0.0, 0.0
     buffer.dones[4, 0] = 1.0
     buffer.rewards[:8, 0] = np.arange(1.0, 9.0)  # row i earns i + 1
     rows = np.array([0, 2, 5])
     index, lengths = chunk_rows(buffer, rows, 4)
     assert lengths.tolist() == [4, 3, 3] and index[1, :3].tolist() == [2, 3, 4]
-    v = th.full((3,), c)
-    want = [1 + 2 * g + 3 * g**2 + 4 * g**3 + g**4 * c - c, 3 + 4 * g + 5 * g**2 - c, 6 + 7 * g + 8 * g**2 + g**3 * c - c]
-    th.testing.assert_close(model.chunk_advantage(rows, None, v), th.tensor(want), rtol=1e-5, atol=1e-4)
-    buffer.timeouts[4, 0] = 1.0  # the episode was cut, not ended: the chunk from row 2 bootstraps
-    th.testing.assert_close(model.chunk_advantage(rows[1:2], None, v)[0], th.tensor(want[1] + g**3 * c), rtol=1e-5, atol=1e-4)
-    th.testing.assert_close(model.chunk_advantage(rows[:1], 2, v)[0], th.tensor(1 + 2 * g + g**2 * c - c), rtol=1e-5, atol=1e-4)
+    v_start = th.tensor([v(r, next_obs=False) for r in rows])
+    want = th.tensor([1 + 2 * g + 3 * g**2 + 4 * g**3 + g**4 * v(3), 3 + 4 * g + 5 * g**2, 6 + 7 * g + 8 * g**2 + g**3 * v(7)])
+    close = {"rtol": 1e-5, "atol": 1e-4}
+    th.testing.assert_close(model.chunk_advantage(rows, (), v_start), want - v_start, **close)
+    buffer.timeouts[4, 0] = 1.0  # the episode was cut, not ended: the chunk from row 2 bootstraps from its last s'
+    th.testing.assert_close(model.chunk_advantage(rows[1:2], (), v_start[1:2])[0], want[1] + g**3 * v(4) - v_start[1], **close)
+    cut = 1 + 2 * g + g**2 * v(1) - v_start[0]  # the offline rows begin at row 2
+    th.testing.assert_close(model.chunk_advantage(rows[:1], (2, 6), v_start[:1])[0], cut, **close)
+    buffer.pos, buffer.full = 1, True  # a full buffer: the chunk from row 10 wraps to row 0 and stops at the oldest row
+    buffer.rewards[10:, 0], buffer.rewards[0, 0] = (20.0, 30.0), 40.0
+    wrapped = 20 + 30 * g + 40 * g**2 + g**3 * v(0) - v(10, next_obs=False)
+    th.testing.assert_close(model.chunk_advantage(np.array([10]), (), th.tensor([v(10, next_obs=False)]))[0], th.tensor(wrapped), **close)
+    buffer.pos, buffer.full = 8, False
+    buffer.rewards[:8, 0] = np.arange(1.0, 9.0)
 
     model.rnd_coef = 0.5  # Phase 1's reward carries the RND bonus over (s, z)
     obs, actions = th.as_tensor(buffer.observations[:8, 0]).float(), th.as_tensor(buffer.actions[:8, 0])
@@ -156,6 +171,9 @@ def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless
     assert any(not th.equal(a, b) for a, b in zip(trained["step"], trained["window"], strict=True))
     model.save(tmp_path / "window.zip")
     assert SPAARS.load(tmp_path / "window.zip").latent_awr_advantage == "window"
+    hopper_spaars("opal").save(tmp_path / "sac.zip")  # pi_z by SAC: no regression for the window to weigh
+    with pytest.raises(ValueError, match="latent_awr_advantage weighs the regression of latent_actor_loss='awr'"):
+        SPAARS.load(tmp_path / "sac.zip", latent_awr_advantage="window")
     with pytest.raises(ValueError, match="latent_awr_advantage weighs the regression of latent_actor_loss='awr'"):
         hopper_spaars(latent_awr_advantage="window")
     with pytest.raises(ValueError, match="Unknown latent_awr_advantage 'episode'"):

@@ -300,8 +300,9 @@ def window_advantage(
     ``A_H = sum_{i<L} gamma^i r_{t+i} + gamma^L (1 - d_{t+L-1}) V(s_{t+L}) - V(s_t)`` with ``L <= H`` the chunk's
     length and ``V(s) = mean_k Q_k(s, Dec(mode pi_z(s), s))``: the quantity OPAL-IQL's latent policy was extracted with
     (a window's summed reward, ``gamma^H`` bootstrap), for the latent that AWR regresses onto (the chunk's), where the
-    one-step ``Q(s_t, a_t) - V(s_t)`` rates only the chunk's first action. No density is charged inside the window: no
-    skill is drawn there.
+    one-step ``Q(s_t, a_t) - V(s_t)`` rates only the chunk's first action. The sum leaves out the soft target's
+    charges at the window's inner steps, which the critic's V includes: no skill is drawn inside a window (SUPE's and
+    OPAL-IQL's high level is charged once per decision), and chunks of equal length share most of that offset.
 
     :param rewards: ``(B, H)`` the critic's rewards of the chunk's rows; columns at or past ``lengths`` are ignored.
     :param lengths: ``(B,)`` each chunk's length L, 1 to H.

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,16 +102,16 @@ class FrozenFeatureCache:
 
 
 def chunk_rows(
-    buffer: ReplayBuffer, rows: np.ndarray, horizon: int, stop_row: int | None = None
+    buffer: ReplayBuffer, rows: np.ndarray, horizon: int, sources: Sequence[int] = ()
 ) -> tuple[np.ndarray, np.ndarray]:
     """The buffer rows of the chunk each of ``rows`` starts, ``(B, H)``, and each chunk's length ``(B,)``: its own step
     and the next ``H - 1`` rows, cut short where the episode ends (``dones``), at the write head (the next row is
-    unwritten, or the oldest one) and at ``stop_row`` (the first online row after the offline data). Columns past a
-    chunk's length name rows outside it."""
+    unwritten, or the oldest one) and where another source begins (``sources``: the offline rows' first row and the
+    first row after them). Columns past a chunk's length name rows outside it."""
     index = (rows[:, None] + np.arange(horizon)) % buffer.buffer_size
     breaks = buffer.dones[index[:, :-1], 0].astype(bool) | (index[:, 1:] == buffer.pos)
-    if stop_row is not None:
-        breaks |= index[:, 1:] == stop_row
+    for row in sources:
+        breaks |= index[:, 1:] == row
     return index, 1 + np.cumprod(~breaks, axis=1).sum(1)
 
 
@@ -121,7 +121,7 @@ def chunk_latents(
     buffer: ReplayBuffer,
     rows: np.ndarray,
     to_env_scale: Callable[[th.Tensor], th.Tensor],
-    stop_row: int | None = None,
+    sources: Sequence[int] = (),
 ) -> th.Tensor:
     """The posterior mean of the chunk each of ``rows`` starts (:func:`chunk_rows`): the latent of the skill that the
     buffer's next steps executed. With temporal skills one step's own posterior is a poor stand-in for it
@@ -134,7 +134,7 @@ def chunk_latents(
     first_obs = th.as_tensor(buffer.observations[rows, 0], device=device).float()
     if horizon == 1:
         return skill_model.embed_step(first_obs, to_env_scale(th.as_tensor(buffer.actions[rows, 0], device=device)))
-    index, lengths = chunk_rows(buffer, rows, horizon, stop_row)
+    index, lengths = chunk_rows(buffer, rows, horizon, sources)
     obs, actions = buffer.observations[index, 0], buffer.actions[index, 0]
     latents = th.empty(len(rows), skill_model.latent_dim, device=device)
     for length in np.unique(lengths):

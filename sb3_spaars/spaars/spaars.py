@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -865,7 +866,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         model), and the policy's flag for a ``gate_latent`` given at load."""
         self.raw_anchor_target = getattr(self, "raw_anchor_target", "latent_actor")  # saved before the setting
         self.gate_latent = getattr(self, "gate_latent", "train")
+        self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
+        self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         check_settings(variant=self.variant, raw_anchor_coef=self.raw_anchor_coef, latent_kl_ramp=self.latent_kl_ramp,
+                       latent_actor_loss=self.latent_actor_loss, latent_awr_advantage=self.latent_awr_advantage,
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
                        gate_latent=self.gate_latent, latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
@@ -1392,10 +1396,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     "ReplayBuffer with one env, no optimize_memory_usage and no VecNormalize, and "
                     "frozen_feature_cache=True (or offline_ratio set); else use latent_awr_advantage='step'."
                 )
-            stop = self.offline_rows[1] if self.offline_rows is not None else None
+            sources = self.offline_rows or ()  # a chunk never runs from the offline rows into online ones, nor back
             if skill_model.horizon > 1 and chunks:
                 assert buffer is not None and rows is not None
-                z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, stop)
+                z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, sources)
             else:
                 z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
         log_prob, z_mode = policy.latent_actor.log_prob_and_mode(obs.float(), z_data, prior)
@@ -1403,27 +1407,25 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             v_start = critic(obs, policy.decode(z_mode, obs.float())).mean(0)
             if by_window:
                 assert rows is not None
-                advantage = self.chunk_advantage(rows, stop, v_start)
+                advantage = self.chunk_advantage(rows, sources, v_start)
             else:
                 advantage = critic(obs, unit_actions).mean(0) - v_start
         return latent_awr_loss(log_prob, advantage, temperature)
 
     @th.no_grad()
-    def chunk_advantage(self, rows: np.ndarray, stop_row: int | None, v_start: th.Tensor) -> th.Tensor:
+    def chunk_advantage(self, rows: np.ndarray, sources: Sequence[int], v_start: th.Tensor) -> th.Tensor:
         """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of the chunk each
-        of ``rows`` starts (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`), on the rewards the critic is fitted
-        to (:meth:`critic_rewards`), V after the chunk at pi_z's decoded mode there; ``v_start`` is V at the rows."""
+        of ``rows`` starts (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`, cut where ``sources`` begin), on the
+        rewards the critic is fitted to (:meth:`critic_rewards`), V after the chunk at pi_z's decoded mode there;
+        ``v_start`` is V at the rows. A stored ``done`` is terminal unless its ``timeouts`` says the episode was cut,
+        as SB3's batches read it (the offline data's timeouts are written whatever ``handle_timeout_termination``)."""
         buffer, policy, critic = self.replay_buffer, self.policy, self.critic
         assert buffer is not None
-        index, lengths = chunk_rows(buffer, rows, policy.skill_model.horizon, stop_row)
+        index, lengths = chunk_rows(buffer, rows, policy.skill_model.horizon, sources)
         rewards = self.critic_rewards(index.reshape(-1)).view(index.shape)
         last = index[np.arange(len(rows)), lengths - 1]
         end_obs = th.as_tensor(buffer.next_observations[last, 0], device=self.device).float()
-        terminal = (
-            buffer.dones[last, 0] * (1.0 - buffer.timeouts[last, 0])
-            if buffer.handle_timeout_termination
-            else buffer.dones[last, 0]
-        )
+        terminal = buffer.dones[last, 0] * (1.0 - buffer.timeouts[last, 0])
         v_end = critic(end_obs, policy.latent_action(end_obs, deterministic=True)[2]).mean(0)
         not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=v_end.dtype)
         steps = th.as_tensor(lengths, device=self.device)
@@ -1433,7 +1435,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def critic_rewards(self, rows: np.ndarray) -> th.Tensor:
         """The rewards the critic is fitted to at buffer ``rows``, ``(N,)``, without training anything: the stored
         reward, the labeller's label on offline rows (``offline_reward="optimistic"``), plus ``rnd_coef`` times RND's
-        bonus in a phase with the intrinsic reward."""
+        bonus in a phase with the intrinsic reward. Labeller and RND score the rows as they are now, after this update's
+        steps (a batch's own rewards were scored before them). The labels are a fitted labeller's wherever pi_z trains:
+        ``"optimistic"`` needs ``offline_ratio``, so every batch after the first rollout has online rows to fit it on."""
         buffer, policy = self.replay_buffer, self.policy
         assert buffer is not None
         obs = th.as_tensor(buffer.observations[rows, 0], device=self.device).float()
