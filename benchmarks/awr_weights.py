@@ -66,7 +66,9 @@ def measure(model: SPAARS, batches: int, batch_size: int) -> dict[str, Any]:
         index, lengths = chunk_rows(buffer, rows, horizon, sources)
         lift = model.critic_rewards(index.reshape(-1)).view(index.shape) - th.as_tensor(buffer.rewards[index, 0]).float()
         zeros = th.zeros(len(rows))
-        pooled["optimism"].append(window_advantage(lift, th.as_tensor(lengths), float(model.gamma), zeros, zeros, zeros))
+        no_charge = th.zeros_like(lift)  # the labels' lift alone, summed over the chunk as its rewards are
+        optimism = window_advantage(lift, no_charge, th.as_tensor(lengths), float(model.gamma), zeros, zeros, zeros)
+        pooled["optimism"].append(optimism)
         pooled["offline"].append(th.as_tensor((rows >= sources[0]) & (rows < sources[1])))
     step, window, optimism, offline = (th.cat(pooled[k]) for k in ("step", "window", "optimism", "offline"))
     temperature = float(model.log_latent_ent_coef.exp())

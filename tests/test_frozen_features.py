@@ -1,5 +1,7 @@
 """The frozen-feature cache: each buffer row's p(z | s), p(z | s') and embedding, equal to what a batch computes."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -118,11 +120,27 @@ def test_chunk_latents_encode_the_next_h_rows_cut_at_episode_ends_the_write_head
     assert any(not th.equal(a, b) for a, b in zip(before, awr.policy.latent_actor.parameters(), strict=True))
 
 
+def test_window_advantage_charges_the_soft_targets_density_at_each_state_after_the_first():
+    """A_H = sum_{i<L} g^i r_i - sum_{1<=i<L} g^i c_i + g^L (1 - d) (Q_end - c_L) - V: columns past a chunk's length
+    are ignored, and a one-step chunk is the soft TD target minus V."""
+    from sb3_spaars.spaars.equations import window_advantage
+
+    g = 0.9
+    rewards = th.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 99.0, 99.0], [5.0, 99.0, 99.0, 99.0]])
+    charges = th.tensor([[0.5, 0.25, 0.125, 1.0], [0.5, 2.0, 99.0, 99.0], [0.75, 99.0, 99.0, 99.0]])
+    lengths, v, q_end = th.tensor([4, 2, 1]), th.tensor([10.0, 20.0, 30.0]), th.tensor([6.0, 7.0, 8.0])
+    got = window_advantage(rewards, charges, lengths, g, v, q_end, th.tensor([1.0, 0.0, 1.0]))
+    want = [1 + 2 * g + 3 * g**2 + 4 * g**3 - (0.5 * g + 0.25 * g**2 + 0.125 * g**3) + g**4 * (6.0 - 1.0) - 10.0,
+            1 + 2 * g - 0.5 * g - 20.0,  # ends in a terminal: neither the bootstrap nor its charge
+            5 + g * (8.0 - 0.75) - 30.0]  # fmt: skip
+    th.testing.assert_close(got, th.tensor(want))
+
+
 def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless_it_ended_in_a_terminal(tmp_path):
-    """latent_awr_advantage="window": under a critic worth c everywhere (V = c), the advantage of the chunk a row starts
-    is its discounted reward sum plus gamma^L c after it (none where the chunk ends in a terminal, a timeout
-    bootstraps) minus c, over the chunk rows :func:`chunk_rows` names; the rewards are the critic's own, the RND bonus
-    added in Phase 1; the setting needs AWR and survives a save."""
+    """latent_awr_advantage="window": under a critic worth c + w s[0] and no charge, the advantage of the chunk a row
+    starts is its discounted reward sum plus gamma^L V after it (none where the chunk ends in a terminal, a timeout
+    bootstraps) minus V at its start, over the chunk rows :func:`chunk_rows` names; the rewards are the critic's own,
+    the RND bonus added in Phase 1; the setting needs AWR and survives a save."""
     from sb3_spaars.spaars.frozen_features import chunk_rows
     from tests.test_spaars import linear_ensemble
 
@@ -133,6 +151,7 @@ def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless
     critic = model.policy.critic = model.critic = linear_ensemble([0.0, 0.0], [c, c])
     with th.no_grad():
         critic.weights[0][:, 0, 0] = w  # V(s) = c + w s[0]: which state the bootstrap reads shows
+        model.log_latent_ent_coef.fill_(-math.inf)  # temperature 0: no charge here (window_advantage's test has them)
 
     def v(obs_rows, next_obs=True):
         return c + w * float((buffer.next_observations if next_obs else buffer.observations)[obs_rows, 0, 0])

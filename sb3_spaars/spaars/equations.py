@@ -290,29 +290,38 @@ def latent_awr_loss(
 
 def window_advantage(
     rewards: th.Tensor,
+    charges: th.Tensor,
     lengths: th.Tensor,
     gamma: float,
     v_start: th.Tensor,
-    v_end: th.Tensor,
+    q_end: th.Tensor,
     not_done_end: th.Tensor,
 ) -> th.Tensor:
     """Not in the paper (``latent_awr_advantage="window"``): the advantage of the H-step chunk a buffer row starts,
-    ``A_H = sum_{i<L} gamma^i r_{t+i} + gamma^L (1 - d_{t+L-1}) V(s_{t+L}) - V(s_t)`` with ``L <= H`` the chunk's
-    length and ``V(s) = mean_k Q_k(s, Dec(mode pi_z(s), s))``: the quantity OPAL-IQL's latent policy was extracted with
-    (a window's summed reward, ``gamma^H`` bootstrap), for the latent that AWR regresses onto (the chunk's), where the
-    one-step ``Q(s_t, a_t) - V(s_t)`` rates only the chunk's first action. The sum leaves out the soft target's
-    charges at the window's inner steps, which the critic's V includes: no skill is drawn inside a window (SUPE's and
-    OPAL-IQL's high level is charged once per decision), and chunks of equal length share most of that offset.
+    the chunk's soft return as the critic's own targets add it up, minus V at its start:
+
+    ``A_H = sum_{i<L} gamma^i r_{t+i} - sum_{1<=i<L} gamma^i c(s_{t+i}) + gamma^L (1 - d) (Q(s_{t+L}, a') - c(s_{t+L}))
+    - V(s_t)``
+
+    with ``L <= H`` the chunk's length, ``(a', c)`` the soft target's behaviour action and charge at a state
+    (``SPAARS.next_behaviour``) and ``V(s) = mean_k Q_k(s, Dec(mode pi_z(s), s))``. It rates the latent AWR regresses
+    onto (the chunk's) by what the chunk did, as OPAL-IQL's window-level advantage did, where the one-step
+    ``Q(s_t, a_t) - V(s_t)`` rates only its first action; at ``L = 1`` it is that advantage's TD estimate. The inner
+    charges belong in it: the soft critic's V pays one at every step after s_t, so without them every chunk would rate
+    ~``(L - 1) c`` above V (maze2d-medium: +3.2 to +3.5 at temperature 1/3, 70-80% of rows at AWR's weight cap).
 
     :param rewards: ``(B, H)`` the critic's rewards of the chunk's rows; columns at or past ``lengths`` are ignored.
+    :param charges: ``(B, H)`` column i: the charge at the state after row i (``s_{t+i+1}``); likewise.
     :param lengths: ``(B,)`` each chunk's length L, 1 to H.
-    :param v_start: ``(B,)`` V(s_t). :param v_end: ``(B,)`` V at the state after the chunk's last step.
+    :param v_start: ``(B,)`` V(s_t). :param q_end: ``(B,)`` the ensemble's mean at ``(s_{t+L}, a')``.
     :param not_done_end: ``(B,)`` 0 where the chunk ends in a terminal state, else 1.
     """
     steps = th.arange(rewards.shape[1], device=rewards.device)
-    inside = steps < lengths.unsqueeze(-1)
-    returns = (th.where(inside, rewards, th.zeros_like(rewards)) * gamma**steps).sum(-1)
-    return returns + gamma ** lengths.to(v_end.dtype) * not_done_end * v_end - v_start
+    zero = th.zeros_like(rewards)
+    returns = (th.where(steps < lengths.unsqueeze(-1), rewards, zero) * gamma**steps).sum(-1)
+    inner = (th.where(steps < lengths.unsqueeze(-1) - 1, charges, zero) * gamma ** (steps + 1)).sum(-1)
+    last_charge = charges.gather(1, (lengths - 1).long().unsqueeze(-1)).squeeze(-1)
+    return returns - inner + gamma ** lengths.to(q_end.dtype) * not_done_end * (q_end - last_charge) - v_start
 
 
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:

@@ -1416,20 +1416,24 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def chunk_advantage(self, rows: np.ndarray, sources: Sequence[int], v_start: th.Tensor) -> th.Tensor:
         """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of the chunk each
         of ``rows`` starts (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`, cut where ``sources`` begin), on the
-        rewards the critic is fitted to (:meth:`critic_rewards`), V after the chunk at pi_z's decoded mode there;
-        ``v_start`` is V at the rows. A stored ``done`` is terminal unless its ``timeouts`` says the episode was cut,
-        as SB3's batches read it (the offline data's timeouts are written whatever ``handle_timeout_termination``)."""
+        rewards the critic is fitted to (:meth:`critic_rewards`) and the charges and behaviour of its soft target at
+        each next state (:meth:`next_behaviour`); ``v_start`` is V at the rows. A stored ``done`` is terminal unless its
+        ``timeouts`` says the episode was cut, as SB3's batches read it (the offline data's timeouts are written
+        whatever ``handle_timeout_termination``)."""
         buffer, policy, critic = self.replay_buffer, self.policy, self.critic
         assert buffer is not None
         index, lengths = chunk_rows(buffer, rows, policy.skill_model.horizon, sources)
         rewards = self.critic_rewards(index.reshape(-1)).view(index.shape)
-        last = index[np.arange(len(rows)), lengths - 1]
-        end_obs = th.as_tensor(buffer.next_observations[last, 0], device=self.device).float()
-        terminal = buffer.dones[last, 0] * (1.0 - buffer.timeouts[last, 0])
-        v_end = critic(end_obs, policy.latent_action(end_obs, deterministic=True)[2]).mean(0)
-        not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=v_end.dtype)
+        next_obs = th.as_tensor(buffer.next_observations[index.reshape(-1), 0], device=self.device).float()
+        nxt, charge = self.next_behaviour(next_obs, policy.role)
+        last = np.arange(len(rows)) * index.shape[1] + lengths - 1  # the chunk's last row, in the flattened index
+        q_end = critic(next_obs[last], nxt.action[last]).mean(0)
+        flat_last = index[np.arange(len(rows)), lengths - 1]
+        terminal = buffer.dones[flat_last, 0] * (1.0 - buffer.timeouts[flat_last, 0])
+        not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=q_end.dtype)
+        charges = charge.view(index.shape).to(q_end.dtype)
         steps = th.as_tensor(lengths, device=self.device)
-        return window_advantage(rewards.to(v_end.dtype), steps, float(self.gamma), v_start, v_end, not_done)
+        return window_advantage(rewards.to(q_end.dtype), charges, steps, float(self.gamma), v_start, q_end, not_done)
 
     @th.no_grad()
     def critic_rewards(self, rows: np.ndarray) -> th.Tensor:
