@@ -62,14 +62,14 @@ def measure(model: SPAARS, batches: int, batch_size: int) -> dict[str, Any]:
         actions = th.as_tensor(buffer.actions[rows, 0])
         v_start = critic(obs, policy.latent_action(obs, deterministic=True)[2]).mean(0)
         pooled["step"].append(critic(obs, actions).mean(0) - v_start)
-        pooled["window"].append(model.chunk_advantage(rows, sources, v_start))
-        index, lengths = chunk_rows(buffer, rows, horizon, sources)
+        index, lengths = chunk = chunk_rows(buffer, rows, horizon, sources)
+        pooled["window"].append(model.chunk_advantage(chunk, v_start))
         lift = model.critic_rewards(index.reshape(-1)).view(index.shape) - th.as_tensor(buffer.rewards[index, 0]).float()
         zeros = th.zeros(len(rows))
         no_charge = th.zeros_like(lift)  # the labels' lift alone, summed over the chunk as its rewards are
         optimism = window_advantage(lift, no_charge, th.as_tensor(lengths), float(model.gamma), zeros, zeros, zeros)
         pooled["optimism"].append(optimism)
-        pooled["offline"].append(th.as_tensor((rows >= sources[0]) & (rows < sources[1])))
+        pooled["offline"].append(th.as_tensor(model.offline_mask(rows)))
     step, window, optimism, offline = (th.cat(pooled[k]) for k in ("step", "window", "optimism", "offline"))
     temperature = float(model.log_latent_ent_coef.exp())
     return {

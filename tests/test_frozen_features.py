@@ -9,7 +9,7 @@ import torch as th
 
 from sb3_spaars import SPAARS
 from sb3_spaars.skills import CVAE, OPAL
-from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, chunk_latents
+from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, chunk_latents, chunk_rows
 
 
 def skill(kind):
@@ -98,22 +98,22 @@ def test_chunk_latents_encode_the_next_h_rows_cut_at_episode_ends_the_write_head
 
     rows = np.array([0, 2, 4, 5, 6, 7])
     expected = [[0, 1, 2, 3], [2, 3, 4], [4], [5, 6, 7], [6, 7], [7]]
-    got = chunk_latents(opal, buffer, rows, policy.to_env_scale)
+    got = chunk_latents(opal, buffer, chunk_rows(buffer, rows, 4), policy.to_env_scale)
     for row, steps in enumerate(expected):
         th.testing.assert_close(got[row], encoded(steps))
-    got = chunk_latents(opal, buffer, np.array([5, 0]), policy.to_env_scale, sources=(2, 6))
+    got = chunk_latents(opal, buffer, chunk_rows(buffer, np.array([5, 0]), 4, sources=(2, 6)), policy.to_env_scale)
     th.testing.assert_close(got[0], encoded([5]))  # the one-step chunk: the step's own embedding
     th.testing.assert_close(got[1], encoded([0, 1]))  # online rows before the offline rows begin at 2
     th.testing.assert_close(got[0], opal.embed_step(th.as_tensor(buffer.observations[[5], 0]).float(),
                                                     policy.to_env_scale(th.as_tensor(buffer.actions[[5], 0])))[0])
     buffer.pos, buffer.full = 1, True  # row 0 is the newest, row 1 the oldest: a chunk from row 10 wraps to 0, then stops
-    th.testing.assert_close(chunk_latents(opal, buffer, np.array([10]), policy.to_env_scale)[0], encoded([10, 11, 0]))
+    th.testing.assert_close(chunk_latents(opal, buffer, chunk_rows(buffer, np.array([10]), 4), policy.to_env_scale)[0], encoded([10, 11, 0]))
     cvae = hopper_spaars("cvae", buffer_size=12, learning_starts=0)
     cvae.learn(8)
     with th.no_grad():
         obs, actions = th.as_tensor(cvae.replay_buffer.observations[rows, 0]).float(), th.as_tensor(cvae.replay_buffer.actions[rows, 0])
         want = cvae.policy.action_embedding(obs, actions)
-    th.testing.assert_close(chunk_latents(cvae.policy.skill_model, cvae.replay_buffer, rows, cvae.policy.to_env_scale), want)
+    th.testing.assert_close(chunk_latents(cvae.policy.skill_model, cvae.replay_buffer, chunk_rows(cvae.replay_buffer, rows, 1), cvae.policy.to_env_scale), want)
     awr = hopper_spaars("opal", latent_actor_loss="awr")  # a real learn through the chunks' path
     before = [p.clone() for p in awr.policy.latent_actor.parameters()]
     awr.learn(200)
@@ -141,7 +141,6 @@ def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless
     starts is its discounted reward sum plus gamma^L V after it (none where the chunk ends in a terminal, a timeout
     bootstraps) minus V at its start, over the chunk rows :func:`chunk_rows` names; the rewards are the critic's own,
     the RND bonus added in Phase 1; the setting needs AWR and survives a save."""
-    from sb3_spaars.spaars.frozen_features import chunk_rows
     from tests.test_spaars import linear_ensemble
 
     model = hopper_spaars("opal", buffer_size=12, learning_starts=0, latent_actor_loss="awr",
@@ -165,15 +164,15 @@ def test_window_advantage_sums_the_chunks_rewards_and_bootstraps_after_it_unless
     v_start = th.tensor([v(r, next_obs=False) for r in rows])
     want = th.tensor([1 + 2 * g + 3 * g**2 + 4 * g**3 + g**4 * v(3), 3 + 4 * g + 5 * g**2, 6 + 7 * g + 8 * g**2 + g**3 * v(7)])
     close = {"rtol": 1e-5, "atol": 1e-4}
-    th.testing.assert_close(model.chunk_advantage(rows, (), v_start), want - v_start, **close)
+    th.testing.assert_close(model.chunk_advantage(chunk_rows(buffer, rows, 4), v_start), want - v_start, **close)
     buffer.timeouts[4, 0] = 1.0  # the episode was cut, not ended: the chunk from row 2 bootstraps from its last s'
-    th.testing.assert_close(model.chunk_advantage(rows[1:2], (), v_start[1:2])[0], want[1] + g**3 * v(4) - v_start[1], **close)
+    th.testing.assert_close(model.chunk_advantage(chunk_rows(buffer, rows[1:2], 4), v_start[1:2])[0], want[1] + g**3 * v(4) - v_start[1], **close)
     cut = 1 + 2 * g + g**2 * v(1) - v_start[0]  # the offline rows begin at row 2
-    th.testing.assert_close(model.chunk_advantage(rows[:1], (2, 6), v_start[:1])[0], cut, **close)
+    th.testing.assert_close(model.chunk_advantage(chunk_rows(buffer, rows[:1], 4, (2, 6)), v_start[:1])[0], cut, **close)
     buffer.pos, buffer.full = 1, True  # a full buffer: the chunk from row 10 wraps to row 0 and stops at the oldest row
     buffer.rewards[10:, 0], buffer.rewards[0, 0] = (20.0, 30.0), 40.0
     wrapped = 20 + 30 * g + 40 * g**2 + g**3 * v(0) - v(10, next_obs=False)
-    th.testing.assert_close(model.chunk_advantage(np.array([10]), (), th.tensor([v(10, next_obs=False)]))[0], th.tensor(wrapped), **close)
+    th.testing.assert_close(model.chunk_advantage(chunk_rows(buffer, np.array([10]), 4), th.tensor([v(10, next_obs=False)]))[0], th.tensor(wrapped), **close)
     buffer.pos, buffer.full = 8, False
     buffer.rewards[:8, 0] = np.arange(1.0, 9.0)
 

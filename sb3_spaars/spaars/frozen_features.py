@@ -119,24 +119,23 @@ def chunk_rows(
 def chunk_latents(
     skill_model: SkillModel,
     buffer: ReplayBuffer,
-    rows: np.ndarray,
+    chunk: tuple[np.ndarray, np.ndarray],
     to_env_scale: Callable[[th.Tensor], th.Tensor],
-    sources: Sequence[int] = (),
 ) -> th.Tensor:
-    """The posterior mean of the chunk each of ``rows`` starts (:func:`chunk_rows`): the latent of the skill that the
-    buffer's next steps executed. With temporal skills one step's own posterior is a poor stand-in for it
+    """The posterior mean of each chunk of ``chunk`` (:func:`chunk_rows`' rows and lengths): the latent of the skill
+    that the buffer's next steps executed. With temporal skills one step's own posterior is a poor stand-in for it
     (maze2d-medium's H = 4 OPAL: 2.3 prior standard deviations from the window's latent, as far as the prior's mean).
     H = 1: ``embed_step``.
 
     :param to_env_scale: the buffer's [-1, 1] actions to the skill model's action bounds.
     """
-    device, horizon = skill_model.action_low.device, skill_model.horizon
-    first_obs = th.as_tensor(buffer.observations[rows, 0], device=device).float()
-    if horizon == 1:
-        return skill_model.embed_step(first_obs, to_env_scale(th.as_tensor(buffer.actions[rows, 0], device=device)))
-    index, lengths = chunk_rows(buffer, rows, horizon, sources)
+    device, (index, lengths) = skill_model.action_low.device, chunk
+    if skill_model.horizon == 1:
+        first_obs = th.as_tensor(buffer.observations[index[:, 0], 0], device=device).float()
+        first_actions = to_env_scale(th.as_tensor(buffer.actions[index[:, 0], 0], device=device))
+        return skill_model.embed_step(first_obs, first_actions)
     obs, actions = buffer.observations[index, 0], buffer.actions[index, 0]
-    latents = th.empty(len(rows), skill_model.latent_dim, device=device)
+    latents = th.empty(len(index), skill_model.latent_dim, device=device)
     for length in np.unique(lengths):
         chosen = lengths == length
         chunk_obs = th.as_tensor(obs[chosen, :length], device=device).float()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -1396,39 +1395,44 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     "ReplayBuffer with one env, no optimize_memory_usage and no VecNormalize, and "
                     "frozen_feature_cache=True (or offline_ratio set); else use latent_awr_advantage='step'."
                 )
-            sources = self.offline_rows or ()  # a chunk never runs from the offline rows into online ones, nor back
-            if skill_model.horizon > 1 and chunks:
+            chunk = None
+            if chunks and (skill_model.horizon > 1 or by_window):
                 assert buffer is not None and rows is not None
-                z_data = chunk_latents(skill_model, buffer, rows, policy.to_env_scale, sources)
+                sources = self.offline_rows or ()  # a chunk never runs from the offline rows into online ones, nor back
+                chunk = chunk_rows(buffer, rows, skill_model.horizon, sources)
+            if skill_model.horizon > 1 and chunk is not None:
+                assert buffer is not None
+                z_data = chunk_latents(skill_model, buffer, chunk, policy.to_env_scale)
             else:
                 z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
         log_prob, z_mode = policy.latent_actor.log_prob_and_mode(obs.float(), z_data, prior)
         with th.no_grad():
             v_start = critic(obs, policy.decode(z_mode, obs.float())).mean(0)
             if by_window:
-                assert rows is not None
-                advantage = self.chunk_advantage(rows, sources, v_start)
+                assert chunk is not None
+                advantage = self.chunk_advantage(chunk, v_start)
             else:
                 advantage = critic(obs, unit_actions).mean(0) - v_start
         return latent_awr_loss(log_prob, advantage, temperature)
 
     @th.no_grad()
-    def chunk_advantage(self, rows: np.ndarray, sources: Sequence[int], v_start: th.Tensor) -> th.Tensor:
-        """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of the chunk each
-        of ``rows`` starts (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`, cut where ``sources`` begin), on the
-        rewards the critic is fitted to (:meth:`critic_rewards`) and the charges and behaviour of its soft target at
-        each next state (:meth:`next_behaviour`); ``v_start`` is V at the rows. A stored ``done`` is terminal unless its
-        ``timeouts`` says the episode was cut, as SB3's batches read it (the offline data's timeouts are written
-        whatever ``handle_timeout_termination``)."""
+    def chunk_advantage(self, chunk: tuple[np.ndarray, np.ndarray], v_start: th.Tensor) -> th.Tensor:
+        """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of each chunk
+        of ``chunk`` (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`' rows and lengths), on the rewards the
+        critic is fitted to (:meth:`critic_rewards`) and the charges and behaviour of its soft target at each next
+        state (:meth:`next_behaviour`); ``v_start`` is V at the chunks' first rows. A stored ``done`` is terminal
+        unless its ``timeouts`` says the episode was cut, as SB3's batches read it (the offline data's timeouts are
+        written whatever ``handle_timeout_termination``)."""
         buffer, policy, critic = self.replay_buffer, self.policy, self.critic
         assert buffer is not None
-        index, lengths = chunk_rows(buffer, rows, policy.skill_model.horizon, sources)
+        index, lengths = chunk
+        batch = np.arange(len(index))
         rewards = self.critic_rewards(index.reshape(-1)).view(index.shape)
         next_obs = th.as_tensor(buffer.next_observations[index.reshape(-1), 0], device=self.device).float()
         nxt, charge = self.next_behaviour(next_obs, policy.role)
-        last = np.arange(len(rows)) * index.shape[1] + lengths - 1  # the chunk's last row, in the flattened index
+        last = batch * index.shape[1] + lengths - 1  # the chunk's last row, in the flattened index
         q_end = critic(next_obs[last], nxt.action[last]).mean(0)
-        flat_last = index[np.arange(len(rows)), lengths - 1]
+        flat_last = index[batch, lengths - 1]
         terminal = buffer.dones[flat_last, 0] * (1.0 - buffer.timeouts[flat_last, 0])
         not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=q_end.dtype)
         charges = charge.view(index.shape).to(q_end.dtype)
@@ -1448,7 +1452,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         actions = th.as_tensor(buffer.actions[rows, 0], device=self.device)
         rewards = th.as_tensor(buffer.rewards[rows, 0], device=self.device).float()
         if self.labeller is not None and self.offline_rows is not None:
-            offline = th.as_tensor((rows >= self.offline_rows[0]) & (rows < self.offline_rows[1]), device=self.device)
+            offline = th.as_tensor(self.offline_mask(rows), device=self.device)
             if offline.any():
                 rewards[offline] = self.labeller.label(obs[offline], actions[offline]).view(-1).float()
         if policy.role.intrinsic_reward and self.rnd_coef > 0:
@@ -1497,8 +1501,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         frozen = self.frozen_features.lookup(buffer, rows) if cache else None
         data = buffer._get_samples(rows, env=env)
         if self.labeller is not None and self.offline_rows is not None:
-            data = self.relabel_offline(data, (rows >= self.offline_rows[0]) & (rows < self.offline_rows[1]))
+            data = self.relabel_offline(data, self.offline_mask(rows))
         return data, floor, frozen, rows
+
+    def offline_mask(self, rows: np.ndarray) -> np.ndarray:
+        """Which buffer ``rows`` hold the offline dataset (``offline_rows``)."""
+        assert self.offline_rows is not None
+        return (rows >= self.offline_rows[0]) & (rows < self.offline_rows[1])
 
     def relabel_offline(self, data: ReplayBufferSamples, offline: np.ndarray) -> ReplayBufferSamples:
         """``offline_reward="optimistic"``: fit the labeller on the batch's online rows, then give its ``offline`` rows
