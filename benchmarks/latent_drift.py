@@ -39,6 +39,23 @@ def window_starts(episode_ends: np.ndarray, horizon: int, count: int, seed: int)
     return np.random.default_rng(seed).choice(candidates, count, replace=False)
 
 
+def critic_readings(members: dict[str, th.Tensor], prefix: str = "") -> dict[str, float]:
+    """What a critic says about pi_z's move, from every member's values ``(K, B)`` at its mode, at the teacher's mode
+    and at the prior's mean: the mean Q at each, how often the ensemble's mean ranks the prior's mean and pi_z's mode
+    above the teacher's (pi_z's SAC ascends that ranking), and the members' spread at each (std over members, mean over
+    states), against which a pessimistic actor (mean - std) would not move. Keys start with ``prefix``."""
+    q_mode, q_teacher, q_prior = (members[name].mean(0) for name in ("mode", "teacher_mode", "prior_mean"))
+    readings = {
+        "q_at_mode": float(q_mode.mean()),
+        "q_at_teacher_mode": float(q_teacher.mean()),
+        "q_at_prior_mean": float(q_prior.mean()),
+        "share_prior_mean_above_teacher": float((q_prior > q_teacher).float().mean()),
+        **{f"q_std_at_{name}": float(q.std(0).mean()) for name, q in members.items()},
+        "share_mode_above_teacher": float((q_mode > q_teacher).float().mean()),
+    }
+    return {f"{prefix}{key}": round(value, 4) for key, value in readings.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.latent_drift", __doc__, OUT_DIR, "maze2d-medium")
     parser.add_argument("--teacher", type=Path, help="the inherited latent policy (default: the model's latent_init)")
@@ -77,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
         def q_at(z: th.Tensor) -> th.Tensor:  # every member's Q of the first action z decodes to, (K, B)
             return policy.critic(obs_t, policy.decode(z, obs_t))
 
-        members = {"mode": q_at(mode), "teacher_mode": q_at(teacher_mode), "prior_mean": q_at(prior_mean)}
-        q_mode, q_teacher, q_prior = (members[name].mean(0) for name in ("mode", "teacher_mode", "prior_mean"))
+        latents = {"mode": mode, "teacher_mode": teacher_mode, "prior_mean": prior_mean}
+        shared = critic_readings({name: q_at(z) for name, z in latents.items()})
+        window = policy.window_critic  # latent_critic="window": the critic pi_z's loss reads, Q_H(s, z)
+        by_window = critic_readings({name: window(obs_t, z) for name, z in latents.items()}, "window_") if window else {}
         # The held skill along the data's window: step k decodes the z chosen at s_t at s_{t+k}.
         gaps = {"mode": [], "prior_mean": []}
         for k in range(horizon):
@@ -96,28 +115,17 @@ def main(argv: list[str] | None = None) -> int:
         "teacher_to_prior_mean": round(float(distillation_loss(teacher_mode, prior_mean)), 4),
         "mean_charged_log_prob": round(float(charge.mean()), 4),
         "latent_temperature": round(float(model.log_latent_ent_coef.detach().exp()), 5),
-        # What the critic says about the move: Q at the three latents, and how often it ranks the prior's mean above
-        # the inherited mode (pi_z's SAC ascends that ranking).
-        "q_at_mode": round(float(q_mode.mean()), 3),
-        "q_at_teacher_mode": round(float(q_teacher.mean()), 3),
-        "q_at_prior_mean": round(float(q_prior.mean()), 3),
-        "share_prior_mean_above_teacher": round(float((q_prior > q_teacher).float().mean()), 4),
-        # The ensemble's spread there (std over members, mean over states), against the mode's advantage over the
-        # teacher's: a pessimistic actor (mean - std) would not move on an advantage inside it.
-        **{f"q_std_at_{name}": round(float(q.std(0).mean()), 4) for name, q in members.items()},
-        "share_mode_above_teacher": round(float((q_mode > q_teacher).float().mean()), 4),
+        **shared,  # the shared critic's Q(s, Dec(z, s)) at the three latents (critic_readings)
+        **by_window,  # with latent_critic="window", the same from Q_H(s, z)
         # Mean |Dec(z, s_{t+k}) - Dec(z_teacher, s_{t+k})| in SB3's action scale at each step k of the held window.
         "action_gap_by_step": gaps["mode"],
         "prior_mean_action_gap_by_step": gaps["prior_mean"],
         "latent_init_report": model.latent_init_report,
     }
     write_record(path, record)
-    print(json.dumps({k: record[k] for k in ("mode_to_teacher", "mode_to_prior_mean", "teacher_to_prior_mean",
-                                              "mean_charged_log_prob", "latent_temperature", "q_at_mode",
-                                              "q_at_teacher_mode", "q_at_prior_mean",
-                                              "share_prior_mean_above_teacher", "q_std_at_mode", "q_std_at_teacher_mode",
-                                              "q_std_at_prior_mean", "share_mode_above_teacher", "action_gap_by_step",
-                                              "prior_mean_action_gap_by_step")}))  # fmt: skip
+    shown = ("mode_to_teacher", "mode_to_prior_mean", "teacher_to_prior_mean", "mean_charged_log_prob",
+             "latent_temperature", *shared, *by_window, "action_gap_by_step", "prior_mean_action_gap_by_step")  # fmt: skip
+    print(json.dumps({k: record[k] for k in shown}))
     print(f"-> {path}")
     return 0
 

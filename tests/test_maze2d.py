@@ -491,6 +491,17 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     SPAARS("MlpPolicy", "maze2d-umaze", **kwargs).save(tmp_path / "cold.zip")
     assert latent_drift.main(["maze2d-umaze", str(tmp_path / "cold.zip"), "--out", str(tmp_path)]) == 2
     assert "--teacher" in capsys.readouterr().err
+    # latent_critic="window": the same readings from the critic pi_z's loss reads, Q_H(s, z), beside the shared one's.
+    assert "window_q_at_mode" not in record
+    windowed = SPAARS("MlpPolicy", "maze2d-umaze", latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=50,
+                      latent_critic="window", **kwargs)  # fmt: skip
+    windowed.save(tmp_path / "windowed.zip")
+    assert latent_drift.main(["maze2d-umaze", str(tmp_path / "windowed.zip"), *argv[2:4], "--out", str(tmp_path), "--label", "wc"]) == 0
+    by_window = json.loads((tmp_path / "maze2d-umaze_wc.json").read_text())
+    with th.no_grad():
+        q_h_prior = windowed.policy.window_critic(obs, z_prior)
+    assert by_window["window_q_at_prior_mean"] == pytest.approx(float(q_h_prior.mean()), abs=2e-3)
+    assert by_window["window_q_std_at_prior_mean"] == pytest.approx(float(q_h_prior.std(0).mean()), abs=2e-3)
 
 
 def test_auto_inherit_starts_pi_zs_temperature_at_the_inherited_iqls_awr_temperature(tmp_path):

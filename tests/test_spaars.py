@@ -1227,6 +1227,9 @@ def test_optimistic_offline_rewards_relabel_the_datasets_rows_from_the_online_ro
                              np.arange(n) % 100 == 99, np.zeros(n, dtype=bool))
     model = hopper_spaars(offline_data=dataset, offline_ratio=0.5, offline_reward="optimistic", learning_starts=10)
     assert (model.sample_batch(64)[0].rewards == 7.0).all()  # no online row yet: nothing to fit, the dataset's rewards
+    rnd_coef, model.rnd_coef = model.rnd_coef, 0.0
+    assert (model.critic_rewards(np.arange(*model.offline_rows)[:64]) == 7.0).all()  # nor labels in the critics' rewards
+    model.rnd_coef = rnd_coef
     model.learn(60)
     data = model.sample_batch(64)[0]
     online, offline = data.rewards[:32, 0], data.rewards[32:, 0]
@@ -1389,8 +1392,8 @@ def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(t
 
     before = distances()
     for _ in range(300):
-        _, log_prob_z, a_z = policy.latent_action(states)
-        loss = model.latent_loss(states, actions, None, None, None, th.tensor(1.0), log_prob_z, a_z)
+        z, log_prob_z, a_z = policy.latent_action(states)
+        loss = model.latent_loss(states, actions, None, None, None, th.tensor(1.0), log_prob_z, z, a_z)
         actor.optimizer.zero_grad()
         loss.backward()
         actor.optimizer.step()

@@ -22,6 +22,7 @@ RAW_CRITIC_INPUTS = ("raw", "blend")
 RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
 LATENT_ACTOR_LOSSES = ("sac", "awr")
 LATENT_AWR_ADVANTAGES = ("step", "window")  # latent_actor_loss="awr"'s weights: the first step's, or the chunk's
+LATENT_CRITICS = ("shared", "window")  # what pi_z's loss reads: the shared Q(s, a), or a window critic Q_H(s, z)
 AWR_MAX_WEIGHT = 100.0  # IQL's and AWAC's cap on exp(A / temperature)
 
 
@@ -317,11 +318,35 @@ def window_advantage(
     :param not_done_end: ``(B,)`` 0 where the chunk ends in a terminal state, else 1.
     """
     steps = th.arange(rewards.shape[1], device=rewards.device)
-    zero = th.zeros_like(rewards)
-    returns = (th.where(steps < lengths.unsqueeze(-1), rewards, zero) * gamma**steps).sum(-1)
-    inner = (th.where(steps < lengths.unsqueeze(-1) - 1, charges, zero) * gamma ** (steps + 1)).sum(-1)
+    inner = (th.where(steps < lengths.unsqueeze(-1) - 1, charges, th.zeros_like(charges)) * gamma ** (steps + 1)).sum(-1)
     last_charge = charges.gather(1, (lengths - 1).long().unsqueeze(-1)).squeeze(-1)
+    returns = window_return(rewards, lengths, gamma)
     return returns - inner + gamma ** lengths.to(q_end.dtype) * not_done_end * (q_end - last_charge) - v_start
+
+
+def window_return(rewards: th.Tensor, lengths: th.Tensor, gamma: float) -> th.Tensor:
+    """The discounted reward of each H-step chunk, ``R_H = sum_{i<L} gamma^i r_{t+i}``, ``(B, H) -> (B,)``; columns at
+    or past a chunk's length ``L`` (``lengths``, ``(B,)``) are ignored."""
+    steps = th.arange(rewards.shape[1], device=rewards.device)
+    return (th.where(steps < lengths.unsqueeze(-1), rewards, th.zeros_like(rewards)) * gamma**steps).sum(-1)
+
+
+def window_td_target(
+    returns: th.Tensor, lengths: th.Tensor, gamma: float, not_done_end: th.Tensor, next_value: th.Tensor, charge: th.Tensor
+) -> th.Tensor:
+    """Not in the paper (``latent_critic="window"``): the soft target of the window critic Q_H(s_t, z), one latent
+    decision held for the chunk's ``L`` steps, as SUPE's high level and OPAL-IQL back up their H-step transitions:
+
+    ``y = R_H + gamma^L (1 - d) (Q_H(s_{t+L}, z') - temperature * log pi_z(z' | s_{t+L}))``, ``z' ~ pi_z(s_{t+L})``
+
+    one charge per decision (pi_z's ``log_prob_z``, so ``- log p(z' | s')`` with ``"prior_kl"``), none inside the
+    window. It is :func:`soft_td_target` with the chunk's return for r and ``gamma^L`` for the discount.
+
+    :param returns: ``(B,)`` :func:`window_return`. :param lengths: ``(B,)`` L, 1 to H.
+    :param not_done_end: ``(B,)`` 0 where the chunk ends in a terminal state. :param next_value: ``(B,)`` the
+        ensemble target's value at ``(s_{t+L}, z')``. :param charge: ``(B,)`` the temperature times ``log_prob_z``.
+    """
+    return soft_td_target(returns, not_done_end, gamma ** lengths.to(returns.dtype), next_value, charge)
 
 
 def bc_loss(a_pred: th.Tensor, a_buffer: th.Tensor) -> th.Tensor:

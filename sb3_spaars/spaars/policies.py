@@ -204,6 +204,9 @@ class SPAARSPolicy(BasePolicy):
     :param keep_trailing_raw: not in the paper (``SPAARS(raw_anchor_target="trailing")`` sets it): also hold
         ``trailing_actor``, pi_bar, a slow Polyak average of pi_raw's weights from the hand-over on (the trailing
         anchor's target, ``SPAARS.anchor_target``); it never acts.
+    :param window_critic: not in the paper (``SPAARS(latent_critic="window")`` sets it): also hold ``window_critic``,
+        an ensemble Q_H(s, z) over the latent decisions themselves (SUPE's high-level critic, K members like the
+        shared critic's, scalar and SAC-style whatever the backend), and its Polyak ``window_critic_target``.
     :param rnd_hidden: hidden sizes of the RND networks.
     :param rnd_learning_rate: RND predictor's step size.
     :param optimizer_class: optimizer for every network.
@@ -236,6 +239,7 @@ class SPAARSPolicy(BasePolicy):
         guard_gated_latent: bool = False,
         keep_accepted_raw: bool = False,
         keep_trailing_raw: bool = False,
+        window_critic: bool = False,
         rnd_hidden: tuple[int, ...] = (128, 128),
         rnd_learning_rate: float = 1e-4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -313,6 +317,18 @@ class SPAARSPolicy(BasePolicy):
             self.critic_target = make_critic()
             self.critic_target.load_state_dict(self.critic.state_dict())
             self.critic_target.requires_grad_(False)
+        if window_critic and (self.critic_batch_renorm or self.n_quantiles > 1):
+            raise ValueError(
+                "window_critic (latent_critic='window') is a scalar SAC-style ensemble; it is not built beside TQC's or "
+                "CrossQ's critic: use SPAARS (SAC) for it."
+            )
+        self.window_critic: EnsembleCritic | None = None
+        self.window_critic_target: EnsembleCritic | None = None
+        if window_critic:
+            latent_dim = self.skill_model.latent_dim
+            self.window_critic = EnsembleCritic(obs_dim, latent_dim, n_critics, qf_arch, layer_norm=self.critic_layer_norm)
+            self.window_critic_target = copy.deepcopy(self.window_critic).requires_grad_(False)
+            self.window_critic.optimizer = optimizer_class(self.window_critic.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.rnd = RND(obs_dim + self.skill_model.latent_dim, self.rnd_hidden, learning_rate=rnd_learning_rate)
         self.register_buffer("alpha", th.zeros(()))
         self.register_buffer("phase", th.ones((), dtype=th.long))
@@ -349,10 +365,23 @@ class SPAARSPolicy(BasePolicy):
             guard_gated_latent=self.guard_gated_latent,
             keep_accepted_raw=self.keep_accepted_raw,
             keep_trailing_raw=self.keep_trailing_raw,
+            window_critic=self.window_critic is not None,
             rnd_hidden=self.rnd_hidden,
             rnd_learning_rate=self.rnd_learning_rate,
         )
         return data
+
+    def critics_require_grad(self, flag: bool) -> None:
+        """Turn gradients for the critics' parameters (the shared critic's, and the window critic's) on or off."""
+        self.critic.requires_grad_(flag)
+        if self.window_critic is not None:
+            self.window_critic.requires_grad_(flag)
+
+    def follow_critics(self, tau: float) -> None:
+        """Polyak step of each target critic toward its critic (the shared one's, and the window critic's)."""
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), tau)
+        if self.window_critic is not None and self.window_critic_target is not None:
+            polyak_update(self.window_critic.parameters(), self.window_critic_target.parameters(), tau)
 
     def set_skill_model(self, skill_model: SkillModel) -> None:
         """Copy a trained skill model's weights (and training report) into the policy's (frozen) copy."""
@@ -364,6 +393,8 @@ class SPAARSPolicy(BasePolicy):
         self.actor.set_training_mode(mode)
         self.latent_actor.train(mode)
         self.critic.set_training_mode(mode)
+        if self.window_critic is not None:
+            self.window_critic.set_training_mode(mode)
         self.skill_model.eval()  # frozen: its batch-norm statistics never move
         self.training = mode
 

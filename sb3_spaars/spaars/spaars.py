@@ -16,7 +16,6 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
-from stable_baselines3.common.utils import polyak_update
 
 from sb3_spaars.choices import check_choice
 from sb3_spaars.common.ensemble import (
@@ -52,6 +51,7 @@ from sb3_spaars.spaars.equations import (
     BC_TARGETS,
     LATENT_ACTOR_LOSSES,
     LATENT_AWR_ADVANTAGES,
+    LATENT_CRITICS,
     LATENT_DIVERGENCES,
     RAW_ANCHOR_TARGETS,
     RAW_CRITIC_INPUTS,
@@ -73,6 +73,8 @@ from sb3_spaars.spaars.equations import (
     soft_td_target,
     trailing_rate,
     window_advantage,
+    window_return,
+    window_td_target,
 )
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures, chunk_latents, chunk_rows
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
@@ -92,6 +94,7 @@ CHECKED_SETTINGS = (
     "latent_divergence",
     "latent_actor_loss",
     "latent_awr_advantage",
+    "latent_critic",
     "latent_target_kl",
     "latent_kl_ramp",
     "latent_kl_window",
@@ -119,6 +122,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "latent_divergence": ("entropy", LATENT_DIVERGENCES),
     "latent_actor_loss": ("sac", LATENT_ACTOR_LOSSES),
     "latent_awr_advantage": ("step", LATENT_AWR_ADVANTAGES),
+    "latent_critic": ("shared", LATENT_CRITICS),
     "bc_target": ("buffer", BC_TARGETS),
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
@@ -133,6 +137,15 @@ INHERITED_TEMPERATURE = "auto_inherit"  # latent_ent_coef: learned, starting at 
 FIXED_INHERITED_TEMPERATURE = "inherit"  # latent_ent_coef: held at latent_init's 1 / beta
 INHERITED_TEMPERATURES = (INHERITED_TEMPERATURE, FIXED_INHERITED_TEMPERATURE)
 LATENT_KL_EVIDENCE = ("training", "mode")
+
+
+def refuse_change(path: Any, setting: str, saved: Any, given: Any, part: str) -> None:
+    """``load(setting=given)`` may only repeat a setting that built a part of the saved policy (``part``)."""
+    if given is not None and type(saved)(given) != saved:
+        raise ValueError(
+            f"{path} was trained with {setting}={saved!r}; loading cannot change it to {given!r} ({part} is part of "
+            "the saved policy, or absent). Train a new model for the other setting."
+        )
 
 
 def kl_ramp_kind(value: Any) -> str | bool:
@@ -169,6 +182,17 @@ def _check_latent_kl(settings: dict[str, Any]) -> None:
         )
     if float(settings.get("latent_kl_tolerance", 0.0)) < 0:
         raise ValueError(f"latent_kl_tolerance is a number of standard errors >= 0, got {settings['latent_kl_tolerance']}.")
+
+
+def _check_latent_loss(settings: dict[str, Any]) -> None:
+    """``check_settings``'s part for what pi_z's loss reads: ``latent_awr_advantage`` and ``latent_critic``."""
+    if settings.get("latent_awr_advantage", "step") != "step" and settings.get("latent_actor_loss", "awr") != "awr":
+        raise ValueError("latent_awr_advantage weighs the regression of latent_actor_loss='awr': set that too, or drop it.")
+    if settings.get("latent_critic", "shared") == "window" and settings.get("latent_awr_advantage", "step") == "window":
+        raise ValueError(
+            "latent_critic='window' already rates each H-step chunk (Q_H(s, z)); latent_awr_advantage='window' is the "
+            "shared critic's chunk advantage: drop one of them."
+        )
 
 
 def _check_gate_latent(settings: dict[str, Any]) -> None:
@@ -216,8 +240,7 @@ def check_settings(**settings: Any) -> None:
             "(or use raw_anchor_target='trailing')."
         )
     _check_gate_latent(settings)
-    if settings.get("latent_awr_advantage", "step") != "step" and settings.get("latent_actor_loss", "awr") != "awr":
-        raise ValueError("latent_awr_advantage weighs the regression of latent_actor_loss='awr': set that too, or drop it.")
+    _check_latent_loss(settings)
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
     for name in ("gate_margin", "gate_sigma_max"):
@@ -351,6 +374,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``"window"`` (not in the paper), the advantage of the chunk whose latent the row regresses onto, its summed
         rewards plus the discounted V after it (:func:`~sb3_spaars.spaars.equations.window_advantage`), as OPAL-IQL
         weighed the windows its latent policy was extracted from. ``V(s)`` is the ensemble's mean at Dec(mode pi_z(s), s).
+        Reads the buffer's next rows: needs the frozen-feature cache's buffer (SB3's ``ReplayBuffer``, one env).
+    :param latent_critic: what pi_z's loss reads: ``"shared"`` (the paper's: the shared critic Q(s, a) at Dec(z, s),
+        the critic the gate compares both actors with) or ``"window"`` (not in the paper): a second ensemble
+        Q_H(s, z) over the latent decisions themselves, SUPE's high-level critic beside the shared one, fitted on the
+        H-step chunks each batch row starts under the posterior latent of the chunk's own actions (offline and online
+        rows alike, as SUPE relabels its offline windows), the chunk's rewards as the shared critic sees them
+        (:meth:`critic_rewards`) and one charge per decision (:func:`~sb3_spaars.spaars.equations.window_td_target`).
+        pi_z's SAC then ascends ``Q_H(s, z)`` at its own samples (no decoder in its gradient), and AWR weighs a chunk's
+        latent by ``Q_H(s, z_chunk) - Q_H(s, mode pi_z(s))``. The gate, pi_raw and the shared critic are unchanged.
         Reads the buffer's next rows: needs the frozen-feature cache's buffer (SB3's ``ReplayBuffer``, one env).
     :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
@@ -499,6 +531,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_divergence: str = "entropy",
         latent_actor_loss: str = "sac",
         latent_awr_advantage: str = "step",
+        latent_critic: str = "shared",
         latent_target_kl: str | float = "posterior",
         latent_kl_ramp: bool | str = False,
         latent_kl_window: int = 10,
@@ -544,6 +577,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_divergence=latent_divergence,
             latent_actor_loss=latent_actor_loss,
             latent_awr_advantage=latent_awr_advantage,
+            latent_critic=latent_critic,
             latent_target_kl=latent_target_kl,
             latent_kl_ramp=latent_kl_ramp,
             latent_kl_window=latent_kl_window,
@@ -573,6 +607,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("guard_gated_latent", gate_latent == "guarded")
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
+        policy_kwargs.setdefault("window_critic", latent_critic == "window")
+        if bool(policy_kwargs["window_critic"]) != (latent_critic == "window"):
+            raise ValueError("policy_kwargs['window_critic'] is set by latent_critic='window': drop it from policy_kwargs.")
         if raw_anchor_target == "trailing" and not policy_kwargs["keep_trailing_raw"]:
             raise ValueError("raw_anchor_target='trailing' needs pi_bar: drop policy_kwargs['keep_trailing_raw']=False.")
         if handover_guard and not policy_kwargs["keep_accepted_raw"]:
@@ -603,6 +640,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.latent_target_entropy = latent_target_entropy
         self.latent_divergence, self.latent_target_kl = latent_divergence, latent_target_kl
         self.latent_actor_loss, self.latent_awr_advantage = latent_actor_loss, latent_awr_advantage
+        self.latent_critic = latent_critic
         self.latent_kl_ramp = kl_ramp_kind(latent_kl_ramp)
         self.latent_kl_rollback = bool(latent_kl_rollback)
         self.kl_trust_region = LatentKLTrustRegion(
@@ -812,6 +850,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                            "latent_kl_evidence": ("evidence", str)}  # fmt: skip
         region = {region_settings[key]: kwargs.pop(key) for key in list(kwargs) if key in region_settings}
         rollback = kwargs.pop("latent_kl_rollback", None)
+        latent_critic = kwargs.pop("latent_critic", None)
         guard = kwargs.pop("handover_guard", None)
         reference = kwargs.pop("handover_reference", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
@@ -826,11 +865,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     "accepted pi_raw). Train a new model without it."
                 )
             model.enable_handover_guard()
-        if rollback is not None and bool(rollback) != model.latent_kl_rollback:
-            raise ValueError(
-                f"{path} was trained with latent_kl_rollback={model.latent_kl_rollback}; loading cannot change it (the "
-                "accepted copy of pi_z is part of the saved policy). Train a new model for the other setting."
-            )
+        refuse_change(path, "latent_kl_rollback", model.latent_kl_rollback, rollback, "the accepted copy of pi_z")
+        # a model saved before the setting: "shared"
+        refuse_change(path, "latent_critic", getattr(model, "latent_critic", "shared"), latent_critic, "the window critic")
         model.latent_kl_ramp = kl_ramp_kind(model.latent_kl_ramp)
         # The open windows' candidates are not saved: their probes so far played a snapshot that is gone.
         if model.latent_kl_rollback:
@@ -867,8 +904,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_latent = getattr(self, "gate_latent", "train")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
+        self.latent_critic = getattr(self, "latent_critic", "shared")
         check_settings(variant=self.variant, raw_anchor_coef=self.raw_anchor_coef, latent_kl_ramp=self.latent_kl_ramp,
                        latent_actor_loss=self.latent_actor_loss, latent_awr_advantage=self.latent_awr_advantage,
+                       latent_critic=self.latent_critic,
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
                        gate_latent=self.gate_latent, latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
@@ -894,6 +933,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         state_dicts += ["policy.latent_actor.optimizer", "policy.rnd.optimizer"]
         if self.latent_ent_coef_optimizer is not None:
             state_dicts.append("latent_ent_coef_optimizer")
+        if self.policy.window_critic is not None:
+            state_dicts.append("policy.window_critic.optimizer")
         if self.labeller is not None:
             state_dicts += ["labeller", "labeller.reward_optimizer", "labeller.rnd.optimizer"]
         return state_dicts, [*variables, "log_latent_ent_coef"]
@@ -1260,6 +1301,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, critic.optimizer, policy.latent_actor.optimizer]
         optimizers += [o for o in (self.ent_coef_optimizer, self.latent_ent_coef_optimizer) if o is not None]
+        optimizers += [policy.window_critic.optimizer] if policy.window_critic is not None else []
         self._update_learning_rate(optimizers)
         phase, role, k, quantile_critic = self.phase, policy.role, critic.n_critics, critic.n_quantiles > 1
         # alpha only moves between train() calls (the curriculum's callbacks): read it, and what follows from it, once.
@@ -1298,15 +1340,19 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             critic.optimizer.step()
             log("critic_loss", float(critic_loss.detach()))
 
+            # Not the paper's (latent_critic="window"): Q_H(s, z) on the H-step chunks the batch's rows start.
+            chunk = self.batch_chunks(rows)  # numpy indices: cheap enough to cut for every batch
+            log("window_critic_loss", self.window_critic_step(obs, chunk, role, update_actors))
+
             # policy_delay holds back the SAC steps (they follow the critic); BC reads no critic and runs every update.
             sac_step = self._n_updates % self.policy_delay == 0
             if update_actors and (sac_step or role.raw_loss == "bc"):
-                critic.requires_grad_(False)  # the actors' losses need no gradient for the critic's parameters
+                policy.critics_require_grad(False)  # the actors' losses need no gradient for the critics' parameters
                 # pi_z: SAC in z-space through the frozen decoder, a = Dec(z, s), against the shared critic, or AWR on
                 # the buffer's latents (latent_actor_loss); log_prob_z is log pi_z - log p with "prior_kl".
                 trains_z = role.trains_latent and sac_step
                 if trains_z and (self.target_latent_entropy is None or not latent_holds):
-                    _, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
+                    z, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())
                 if trains_z and not latent_holds:
@@ -1314,7 +1360,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
-                    latent_loss = self.latent_loss(obs, actions, prior, embedding, rows, coef_z, log_prob_z, a_z)
+                    latent_loss = self.latent_loss(obs, actions, prior, embedding, chunk, coef_z, log_prob_z, z, a_z)
                     policy.latent_actor.optimizer.zero_grad()
                     latent_loss.backward()
                     policy.latent_actor.optimizer.step()
@@ -1355,10 +1401,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     raw_loss.backward()
                     self.actor.optimizer.step()
                     log("actor_loss", float(raw_loss.detach()))
-                critic.requires_grad_(True)
+                policy.critics_require_grad(True)
 
             if critic_target is not critic and self._n_updates % self.target_update_interval == 0:
-                polyak_update(critic.parameters(), critic_target.parameters(), self.tau)
+                policy.follow_critics(self.tau)
             self._n_updates += 1
 
         self.follow_trailing_average()
@@ -1370,36 +1416,32 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         unit_actions: th.Tensor,
         prior: tuple[th.Tensor, th.Tensor] | None,
         embedding: th.Tensor | None,
-        rows: np.ndarray | None,
+        chunk: tuple[np.ndarray, np.ndarray] | None,
         temperature: th.Tensor,
         log_prob_z: th.Tensor,
+        z: th.Tensor,
         a_z: th.Tensor,
     ) -> th.Tensor:
-        """pi_z's loss on a batch, by ``latent_actor_loss``: SAC's at its samples ``a_z = Dec(z, s)`` (their
-        ``log_prob_z``), or AWR's on the buffer actions' latents, weighted by their advantage over pi_z's decoded mode
-        under the ensemble's mean. Those latents are the posterior means of the chunks the batch's ``rows`` start in the
-        buffer (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`); with H = 1, or where the rows are unknown
-        (a buffer the cache does not support), each step's own (``embedding`` when the cache has it)."""
+        """pi_z's loss on a batch, by ``latent_actor_loss``: SAC's at its samples ``z`` (their ``log_prob_z``), read by
+        the shared critic at ``a_z = Dec(z, s)`` or by the window critic at ``z`` (``latent_critic``), or AWR's on the
+        buffer actions' latents, weighted by their advantage over pi_z's mode under the ensemble's mean. Those latents
+        are the posterior means of the batch rows' H-step chunks (``chunk``, :meth:`batch_chunks`;
+        :func:`~sb3_spaars.spaars.frozen_features.chunk_latents`); with H = 1, or where the chunks are unknown (a
+        buffer the cache does not support), each step's own (``embedding`` when the cache has it)."""
         critic, policy = self.critic, self.policy
+        window_critic = policy.window_critic
         if getattr(self, "latent_actor_loss", "sac") == "sac":  # a model saved before the setting: "sac"
             k = critic.n_critics
+            if window_critic is not None:
+                q_z = window_critic(obs, z, sample_members(k, device=self.device))
+                return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k))
             q_z = critic(obs, a_z, sample_members(k, device=self.device))
             return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k, critic.n_quantiles > 1))
         buffer, skill_model = self.replay_buffer, policy.skill_model
         by_window = getattr(self, "latent_awr_advantage", "step") == "window"  # a model saved before it: "step"
+        if by_window and chunk is None:
+            raise ValueError(self.chunks_needed("latent_awr_advantage='window'", "latent_awr_advantage='step'"))
         with th.no_grad():
-            chunks = rows is not None and FrozenFeatureCache.supports(buffer, self._vec_normalize_env)
-            if by_window and not chunks:
-                raise ValueError(
-                    "latent_awr_advantage='window' reads each batch row's next H rows of the buffer: it needs SB3's "
-                    "ReplayBuffer with one env, no optimize_memory_usage and no VecNormalize, and "
-                    "frozen_feature_cache=True (or offline_ratio set); else use latent_awr_advantage='step'."
-                )
-            chunk = None
-            if chunks and (skill_model.horizon > 1 or by_window):
-                assert buffer is not None and rows is not None
-                sources = self.offline_rows or ()  # a chunk never runs from the offline rows into online ones, nor back
-                chunk = chunk_rows(buffer, rows, skill_model.horizon, sources)
             if skill_model.horizon > 1 and chunk is not None:
                 assert buffer is not None
                 z_data = chunk_latents(skill_model, buffer, chunk, policy.to_env_scale)
@@ -1407,22 +1449,97 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 z_data = embedding if embedding is not None else policy.action_embedding(obs, unit_actions)
         log_prob, z_mode = policy.latent_actor.log_prob_and_mode(obs.float(), z_data, prior)
         with th.no_grad():
-            v_start = critic(obs, policy.decode(z_mode, obs.float())).mean(0)
-            if by_window:
-                assert chunk is not None
-                advantage = self.chunk_advantage(chunk, v_start)
+            if window_critic is not None:  # the chunk's own value against pi_z's decision, both under Q_H
+                advantage = window_critic(obs, z_data).mean(0) - window_critic(obs, z_mode).mean(0)
             else:
-                advantage = critic(obs, unit_actions).mean(0) - v_start
+                v_start = critic(obs, policy.decode(z_mode, obs.float())).mean(0)
+                if by_window:
+                    assert chunk is not None
+                    advantage = self.chunk_advantage(chunk, v_start)
+                else:
+                    advantage = critic(obs, unit_actions).mean(0) - v_start
         return latent_awr_loss(log_prob, advantage, temperature)
+
+    def batch_chunks(self, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """The H-step chunks the batch's buffer ``rows`` start (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`'
+        rows and lengths; a chunk never runs from the offline rows into online ones, nor back), or ``None`` where the
+        rows are unknown or the buffer is one the frozen-feature cache does not read."""
+        buffer = self.replay_buffer
+        if rows is None or buffer is None or not FrozenFeatureCache.supports(buffer, self._vec_normalize_env):
+            return None
+        return chunk_rows(buffer, rows, self.policy.skill_model.horizon, self.offline_rows or ())
+
+    @staticmethod
+    def chunks_needed(setting: str, instead: str) -> str:
+        """The error for a setting that reads each batch row's next H buffer rows on a buffer that cannot give them."""
+        return (
+            f"{setting} reads each batch row's next H rows of the buffer: it needs SB3's ReplayBuffer with one env, no "
+            f"optimize_memory_usage and no VecNormalize, and frozen_feature_cache=True (or offline_ratio set); else use "
+            f"{instead}."
+        )
+
+    def window_critic_loss(self, obs: th.Tensor, chunk: tuple[np.ndarray, np.ndarray] | None) -> th.Tensor:
+        """``latent_critic="window"``: Q_H's squared error per member at the batch's states ``obs`` and their chunks'
+        latents, against their :meth:`window_targets`."""
+        if chunk is None:
+            raise ValueError(self.chunks_needed("latent_critic='window'", "latent_critic='shared'"))
+        window_critic = self.policy.window_critic
+        assert window_critic is not None
+        z_chunk, target = self.window_targets(chunk)
+        return critic_regression_loss(window_critic(obs, z_chunk), target)
+
+    @th.no_grad()
+    def window_targets(self, chunk: tuple[np.ndarray, np.ndarray]) -> tuple[th.Tensor, th.Tensor]:
+        """Each chunk's latent, the posterior mean of its own actions
+        (:func:`~sb3_spaars.spaars.frozen_features.chunk_latents`, as SUPE relabels its offline windows), and the window
+        critic's target for it,
+        :func:`~sb3_spaars.spaars.equations.window_td_target` on the rewards the shared critic is fitted to
+        (:meth:`critic_rewards`), with ``z' ~ pi_z`` at the state after the chunk and a random pair of target members."""
+        policy, buffer = self.policy, self.replay_buffer
+        window_target = policy.window_critic_target
+        assert buffer is not None and window_target is not None
+        index, lengths = chunk
+        z_chunk = chunk_latents(policy.skill_model, buffer, chunk, policy.to_env_scale)
+        steps = th.as_tensor(lengths, device=self.device)
+        returns = window_return(self.critic_rewards(index.reshape(-1)).view(index.shape), steps, float(self.gamma))
+        last = index[np.arange(len(index)), lengths - 1]
+        end_obs = th.as_tensor(buffer.next_observations[last, 0], device=self.device).float()
+        z_next, log_prob_next = policy.latent_actor.sample(end_obs)
+        charge = self.log_latent_ent_coef.detach().exp() * log_prob_next
+        members = sample_members(window_target.n_critics, device=self.device)
+        next_value = ensemble_target(window_target(end_obs, z_next, members))
+        return z_chunk, window_td_target(returns, steps, float(self.gamma), self.stored_not_done(last), next_value, charge)
+
+    def window_critic_step(
+        self, obs: th.Tensor, chunk: tuple[np.ndarray, np.ndarray] | None, role: PhaseRole, update_actors: bool
+    ) -> float | None:
+        """``latent_critic="window"``: one Adam step of the window critic on :meth:`window_critic_loss` wherever pi_z
+        learns (``role``) and in critic pretraining (not ``update_actors``); the loss, or ``None`` where it takes none."""
+        window_critic = self.policy.window_critic
+        if window_critic is None or not (role.trains_latent or not update_actors):
+            return None
+        loss = self.window_critic_loss(obs, chunk)
+        window_critic.optimizer.zero_grad()
+        loss.backward()
+        window_critic.optimizer.step()
+        return float(loss.detach())
+
+    def stored_not_done(self, rows: np.ndarray) -> th.Tensor:
+        """``1 - d`` of buffer ``rows``, ``(N,)``: a stored ``done`` is terminal unless its ``timeouts`` says the episode
+        was cut, as SB3's batches read it (the offline data's timeouts are written whatever
+        ``handle_timeout_termination``)."""
+        buffer = self.replay_buffer
+        assert buffer is not None
+        terminal = buffer.dones[rows, 0] * (1.0 - buffer.timeouts[rows, 0])
+        return th.as_tensor(1.0 - terminal, device=self.device, dtype=th.float32)
 
     @th.no_grad()
     def chunk_advantage(self, chunk: tuple[np.ndarray, np.ndarray], v_start: th.Tensor) -> th.Tensor:
         """``latent_awr_advantage="window"``: the :func:`~sb3_spaars.spaars.equations.window_advantage` of each chunk
         of ``chunk`` (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`' rows and lengths), on the rewards the
         critic is fitted to (:meth:`critic_rewards`) and the charges and behaviour of its soft target at each next
-        state (:meth:`next_behaviour`); ``v_start`` is V at the chunks' first rows. A stored ``done`` is terminal
-        unless its ``timeouts`` says the episode was cut, as SB3's batches read it (the offline data's timeouts are
-        written whatever ``handle_timeout_termination``)."""
+        state (:meth:`next_behaviour`); ``v_start`` is V at the chunks' first rows; ``1 - d`` at a chunk's end is
+        :meth:`stored_not_done`'s."""
         buffer, policy, critic = self.replay_buffer, self.policy, self.critic
         assert buffer is not None
         index, lengths = chunk
@@ -1432,9 +1549,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         nxt, charge = self.next_behaviour(next_obs, policy.role)
         last = batch * index.shape[1] + lengths - 1  # the chunk's last row, in the flattened index
         q_end = critic(next_obs[last], nxt.action[last]).mean(0)
-        flat_last = index[batch, lengths - 1]
-        terminal = buffer.dones[flat_last, 0] * (1.0 - buffer.timeouts[flat_last, 0])
-        not_done = th.as_tensor(1.0 - terminal, device=self.device, dtype=q_end.dtype)
+        not_done = self.stored_not_done(index[batch, lengths - 1]).to(q_end.dtype)
         charges = charge.view(index.shape).to(q_end.dtype)
         steps = th.as_tensor(lengths, device=self.device)
         return window_advantage(rewards.to(q_end.dtype), charges, steps, float(self.gamma), v_start, q_end, not_done)
@@ -1445,13 +1560,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         reward, the labeller's label on offline rows (``offline_reward="optimistic"``), plus ``rnd_coef`` times RND's
         bonus in a phase with the intrinsic reward. Labeller and RND score the rows as they are now, after this update's
         steps (a batch's own rewards were scored before them). The labels are a fitted labeller's wherever pi_z trains:
-        ``"optimistic"`` needs ``offline_ratio``, so every batch after the first rollout has online rows to fit it on."""
+        ``"optimistic"`` needs ``offline_ratio``, so every batch after the first rollout has online rows to fit it on.
+        Before any online row exists (critic pretraining) the offline rows keep the dataset's rewards, as
+        :meth:`relabel_offline` leaves a batch without online rows."""
         buffer, policy = self.replay_buffer, self.policy
         assert buffer is not None
         obs = th.as_tensor(buffer.observations[rows, 0], device=self.device).float()
         actions = th.as_tensor(buffer.actions[rows, 0], device=self.device)
         rewards = th.as_tensor(buffer.rewards[rows, 0], device=self.device).float()
-        if self.labeller is not None and self.offline_rows is not None:
+        offline_rows = self.offline_rows
+        if self.labeller is not None and offline_rows is not None and buffer.size() > offline_rows[1] - offline_rows[0]:
             offline = th.as_tensor(self.offline_mask(rows), device=self.device)
             if offline.any():
                 rewards[offline] = self.labeller.label(obs[offline], actions[offline]).view(-1).float()
