@@ -14,14 +14,14 @@ from sb3_spaars.spaars.frozen_features import chunk_latents, chunk_rows
 from tests.test_frozen_features import hopper_spaars, skill
 
 
-def linear_window_critic(obs_weight=0.0, latent_weight=0.0, offset=0.0, n_critics=2, latent_dim=2):
-    """Q_H(s, z) = obs_weight * s[0] + latent_weight * z[0] + offset for every member: values known by hand."""
-    critic = EnsembleCritic(11, latent_dim, n_critics, net_arch=[])
+def linear_window_critic(obs_weight=0.0, latent_weight=0.0, offsets=(0.0, 0.0), latent_dim=2):
+    """Q_H,k(s, z) = obs_weight * s[0] + latent_weight * z[0] + offsets[k]: values known by hand."""
+    critic = EnsembleCritic(11, latent_dim, len(offsets), net_arch=[])
     with th.no_grad():
         critic.weights[0].zero_()
         critic.weights[0][:, 0, 0] = obs_weight
         critic.weights[0][:, 11, 0] = latent_weight
-        critic.biases[0].fill_(offset)
+        critic.biases[0][:, 0, 0] = th.tensor(offsets)
     return critic
 
 
@@ -36,14 +36,17 @@ def test_window_td_target_is_the_chunks_return_plus_one_discounted_soft_value_af
 
 
 def test_window_targets_sum_each_chunk_and_bootstrap_after_it_unless_it_ended_in_a_terminal():
-    """On a real buffer: the target of the chunk a row starts is its discounted rewards plus gamma^L Q_H after it (none
-    after a terminal, a timeout bootstraps), and its latent is the chunk's posterior mean."""
-    model = hopper_spaars("opal", buffer_size=12, learning_starts=0, latent_critic="window", rnd_coef=0.0)
+    """On a real buffer: the target of the chunk a row starts is its discounted rewards plus gamma^L times the target
+    members' minimum after it (none after a terminal, a timeout bootstraps), and its latent is the chunk's posterior
+    mean; at a positive temperature the state after the chunk is charged pi_z's own log-ratio to the prior, once."""
+    model = hopper_spaars("opal", buffer_size=12, learning_starts=0, latent_critic="window", rnd_coef=0.0,
+                          latent_divergence="prior_kl", latent_target_kl=1.0)  # fmt: skip
     model.learn(8)
     buffer, c, w, g = model.replay_buffer, 7.0, 3.0, model.gamma
-    model.policy.window_critic_target = linear_window_critic(obs_weight=w, offset=c)  # reads s[0]: which state shows
+    # Reads s[0] (which state shows); the members differ by 2: the bootstrap is their minimum.
+    model.policy.window_critic_target = linear_window_critic(obs_weight=w, offsets=(c, c + 2.0))
     with th.no_grad():
-        model.log_latent_ent_coef.fill_(-math.inf)  # temperature 0: no charge (the equation's test has it)
+        model.log_latent_ent_coef.fill_(-math.inf)  # temperature 0 first: no charge
 
     def v(row):
         return c + w * float(buffer.next_observations[row, 0, 0])
@@ -59,6 +62,14 @@ def test_window_targets_sum_each_chunk_and_bootstrap_after_it_unless_it_ended_in
     buffer.timeouts[4, 0] = 1.0  # cut, not ended: the chunk from row 2 bootstraps from its last s'
     _, cut = model.window_targets(chunk_rows(buffer, np.array([2]), 4))
     th.testing.assert_close(cut[0], want[1] + g**3 * v(4), rtol=1e-5, atol=1e-4)
+    with th.no_grad():
+        model.log_latent_ent_coef.fill_(math.log(0.5))
+    end_obs = th.as_tensor(buffer.next_observations[[3], 0]).float()
+    th.manual_seed(5)
+    _, charged = model.window_targets(chunk_rows(buffer, np.array([0]), 4))
+    th.manual_seed(5)  # the same z' as the target drew: pi_z's log pi - log p there
+    log_ratio = model.policy.latent_actor.sample(end_obs)[1]
+    th.testing.assert_close(charged[0], want[0] - g**4 * 0.5 * log_ratio[0], rtol=1e-5, atol=1e-4)
 
 
 def test_pi_z_climbs_the_window_critic_at_its_own_samples():
@@ -81,6 +92,20 @@ def test_pi_z_climbs_the_window_critic_at_its_own_samples():
             policy.latent_actor.optimizer.step()
     assert modes[1.0, 0] == modes[-1.0, 0]
     assert modes[1.0, 100] > modes[1.0, 0] + 0.25 and modes[-1.0, 100] < modes[-1.0, 0] - 0.25
+
+
+def test_the_window_critic_pretrains_with_the_shared_critic_and_pi_z_waits():
+    """train(update_actors=False), the critic pretraining: Q_H takes its steps beside the shared critic, pi_z none."""
+    model = hopper_spaars("opal", latent_critic="window", learning_starts=0)
+    model.learn(60)
+    policy = model.policy
+    before = {name: [p.clone() for p in module.parameters()] for name, module in
+              (("window", policy.window_critic), ("shared", policy.critic), ("pi_z", policy.latent_actor))}  # fmt: skip
+    model.train(3, 32, update_actors=False)
+    after = {"window": policy.window_critic, "shared": policy.critic, "pi_z": policy.latent_actor}
+    changed = {name: any(not th.equal(a, b) for a, b in zip(before[name], module.parameters(), strict=True))
+               for name, module in after.items()}  # fmt: skip
+    assert changed == {"window": True, "shared": True, "pi_z": False}
 
 
 @pytest.mark.parametrize("loss", ["sac", "awr"])
@@ -108,6 +133,9 @@ def test_the_window_critic_learns_follows_its_target_and_survives_a_save(tmp_pat
     assert th.equal(saved_state[0]["exp_avg"], loaded_state[0]["exp_avg"])
     with pytest.raises(ValueError, match="was trained with latent_critic='window'; loading cannot change it to 'shared'"):
         SPAARS.load(tmp_path / "window.zip", latent_critic="shared")
+    shared.save(tmp_path / "shared.zip")
+    with pytest.raises(ValueError, match="was trained with latent_critic='shared'; loading cannot change it to 'window'"):
+        SPAARS.load(tmp_path / "shared.zip", latent_critic="window")
 
 
 def test_bad_window_critic_settings_name_the_fix():

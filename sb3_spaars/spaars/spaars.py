@@ -382,7 +382,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         rows alike, as SUPE relabels its offline windows), the chunk's rewards as the shared critic sees them
         (:meth:`critic_rewards`) and one charge per decision (:func:`~sb3_spaars.spaars.equations.window_td_target`).
         pi_z's SAC then ascends ``Q_H(s, z)`` at its own samples (no decoder in its gradient), and AWR weighs a chunk's
-        latent by ``Q_H(s, z_chunk) - Q_H(s, mode pi_z(s))``. The gate, pi_raw and the shared critic are unchanged.
+        latent by ``Q_H(s, z_chunk) - Q_H(s, mode pi_z(s))``. The gate, pi_raw and the shared critic are unchanged
+        (``critic_mc_floor`` floors the shared critic's targets only).
         Reads the buffer's next rows: needs the frozen-feature cache's buffer (SB3's ``ReplayBuffer``, one env).
     :param latent_target_kl: the KL the temperature steers toward with ``"prior_kl"`` or ``"start_kl"``: ``"posterior"``
         (the skill model's own mean KL(q(z | s, a) || p(z | s)) on its held-out data, from its training report: pi_z
@@ -1341,7 +1342,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             log("critic_loss", float(critic_loss.detach()))
 
             # Not the paper's (latent_critic="window"): Q_H(s, z) on the H-step chunks the batch's rows start.
-            chunk = self.batch_chunks(rows)  # numpy indices: cheap enough to cut for every batch
+            chunk = self.batch_chunks(rows)
             log("window_critic_loss", self.window_critic_step(obs, chunk, role, update_actors))
 
             # policy_delay holds back the SAC steps (they follow the critic); BC reads no critic and runs every update.
@@ -1462,10 +1463,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
 
     def batch_chunks(self, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
         """The H-step chunks the batch's buffer ``rows`` start (:func:`~sb3_spaars.spaars.frozen_features.chunk_rows`'
-        rows and lengths; a chunk never runs from the offline rows into online ones, nor back), or ``None`` where the
-        rows are unknown or the buffer is one the frozen-feature cache does not read."""
+        rows and lengths; a chunk never runs from the offline rows into online ones, nor back), or ``None`` where no
+        loss reads them (pi_z by SAC on the shared critic), the rows are unknown or the buffer is one the frozen-feature
+        cache does not read."""
         buffer = self.replay_buffer
-        if rows is None or buffer is None or not FrozenFeatureCache.supports(buffer, self._vec_normalize_env):
+        read = self.policy.window_critic is not None or getattr(self, "latent_actor_loss", "sac") == "awr"
+        if not read or rows is None or buffer is None or not FrozenFeatureCache.supports(buffer, self._vec_normalize_env):
             return None
         return chunk_rows(buffer, rows, self.policy.skill_model.horizon, self.offline_rows or ())
 
