@@ -1393,7 +1393,7 @@ def test_latent_awr_regresses_pi_z_onto_the_buffers_latents_by_their_advantage(t
     before = distances()
     for _ in range(300):
         z, log_prob_z, a_z = policy.latent_action(states)
-        loss = model.latent_loss(states, actions, None, None, None, th.tensor(1.0), log_prob_z, z, a_z)
+        loss = model.latent_loss(states, actions, None, None, None, th.tensor(1.0), log_prob_z, z)
         actor.optimizer.zero_grad()
         loss.backward()
         actor.optimizer.step()

@@ -86,7 +86,7 @@ def test_pi_z_climbs_the_window_critic_at_its_own_samples():
                 with th.no_grad():
                     modes[sign, step] = float(policy.latent_actor.sample(obs, deterministic=True)[0][:, 0].mean())
             z, log_prob_z, a_z = policy.latent_action(obs)
-            loss = model.latent_loss(obs, th.zeros(64, 3), None, None, None, th.tensor(0.01), log_prob_z, z, a_z)
+            loss = model.latent_loss(obs, th.zeros(64, 3), None, None, None, th.tensor(0.01), log_prob_z, z)
             policy.latent_actor.optimizer.zero_grad()
             loss.backward()
             policy.latent_actor.optimizer.step()

@@ -1353,7 +1353,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 # the buffer's latents (latent_actor_loss); log_prob_z is log pi_z - log p with "prior_kl".
                 trains_z = role.trains_latent and sac_step
                 if trains_z and (self.target_latent_entropy is None or not latent_holds):
-                    z, log_prob_z, a_z = policy.latent_action(obs, prior=prior)
+                    z, log_prob_z = policy.latent_actor.sample(obs.float(), prior=prior)  # decoded where a loss reads it
                     if self.target_latent_entropy is None:  # "prior": keep the exploration pi_z starts with
                         self.target_latent_entropy = float(-log_prob_z.detach().mean())
                 if trains_z and not latent_holds:
@@ -1361,7 +1361,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                     coef_z, coef_z_loss = temperature_step(
                         self.log_latent_ent_coef, self.latent_ent_coef_optimizer, log_prob_z, self.target_latent_entropy
                     )
-                    latent_loss = self.latent_loss(obs, actions, prior, embedding, chunk, coef_z, log_prob_z, z, a_z)
+                    latent_loss = self.latent_loss(obs, actions, prior, embedding, chunk, coef_z, log_prob_z, z)
                     policy.latent_actor.optimizer.zero_grad()
                     latent_loss.backward()
                     policy.latent_actor.optimizer.step()
@@ -1421,10 +1421,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         temperature: th.Tensor,
         log_prob_z: th.Tensor,
         z: th.Tensor,
-        a_z: th.Tensor,
     ) -> th.Tensor:
         """pi_z's loss on a batch, by ``latent_actor_loss``: SAC's at its samples ``z`` (their ``log_prob_z``), read by
-        the shared critic at ``a_z = Dec(z, s)`` or by the window critic at ``z`` (``latent_critic``), or AWR's on the
+        the shared critic at ``Dec(z, s)`` or by the window critic at ``z`` (``latent_critic``), or AWR's on the
         buffer actions' latents, weighted by their advantage over pi_z's mode under the ensemble's mean. Those latents
         are the posterior means of the batch rows' H-step chunks (``chunk``, :meth:`batch_chunks`;
         :func:`~sb3_spaars.spaars.frozen_features.chunk_latents`); with H = 1, or where the chunks are unknown (a
@@ -1436,7 +1435,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             if window_critic is not None:
                 q_z = window_critic(obs, z, sample_members(k, device=self.device))
                 return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k))
-            q_z = critic(obs, a_z, sample_members(k, device=self.device))
+            q_z = critic(obs, policy.decode(z, obs.float()), sample_members(k, device=self.device))
             return sac_actor_loss(temperature, log_prob_z, actor_q_value(q_z, k, critic.n_quantiles > 1))
         buffer, skill_model = self.replay_buffer, policy.skill_model
         by_window = getattr(self, "latent_awr_advantage", "step") == "window"  # a model saved before it: "step"
@@ -1481,16 +1480,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             f"{instead}."
         )
 
-    def window_critic_loss(self, obs: th.Tensor, chunk: tuple[np.ndarray, np.ndarray] | None) -> th.Tensor:
-        """``latent_critic="window"``: Q_H's squared error per member at the batch's states ``obs`` and their chunks'
-        latents, against their :meth:`window_targets`."""
-        if chunk is None:
-            raise ValueError(self.chunks_needed("latent_critic='window'", "latent_critic='shared'"))
-        window_critic = self.policy.window_critic
-        assert window_critic is not None
-        z_chunk, target = self.window_targets(chunk)
-        return critic_regression_loss(window_critic(obs, z_chunk), target)
-
     @th.no_grad()
     def window_targets(self, chunk: tuple[np.ndarray, np.ndarray]) -> tuple[th.Tensor, th.Tensor]:
         """Each chunk's latent, the posterior mean of its own actions
@@ -1516,12 +1505,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def window_critic_step(
         self, obs: th.Tensor, chunk: tuple[np.ndarray, np.ndarray] | None, role: PhaseRole, update_actors: bool
     ) -> float | None:
-        """``latent_critic="window"``: one Adam step of the window critic on :meth:`window_critic_loss` wherever pi_z
-        learns (``role``) and in critic pretraining (not ``update_actors``); the loss, or ``None`` where it takes none."""
+        """``latent_critic="window"``: one Adam step of the window critic wherever pi_z
+        learns (``role``) and in critic pretraining (not ``update_actors``): Q_H's squared error per member at the
+        batch's states ``obs`` and their chunks' latents against :meth:`window_targets`. The loss, or ``None``."""
         window_critic = self.policy.window_critic
         if window_critic is None or not (role.trains_latent or not update_actors):
             return None
-        loss = self.window_critic_loss(obs, chunk)
+        if chunk is None:
+            raise ValueError(self.chunks_needed("latent_critic='window'", "latent_critic='shared'"))
+        z_chunk, target = self.window_targets(chunk)
+        loss = critic_regression_loss(window_critic(obs, z_chunk), target)
         window_critic.optimizer.zero_grad()
         loss.backward()
         window_critic.optimizer.step()
