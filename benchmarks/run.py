@@ -175,6 +175,12 @@ METHODS = {
     # critic beside the shared one), not the shared Q(s, a): at the lockout's end the shared critic ranks OPAL-IQL's
     # mode above the prior's mean at only 45-51% of states, though one reaches the goal and the other does not.
     "spaars_supe+window_critic": Method("spaars_sac", "spaars_gate.yml", True, (*_SAFE_LATENT, ("latent_critic", "window"))),
+    # ... both fixes at once: AWR's in-sample update (pi_z never reads a critic where it has no data) weighed by the
+    # window critic, Q_H(s, z_chunk) - Q_H(s, mode) (awr_latent_inherit with latent_critic='window'): by 20k Q_H ranks
+    # OPAL-IQL's mode above the prior's mean at 71-85% of states but SAC climbs it at pi_z's own drifted samples.
+    "spaars_supe+awr_window_critic": Method("spaars_sac", "spaars_gate.yml", True,
+                                            (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
+                                             ("latent_ent_coef", "inherit"), ("latent_critic", "window"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),
