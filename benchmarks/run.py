@@ -139,6 +139,11 @@ METHODS = {
     # coefficient its offline rows are H times as optimistic per unit time (Q ~ 117 against a Monte Carlo return of 6 at
     # 20k, RESULTS.md); 1/H = 0.25 for the maze entries' H = 4 OPAL.
     "spaars_supe+window_bonus": Method("spaars_sac", "spaars_gate.yml", True, (("optimistic_rnd_coef", 0.25),)),
+    # ... with no novelty paid at all (the dataset's own rewards on its rows, not SUPE's optimistic labels, and no RND
+    # bonus over (s, z)): both pay pi_z for leaving what it inherited, and OPAL-IQL's pi_z already reaches the goal in
+    # every evaluation at step 0, while SUPE, which starts from the prior, needs them to explore. At 10k the paper's
+    # settings read -5 / 7 / -1 from 57 / 51 / 46 (RESULTS.md).
+    "spaars_supe+no_novelty": Method("spaars_sac", "spaars_gate.yml", True, (("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # Its soft target pays pi_z's density once per H-step decision, not at every raw step (Q 120 against a soft return
     # of 18 at 20k: the per-step entropy bonus at the early temperature, RESULTS.md).
     "spaars_supe+charge_per_decision": Method("spaars_sac", "spaars_gate.yml", True, (("latent_charge_per_decision", True),)),

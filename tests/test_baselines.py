@@ -755,6 +755,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         window = bench.METHODS["spaars_supe+awr_window"].hyperparams(task)
         assert window.pop("latent_awr_advantage") == "window"
         assert window == bench.METHODS["spaars_supe+awr_latent_inherit"].hyperparams(task)
+        plain = bench.METHODS["spaars_supe+no_novelty"].hyperparams(task)
+        assert plain.pop("offline_reward") == "dataset" and plain.pop("rnd_coef") == 0.0
+        assert entry.pop("offline_reward") == "optimistic" and entry.pop("rnd_coef") > 0 and plain == entry
         critic = bench.METHODS["spaars_supe+awr_window_critic"].hyperparams(task)
         assert critic.pop("latent_critic") == "window"
         assert critic == bench.METHODS["spaars_supe+awr_latent_inherit"].hyperparams(task)
