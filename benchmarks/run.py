@@ -186,6 +186,14 @@ METHODS = {
     "spaars_supe+awr_window_critic": Method("spaars_sac", "spaars_gate.yml", True,
                                             (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                              ("latent_ent_coef", "inherit"), ("latent_critic", "window"))),
+    # ... with Q_H starting as the critic OPAL-IQL's policy was extracted from (latent_init_critic), fitted on the task's
+    # own reward as that critic was (no optimistic labels, no RND bonus): at the lockout's end the shared critic reads
+    # ~170 at every distance from the goal, or falls toward it, where OPAL-IQL's Q rises toward it (RESULTS.md). WSRL's
+    # recipe: a fine-tuned policy keeps the value function it was trained against.
+    "spaars_supe+inherited_critic": Method("spaars_sac", "spaars_gate.yml", True,
+                                           (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
+                                            ("latent_ent_coef", "inherit"), ("latent_critic", "window"),
+                                            ("latent_init_critic", True), ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -761,6 +761,11 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         critic = bench.METHODS["spaars_supe+awr_window_critic"].hyperparams(task)
         assert critic.pop("latent_critic") == "window"
         assert critic == bench.METHODS["spaars_supe+awr_latent_inherit"].hyperparams(task)
+        inherited = bench.METHODS["spaars_supe+inherited_critic"].hyperparams(task)
+        assert inherited.pop("latent_init_critic") is True
+        assert {inherited.pop("offline_reward"), inherited.pop("rnd_coef")} == {"dataset", 0.0}
+        critic = bench.METHODS["spaars_supe+awr_window_critic"].hyperparams(task)
+        assert {critic.pop("offline_reward"), critic.pop("rnd_coef")} == {"optimistic", 0.1} and inherited == critic
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

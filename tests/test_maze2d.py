@@ -504,6 +504,36 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     assert by_window["window_q_std_at_prior_mean"] == pytest.approx(float(q_h_prior.std(0).mean()), abs=2e-3)
 
 
+def test_the_window_critic_inherits_the_critic_opal_iqls_policy_was_extracted_from(tmp_path):
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, teacher = _opal_and_opal_iql(tmp_path)
+    source = str(tmp_path / "opal_iql.zip")
+    kwargs = dict(skill_model=opal, variant="gate", offline_data=data, seed=0, latent_init=source, latent_init_steps=10,
+                  latent_critic="window", policy_kwargs={"net_arch": [16], "n_critics": 3})  # fmt: skip
+    warm = SPAARS("MlpPolicy", "maze2d-umaze", latent_init_critic=True, **kwargs)
+    fresh = SPAARS("MlpPolicy", "maze2d-umaze", **kwargs)
+    obs = th.as_tensor(data["observations"][:200], dtype=th.float32)
+    z = th.rand(200, opal.latent_dim) * 2 - 1
+    with th.no_grad():
+        q_teacher = teacher.policy.critic(obs, z)  # (2, B): OPAL-IQL's two members
+        for critic in (warm.policy.window_critic, warm.policy.window_critic_target):
+            th.testing.assert_close(critic(obs, z), q_teacher[[0, 1, 0]])  # member k from teacher member k mod 2
+        assert not th.allclose(fresh.policy.window_critic(obs, z)[:2], q_teacher, atol=1e-3)
+    assert warm.latent_init_report["window_critic"] == {"members_from": [0, 1, 0], "teacher_members": 2}
+    assert "window_critic" not in fresh.latent_init_report
+    warm.save(tmp_path / "warm.zip")
+    loaded = SPAARS.load(tmp_path / "warm.zip", offline_data=data, latent_init_critic=True)  # inherited once, not redone
+    with th.no_grad():
+        th.testing.assert_close(loaded.policy.window_critic(obs, z), warm.policy.window_critic(obs, z))
+    with pytest.raises(ValueError, match="net_arch"):  # the teacher's layers are 16 wide
+        SPAARS("MlpPolicy", "maze2d-umaze", latent_init_critic=True, **{**kwargs, "policy_kwargs": {"net_arch": [8]}})
+    with pytest.raises(ValueError, match="latent_critic='window'"):
+        SPAARS("MlpPolicy", "maze2d-umaze", latent_init_critic=True, **{**kwargs, "latent_critic": "shared"})
+
+
 def test_auto_inherit_starts_pi_zs_temperature_at_the_inherited_iqls_awr_temperature(tmp_path):
     from sb3_spaars import SPAARS
 

@@ -79,7 +79,7 @@ from sb3_spaars.spaars.equations import (
 from sb3_spaars.spaars.frozen_features import FrozenFeatureCache, FrozenFeatures, chunk_latents, chunk_rows
 from sb3_spaars.spaars.phases import PHASE_TABLE, VARIANTS, PhaseRole
 from sb3_spaars.spaars.policies import BehaviourAction, SPAARSPolicy
-from sb3_spaars.spaars.warm_start import load_latent_teacher, warm_start_latent_actor
+from sb3_spaars.spaars.warm_start import inherit_window_critic, load_latent_teacher, warm_start_latent_actor
 from sb3_spaars.supe.optimistic_labels import OptimisticLabeller
 
 CHECKED_SETTINGS = (
@@ -491,6 +491,10 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         its mode at the dataset's states (:mod:`sb3_spaars.spaars.warm_start`; ``latent_init_report`` keeps the
         distances); a policy trained on another skill model's latents is refused. ``None``: pi_z starts at the prior.
     :param latent_init_steps: Adam steps of that regression.
+    :param latent_init_critic: not in the paper; with ``latent_critic="window"`` and ``latent_init`` an OPAL-IQL (or
+        any IQL over the same latents): Q_H also inherits the critic that policy was extracted from, its Q(s, z) fitted
+        in-sample on the skill windows (:func:`~sb3_spaars.spaars.warm_start.inherit_window_critic`), instead of
+        starting from a fresh network; the critic pretraining and online updates then go on from it.
     :param learning_starts: env steps before updates start (SPAARS always acts with its policy, never uniformly).
     :param kwargs: everything else is SB3 ``SAC``'s.
     """
@@ -501,7 +505,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     critic_target: EnsembleCritic  # type: ignore[assignment]
     log_ent_coef: th.Tensor
     # The frozen skill model is saved inside the policy; the inherited pi_z is in its weights.
-    load_only_kwargs = ("skill_model", "skill_kwargs", "latent_init", "latent_init_steps")
+    load_only_kwargs = ("skill_model", "skill_kwargs", "latent_init", "latent_init_steps", "latent_init_critic")
 
     def __init__(
         self,
@@ -554,6 +558,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         frozen_feature_cache: bool = True,
         latent_init: str | Path | BaseAlgorithm | None = None,
         latent_init_steps: int = 5000,
+        latent_init_critic: bool = False,
         learning_starts: int = 1000,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
@@ -564,6 +569,11 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             raise ValueError(
                 f"latent_ent_coef='{latent_ent_coef}' takes pi_z's temperature at that of the policy it inherits: "
                 "give latent_init (an OPAL-IQL saved by sb3_spaars.supe.opal_iql --save), or use 'auto'."
+            )
+        if latent_init_critic and (latent_init is None or latent_critic != "window"):
+            raise ValueError(
+                "latent_init_critic copies latent_init's critic into the window critic: give latent_init (an OPAL-IQL "
+                "saved by sb3_spaars.supe.opal_iql --save) and latent_critic='window', or drop it."
             )
         check_settings(
             variant=variant,
@@ -703,7 +713,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             if latent_init is not None:
                 states = dataset if dataset is not None else resolve_offline_data(True, self._task_id(task_id))
                 assert states is not None
-                self.inherit_latent_policy(latent_init, latent_init_steps, states["observations"])
+                self.inherit_latent_policy(latent_init, latent_init_steps, states["observations"], latent_init_critic)
 
     # -- construction ---------------------------------------------------------------------------------------
     def _resolve_skill_model(self, skill_model: Any, task_id: str | None, skill_kwargs: dict[str, Any]) -> SkillModel:
@@ -719,10 +729,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         model, _ = pretrain(task_id, **kwargs)
         return model
 
-    def inherit_latent_policy(self, teacher: str | Path | BaseAlgorithm, steps: int, observations: np.ndarray) -> None:
+    def inherit_latent_policy(
+        self, teacher: str | Path | BaseAlgorithm, steps: int, observations: np.ndarray, critic: bool = False
+    ) -> None:
         """pi_z inherits a pretrained latent policy (``latent_init``): its mode regressed onto the teacher's at
         ``observations`` (:func:`~sb3_spaars.spaars.warm_start.warm_start_latent_actor`); the accepted copy of pi_z, if
-        kept, starts as the inherited one, and pi_z's optimizer starts with fresh moments."""
+        kept, starts as the inherited one, and pi_z's optimizer starts with fresh moments. ``critic``
+        (``latent_init_critic``): the window critic and its target start as the teacher's critic."""
         policy = self.policy
         teacher_model = load_latent_teacher(teacher, policy.skill_model, self.observation_space)
         report = warm_start_latent_actor(
@@ -739,6 +752,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             policy.accepted_latent_actor.load_state_dict(policy.latent_actor.state_dict())
         source = str(teacher) if not isinstance(teacher, BaseAlgorithm) else type(teacher).__name__
         self.latent_init_report = {"source": source, **report}
+        if critic:
+            window, teacher_critic = policy.window_critic, getattr(teacher_model.policy, "critic", None)
+            assert window is not None and policy.window_critic_target is not None  # __init__ checked latent_critic
+            self.latent_init_report["window_critic"] = inherit_window_critic(window, teacher_critic)
+            policy.window_critic_target.load_state_dict(window.state_dict())
+            window.optimizer.state.clear()
         if self.latent_ent_coef in INHERITED_TEMPERATURES:
             self.latent_init_report["temperature"] = self.inherit_temperature(teacher_model)
         print(

@@ -12,6 +12,7 @@ standard deviations from the prior's mean) pi_z can only come as close as its re
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,9 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
+from torch import nn
 
+from sb3_spaars.common.ensemble import EnsembleCritic
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.spaars.policies import LatentActor
 
@@ -126,3 +129,36 @@ def warm_start_latent_actor(
         "teacher_beyond_reach": beyond,
         "teacher_fingerprint": getattr(teacher, "skill_model_fingerprint", None),
     }
+
+
+def inherit_window_critic(critic: EnsembleCritic, teacher_critic: nn.Module | None) -> dict[str, Any]:
+    """Copy the inherited latent policy's own critic (OPAL-IQL's Q(s, z) over the same skill windows) into the window
+    critic Q_H(s, z): member k takes teacher member k mod K_teacher's weights. IQL fitted that critic in-sample for
+    the policy pi_z inherits, so Q_H starts with the values that policy was extracted from instead of a fresh
+    network's (at the lockout's end a fresh Q_H ranks OPAL-IQL's mode above the prior's mean at only 43-51% of states).
+
+    :raises ValueError: the teacher's critic is not an ensemble of the same layer sizes and LayerNorm.
+    """
+    own = [tuple(w.shape[1:]) for w in critic.weights]
+    if not isinstance(teacher_critic, EnsembleCritic):
+        raise ValueError(
+            f"latent_init_critic copies latent_init's critic into the window critic, but latent_init holds "
+            f"{type(teacher_critic).__name__}, not an ensemble Q(s, z): give an OPAL-IQL (sb3_spaars.supe.opal_iql --save)."
+        )
+    theirs = [tuple(w.shape[1:]) for w in teacher_critic.weights]
+    if own != theirs or teacher_critic.layer_norm != critic.layer_norm:  # the shapes include each member's output
+        raise ValueError(
+            f"latent_init_critic copies latent_init's critic into the window critic, but its layers {theirs} are not the "
+            f"window critic's {own} (or their LayerNorm differs): give SPAARS the teacher's net_arch "
+            "(policy_kwargs['net_arch']) and critic_layer_norm, or drop latent_init_critic."
+        )
+    members = th.arange(critic.n_critics) % teacher_critic.n_critics
+    with th.no_grad():
+        for mine, source in itertools.chain(
+            zip(critic.weights, teacher_critic.weights, strict=True),
+            zip(critic.biases, teacher_critic.biases, strict=True),
+            zip(critic.norm_scales, teacher_critic.norm_scales, strict=True),
+            zip(critic.norm_shifts, teacher_critic.norm_shifts, strict=True),
+        ):
+            mine.copy_(source.detach().to(mine.device)[members.to(source.device)])
+    return {"members_from": members.tolist(), "teacher_members": int(teacher_critic.n_critics)}
