@@ -9,7 +9,11 @@ pi_z's SAC charges on average (``log pi_z`` for ``latent_divergence="entropy"``,
 the prior or to pi_z's start for the KL divergences), its temperature, and the critic's Q at pi_z's mode, at the
 teacher's and at the prior's mean. With temporal skills (H > 1) it also decodes pi_z's and the teacher's latent along the
 dataset's own H-step windows, as a held skill is executed (Dec(z, s_{t+k}) for the z chosen at s_t), and reports their
-mean action distance at each step k of the window: the critic Q(s, a) pi_z ascends sees only step 0. Writes
+mean action distance at each step k of the window: the critic Q(s, a) pi_z ascends sees only step 0. On maze2d it
+also reads whether each critic's value of the goal has reached the states (``by_goal_distance``): its Q at the
+teacher's mode against the state's shortest-path distance to the evaluation goal in cells (Spearman's rank
+correlation with minus the distance, and the mean per band), beside the teacher's own critic, which IQL fitted
+in-sample. Writes
 ``benchmarks/results/latent_drift/<task>_<label>.json`` with the provenance.
 """
 
@@ -19,12 +23,14 @@ import json
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
 from sb3_spaars.cli import positive_int
 from sb3_spaars.data import load_dataset
+from sb3_spaars.data.maze2d import cells_to_goal
 from sb3_spaars.skills.training_data import chunk_starts
 from sb3_spaars.spaars.warm_start import distillation_loss, load_latent_teacher
 
@@ -54,6 +60,42 @@ def critic_readings(members: dict[str, th.Tensor], prefix: str = "") -> dict[str
         "share_mode_above_teacher": float((q_mode > q_teacher).float().mean()),
     }
     return {f"{prefix}{key}": round(value, 4) for key, value in readings.items()}
+
+
+GOAL_BANDS = ((0, 1), (1, 3), (3, 6), (6, 10), (10, None))  # shortest-path cells to the goal, [low, high)
+
+
+def goal_distances(task: str, observations: np.ndarray) -> np.ndarray | None:
+    """Each maze2d state's shortest-path distance to the task's evaluation goal, in cells; ``None`` off maze2d."""
+    if not task.startswith("maze2d-"):
+        return None
+    env = gym.make(task).unwrapped
+    to_goal = cells_to_goal(env.task.env_kwargs["maze_map"], tuple(env.goal_cell))  # type: ignore[attr-defined]
+    cells = (tuple(int(v) for v in env.inner_env.maze.cell_xy_to_rowcol(xy)) for xy in observations[:, :2])  # type: ignore[attr-defined]
+    return np.array([to_goal[cell] for cell in cells], dtype=np.float64)
+
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0 .. n-1, tied values sharing their mean rank (Spearman's convention)."""
+    ranks = np.empty(len(x))
+    ranks[np.argsort(x, kind="stable")] = np.arange(len(x))
+    _, tie, counts = np.unique(x, return_inverse=True, return_counts=True)
+    return (np.bincount(tie, ranks) / counts)[tie]
+
+
+def value_by_goal_distance(distance: np.ndarray, values: dict[str, th.Tensor]) -> dict[str, object]:
+    """For each named value (one per state): Spearman's correlation with minus the goal distance (near 1: the goal's
+    value has reached the states, the nearer the higher) and its mean in each of :data:`GOAL_BANDS`."""
+    readings: dict[str, object] = {"bands_cells": [list(band) for band in GOAL_BANDS]}
+    for name, value in values.items():
+        v = value.detach().cpu().numpy().astype(np.float64)
+        rho = np.corrcoef(average_ranks(v), average_ranks(-distance))[0, 1]
+        means = []
+        for low, high in GOAL_BANDS:
+            inside = (distance >= low) & (distance < (np.inf if high is None else high))
+            means.append(round(float(v[inside].mean()), 3) if inside.any() else None)
+        readings[name] = {"spearman_vs_minus_distance": round(float(rho), 4), "mean_by_band": means}
+    return readings
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,6 +147,14 @@ def main(argv: list[str] | None = None) -> int:
             teacher_k = policy.decode(teacher_mode, obs_k)
             for name, z in (("mode", mode), ("prior_mean", prior_mean)):
                 gaps[name].append(round(float((policy.decode(z, obs_k) - teacher_k).norm(dim=-1).mean()), 4))
+        distance = goal_distances(args.task, obs)
+        if distance is not None:
+            values = {"shared_q_at_teacher_mode": q_at(teacher_mode).mean(0)}
+            if window is not None:
+                values["window_q_at_teacher_mode"] = window(obs_t, teacher_mode).mean(0)
+            if isinstance(critic := getattr(teacher.policy, "critic", None), th.nn.Module):  # an IQL: its in-sample Q
+                values["teacher_q_at_teacher_mode"] = critic(obs_t, teacher_mode).mean(0)
+            by_goal = value_by_goal_distance(distance, values)
     record = {
         **saved_model_record(parser.prog, args, model, argv),
         "teacher": str(source),
@@ -121,10 +171,12 @@ def main(argv: list[str] | None = None) -> int:
         "action_gap_by_step": gaps["mode"],
         "prior_mean_action_gap_by_step": gaps["prior_mean"],
         "latent_init_report": model.latent_init_report,
+        **({"by_goal_distance": by_goal} if distance is not None else {}),
     }
     write_record(path, record)
     shown = ("mode_to_teacher", "mode_to_prior_mean", "teacher_to_prior_mean", "mean_charged_log_prob",
-             "latent_temperature", *shared, *by_window, "action_gap_by_step", "prior_mean_action_gap_by_step")  # fmt: skip
+             "latent_temperature", *shared, *by_window, "action_gap_by_step", "prior_mean_action_gap_by_step",
+             *(("by_goal_distance",) if distance is not None else ()))  # fmt: skip
     print(json.dumps({k: record[k] for k in shown}))
     print(f"-> {path}")
     return 0

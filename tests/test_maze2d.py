@@ -9,10 +9,10 @@ import pytest
 import sb3_spaars
 from sb3_spaars.data import load_dataset
 from sb3_spaars.data.generate import main as generate_main
-from sb3_spaars.data.maze2d import WaypointController, shortest_paths
+from sb3_spaars.data.maze2d import WaypointController, cells_to_goal, shortest_paths
 from sb3_spaars.spaars.warm_start import load_latent_teacher
 from sb3_spaars.tasks import get_task
-from sb3_spaars.tasks.maze2d_maps import MAPS
+from sb3_spaars.tasks.maze2d_maps import EVAL_GOAL_CELLS, MAPS
 
 
 @pytest.mark.parametrize("name", ["umaze", "medium", "large"])
@@ -31,6 +31,20 @@ def test_waypoint_controller_reaches_the_goal_from_the_farthest_cell(name):
         total, done = total + reward, terminated or truncated
     assert not terminated and truncated  # D4RL's maze2d episodes never end early
     assert info["success"] and total > 0.2 * get_task(f"maze2d-{name}").max_episode_steps  # reached it and stayed
+
+
+@pytest.mark.parametrize("name", ["umaze", "medium", "large"])
+def test_path_distances_to_the_goal_grow_by_one_move_along_the_shortest_paths(name):
+    goal = EVAL_GOAL_CELLS[name]
+    toward, distance = shortest_paths(MAPS[name], goal), cells_to_goal(MAPS[name], goal)
+    assert set(distance) == set(toward) and distance[goal] == 0
+    for cell, step in toward.items():
+        if cell != goal:
+            assert distance[cell] == distance[step] + 1
+        for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):  # no free neighbour is more than one move nearer
+            if (nxt := (cell[0] + di, cell[1] + dj)) in distance:
+                assert distance[nxt] >= distance[cell] - 1
+    assert all(d >= abs(c[0] - goal[0]) + abs(c[1] - goal[1]) for c, d in distance.items())  # walls only lengthen
 
 
 def test_maze2d_reward_is_d4rls_half_unit_radius_around_the_fixed_goal():
@@ -485,6 +499,19 @@ def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_
     assert record["share_prior_mean_above_teacher"] == pytest.approx(share, abs=1e-3)
     assert len(record["action_gap_by_step"]) == opal.horizon
     assert record["prior_mean_action_gap_by_step"][0] == pytest.approx(float(gap), abs=2e-3)
+    # Whether each critic's value of the goal has reached the states: Q at the teacher's mode by path distance to it.
+    distance = latent_drift.goal_distances("maze2d-umaze", obs.numpy())
+    assert distance.min() == 0 and distance.max() >= 4  # the umaze's far arm is 4 moves from its goal cell
+    by_goal = record["by_goal_distance"]
+    assert set(by_goal) == {"bands_cells", "shared_q_at_teacher_mode", "teacher_q_at_teacher_mode"}
+    near = distance < 1
+    assert by_goal["shared_q_at_teacher_mode"]["mean_by_band"][0] == pytest.approx(float(q_teacher.mean(0)[near].mean()), abs=2e-3)
+    q_iql = teacher.policy.critic(obs, z_teacher).mean(0).detach()
+    assert by_goal["teacher_q_at_teacher_mode"]["mean_by_band"][0] == pytest.approx(float(q_iql[near].mean()), abs=2e-3)
+    ranks = latent_drift.average_ranks(np.array([3.0, 1.0, 3.0, 2.0]))
+    np.testing.assert_array_equal(ranks, [2.5, 0.0, 2.5, 1.0])  # ties share their mean rank
+    reading = latent_drift.value_by_goal_distance(np.array([0.0, 1.0, 2.0, 5.0]), {"q": th.tensor([4.0, 3.0, 2.0, 1.0])})
+    assert reading["q"] == {"spearman_vs_minus_distance": 1.0, "mean_by_band": [4.0, 2.5, 1.0, None, None]}
     assert latent_drift.main([*argv[:3], "100000", *argv[4:], "--overwrite"]) == 2  # more windows than the data hold
     assert "whole" in capsys.readouterr().err
     assert latent_drift.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite

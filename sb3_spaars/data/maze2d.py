@@ -49,6 +49,19 @@ def shortest_paths(maze_map: list[list[int]], goal: tuple[int, int]) -> dict[tup
     return toward
 
 
+def cells_to_goal(maze_map: list[list[int]], goal: tuple[int, int]) -> dict[tuple[int, int], int]:
+    """For every free cell, how many 4-connected moves its shortest path to ``goal`` takes (:func:`shortest_paths`)."""
+    toward = shortest_paths(maze_map, goal)
+    distance: dict[tuple[int, int], int] = {goal: 0}
+    for start in toward:
+        path = [start]
+        while path[-1] not in distance:
+            path.append(toward[path[-1]])
+        for steps, cell in enumerate(reversed(path)):
+            distance.setdefault(cell, distance[path[-1]] + steps)
+    return distance
+
+
 class WaypointController:
     """D4RL's maze2d expert: plans a cell path to the goal and follows it with a PD law.
 
