@@ -366,6 +366,37 @@ def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_can
     assert "not a maze2d task" in capsys.readouterr().err
 
 
+def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_from_the_same_starts(tmp_path, capsys):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from benchmarks import gate_cost
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    settings = dict(skill_model=opal, offline_data=data, learning_starts=0, batch_size=32, gate_margin=0.0,
+                    policy_kwargs={"net_arch": [16], "n_critics": 2}, seed=0)  # fmt: skip
+    gate = SPAARS("MlpPolicy", "maze2d-umaze", variant="gate", warmup_steps=8, **settings)
+    gate.learn(40)
+    gate.save(tmp_path / "gate.zip")
+    argv = ["maze2d-umaze", str(tmp_path / "gate.zip"), "--episodes", "2", "--out", str(tmp_path), "--label", "g"]
+    assert gate_cost.main(argv) == 0
+    record = json.loads((tmp_path / "maze2d-umaze_g.json").read_text())
+    assert record["gate_margin"] == 0.0 and record["episodes"] == 2 and "commit" in record
+    loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
+    for name, margin in (("as_trained", 0.0), ("gate_shut", float("inf"))):  # the same episodes, by hand
+        env = gym.make("maze2d-umaze")
+        env.reset(seed=0)
+        loaded.policy.gate_margin = margin
+        returns, _ = evaluate_policy(loaded, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True, warn=False)
+        assert record[name]["returns"] == [float(r) for r in returns] and record[name]["success"] in (0.0, 0.5, 1.0)
+    gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0)
+    assert loaded.policy.gate_margin == float("inf")  # the arm's margin is put back afterwards
+    assert gate_cost.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
+    SPAARS("MlpPolicy", "maze2d-umaze", **settings).save(tmp_path / "schedule.zip")
+    assert gate_cost.main(["maze2d-umaze", str(tmp_path / "schedule.zip"), "--out", str(tmp_path)]) == 2
+    assert "no gate" in capsys.readouterr().err
+
+
 def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_success_rate(tmp_path):
     import csv
 
