@@ -78,12 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(not 0.0 <= a <= 1.0 for a in args.alphas):
         print(f"error: --alphas must lie in [0, 1], got {args.alphas}", file=sys.stderr)
         return 2
-    if (opened := open_or_report(args)) is None:
+    if (opened := open_or_report(args, "schedule", "a {variant}-variant model; the blend is the schedule variant's")) is None:
         return 2
     path, model = opened
-    if model.policy.variant != "schedule":
-        print(f"error: {args.model} is a {model.policy.variant}-variant model; the blend is the schedule variant's", file=sys.stderr)
-        return 2
     if args.accepted_raw and model.policy.accepted_actor is None:
         print(f"error: {args.model} keeps no accepted pi_raw (it was trained without handover_guard)", file=sys.stderr)
         return 2

@@ -113,13 +113,18 @@ def open_saved_model(args: argparse.Namespace) -> tuple[Path, SPAARS]:
     return path, load_saved_spaars(args.task, args.model)
 
 
-def open_or_report(args: argparse.Namespace) -> tuple[Path, SPAARS] | None:
-    """:func:`open_saved_model` for a script's ``main``: on bad input, the error on stderr and ``None``."""
+def open_or_report(args: argparse.Namespace, variant: str | None = None, refusal: str = "") -> tuple[Path, SPAARS] | None:
+    """:func:`open_saved_model` for a script's ``main``: on bad input, the error on stderr and ``None``. With
+    ``variant``, a model of the other variant is bad input too: ``refusal`` says why (``{variant}``: the model's)."""
     try:
-        return open_saved_model(args)
+        path, model = open_saved_model(args)
     except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None
+    if variant is not None and model.policy.variant != variant:
+        print(f"error: {args.model}: {refusal.format(variant=model.policy.variant)}", file=sys.stderr)
+        return None
+    return path, model
 
 
 def saved_model_record(prog: str, args: argparse.Namespace, model: SPAARS, argv: list[str] | None) -> dict[str, Any]:

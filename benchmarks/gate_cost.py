@@ -18,10 +18,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_spaars
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
+from benchmarks.run import evaluate_episodes
 from sb3_spaars.cli import positive_int
 from sb3_spaars.spaars.spaars import SPAARS
 
@@ -31,36 +31,26 @@ OUT_DIR = Path("benchmarks/results/gate_cost")
 def evaluate_arm(model: SPAARS, task: str, episodes: int, seed: int, gate_margin: float) -> dict[str, Any]:
     """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires),
     on a fresh env reset with ``seed``, so every arm starts from the same states. The model's margin is restored."""
-    saved, successes = model.policy.gate_margin, []
-
-    def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
-        if local["done"] and "success" in local["info"]:
-            successes.append(float(local["info"]["success"]))
-
+    saved = model.policy.gate_margin
     env = gym.make(task)
     env.reset(seed=seed)
     try:
         model.policy.gate_margin = gate_margin
-        returns, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, callback=record_success,
-                                     return_episode_rewards=True, warn=False)  # fmt: skip
+        returns, success = evaluate_episodes(model, env, episodes)
     finally:
         model.policy.gate_margin = saved
     mean = float(np.mean(returns))
-    return {"returns": [float(r) for r in returns], "mean_return": round(mean, 3),
-            "normalized": round(float(sb3_spaars.get_normalized_score(task, mean)), 3),
-            "success": float(np.mean(successes)) if successes else float("nan")}  # fmt: skip
+    return {"returns": returns, "mean_return": round(mean, 3),
+            "normalized": round(float(sb3_spaars.get_normalized_score(task, mean)), 3), "success": success}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = saved_model_parser("python -m benchmarks.gate_cost", __doc__, OUT_DIR, "maze2d-medium")
     parser.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per arm")
     args = parser.parse_args(argv)
-    if (opened := open_or_report(args)) is None:
+    if (opened := open_or_report(args, "gate", "a {variant}-variant model has no gate to shut; give a gate model")) is None:
         return 2
     path, model = opened
-    if model.policy.variant != "gate":
-        print(f"error: {args.model}: a schedule-variant model has no gate to shut; give a gate model", file=sys.stderr)
-        return 2
     margin = float(model.policy.gate_margin)
     arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, m)
             for name, m in (("as_trained", margin), ("gate_shut", float("inf")))}  # fmt: skip

@@ -49,13 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.task.startswith("maze2d-"):
         print(f"error: the gate map draws a maze; {args.task} is not a maze2d task", file=sys.stderr)
         return 2
-    if (opened := open_or_report(args)) is None:
+    refusal = "this is a {variant}-variant model; the gate map reads a gate model (variant='gate')"
+    if (opened := open_or_report(args, "gate", refusal)) is None:
         return 2
     path, model = opened
-    if model.policy.variant != "gate":
-        print(f"error: {args.model}: this is a schedule-variant model; the gate map reads a gate model (variant='gate')",
-              file=sys.stderr)
-        return 2
     env = gym.make(args.task)
     try:
         stats = rollout_stats(model, env, args.steps, args.seed, deterministic=args.deterministic)

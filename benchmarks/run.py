@@ -38,6 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -367,14 +368,8 @@ class BenchmarkCallback(BaseCallback):
     def evaluate(self) -> None:
         elapsed = time.perf_counter() - self.clock
         speed = (self.env_steps - self.steps_at_clock) / elapsed if self.env_steps > self.steps_at_clock else float("nan")
-        successes: list[float] = []
-
-        def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
-            if local["done"] and "success" in local["info"]:
-                successes.append(float(local["info"]["success"]))
-
-        mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.eval_episodes, deterministic=True,
-                                    callback=record_success)
+        returns, success = evaluate_episodes(self.model, self.eval_env, self.eval_episodes)
+        mean, std = float(np.mean(returns)), float(np.std(returns))  # evaluate_policy's own mean and std
         model = self.model
         row = {
             "step": self.env_steps,
@@ -388,7 +383,7 @@ class BenchmarkCallback(BaseCallback):
             "phase": getattr(model, "phase", ""),
             "alpha": getattr(model, "alpha", ""),
             "gate_fire_rate": self.gate_rate.read(model),
-            "success": float(np.mean(successes)) if successes else float("nan"),
+            "success": success,
         }
         with self.csv_path.open("a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in COLUMNS])
@@ -404,6 +399,20 @@ class BenchmarkCallback(BaseCallback):
             state = {**self.run_state, "counters": counters, "wall_s": self.wall_s()}
             save_checkpoint(self.checkpoint_folder, self.model, state)
         self.clock, self.steps_at_clock = time.perf_counter(), self.env_steps
+
+
+def evaluate_episodes(model: BaseAlgorithm, env: gym.Env, episodes: int) -> tuple[list[float], float]:
+    """``episodes`` deterministic episodes: their returns and the share whose last ``info["success"]`` is true (the
+    maze2d tasks; ``nan`` where the env reports none)."""
+    successes: list[float] = []
+
+    def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
+        if local["done"] and "success" in local["info"]:
+            successes.append(float(local["info"]["success"]))
+
+    returns, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, callback=record_success,
+                                 return_episode_rewards=True, warn=False)  # fmt: skip
+    return [float(r) for r in returns], float(np.mean(successes)) if successes else float("nan")
 
 
 def evaluation_env(env: gym.Env, seed: int, from_step: int) -> Monitor:

@@ -51,14 +51,9 @@ def shortest_paths(maze_map: list[list[int]], goal: tuple[int, int]) -> dict[tup
 
 def cells_to_goal(maze_map: list[list[int]], goal: tuple[int, int]) -> dict[tuple[int, int], int]:
     """For every free cell, how many 4-connected moves its shortest path to ``goal`` takes (:func:`shortest_paths`)."""
-    toward = shortest_paths(maze_map, goal)
-    distance: dict[tuple[int, int], int] = {goal: 0}
-    for start in toward:
-        path = [start]
-        while path[-1] not in distance:
-            path.append(toward[path[-1]])
-        for steps, cell in enumerate(reversed(path)):
-            distance.setdefault(cell, distance[path[-1]] + steps)
+    distance: dict[tuple[int, int], int] = {}
+    for cell, step in shortest_paths(maze_map, goal).items():  # breadth-first order: each cell after its next step
+        distance[cell] = 0 if cell == step else distance[step] + 1
     return distance
 
 

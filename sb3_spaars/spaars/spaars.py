@@ -757,7 +757,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             assert window is not None and policy.window_critic_target is not None  # __init__ checked latent_critic
             self.latent_init_report["window_critic"] = inherit_window_critic(window, teacher_critic)
             policy.window_critic_target.load_state_dict(window.state_dict())
-            window.optimizer.state.clear()
         if self.latent_ent_coef in INHERITED_TEMPERATURES:
             self.latent_init_report["temperature"] = self.inherit_temperature(teacher_model)
         print(
