@@ -766,6 +766,10 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         assert {inherited.pop("offline_reward"), inherited.pop("rnd_coef")} == {"dataset", 0.0}
         critic = bench.METHODS["spaars_supe+awr_window_critic"].hyperparams(task)
         assert {critic.pop("offline_reward"), critic.pop("rnd_coef")} == {"optimistic", 0.1} and inherited == critic
+        gate = bench.METHODS["spaars_supe+guarded_gate"].hyperparams(task)
+        handover = (gate.pop("gate_latent"), gate.pop("handover_guard"))  # the locomotion gate entry's, as its lockout
+        assert handover == ("frozen", True) == (locomotion["gate_latent"], locomotion["handover_guard"])
+        assert gate == bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -476,6 +476,47 @@ def test_the_locomotion_lockout_holds_an_inherited_pi_z_on_skills_then_lets_it_t
     assert int(model.policy.phase) == 2 and not th.allclose(mode(), inherited)
 
 
+def test_the_guarded_gate_over_skills_holds_pi_z_and_plays_it_where_it_fires_until_a_window_accepts_the_blend(tmp_path):
+    """spaars_supe+guarded_gate's settings (the locomotion gate entry's): pi_z frozen after the lockout, and where the
+    window-held gate fires it executes the blend at the hand-over guard's alpha, 0 until a window of probes accepts."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    guarded = dict(latent_divergence="prior_kl", latent_kl_ramp="returns", latent_kl_tolerance=2.0, latent_kl_evidence="mode",
+                   latent_kl_rollback=True, latent_target_kl=5.0, handover_guard=True, gate_latent="frozen")
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, offline_ratio=0.5,
+                   latent_init=str(tmp_path / "opal_iql.zip"), latent_init_steps=200, warmup_steps=100, learning_starts=20,
+                   batch_size=32, gate_margin=0.0, gate_sigma_max=1e9, policy_kwargs={"net_arch": [16], "n_critics": 2},
+                   seed=0, **guarded)  # fmt: skip
+    obs = th.as_tensor(data["observations"][:64], dtype=th.float32)
+
+    def mode() -> th.Tensor:
+        with th.no_grad():
+            return model.policy.latent_action(obs, deterministic=True)[2].clone()
+
+    model.learn(120)
+    assert int(model.policy.phase) == 2
+    after_lockout = mode()
+    model.learn(300, reset_num_timesteps=False)  # inside the guard's reference window (10 probes of 300 steps)
+    th.testing.assert_close(mode(), after_lockout)  # gate_latent='frozen': pi_z takes no step after the lockout
+    assert model.gate_tally[0] > 0 and float(model.policy.accepted_alpha) == 0.0  # the gate fired; nothing accepted yet
+    with th.no_grad():
+        a_z = model.policy.latent_action(obs, True)[2]
+    starts = np.ones(64, dtype=bool)
+    for step in range(4):  # one window: fired or not, each state plays Dec(z, s) of the window's z at alpha 0
+        action, _ = model.predict(obs.numpy(), episode_start=starts if step == 0 else ~starts, deterministic=True)
+        with th.no_grad():
+            held = model.policy.decode(model.policy._held["predict"]["z"], obs)
+        np.testing.assert_allclose(action, model.policy.to_env_scale(held).numpy(), atol=1e-5)
+        if step == 0:
+            np.testing.assert_allclose(action, model.policy.to_env_scale(a_z).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="and not handover_guard"):
+        SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data,
+               **{**guarded, "gate_latent": "guarded"})  # fmt: skip
+
+
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
     import torch as th
 
