@@ -6,8 +6,8 @@ Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 9
 offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s (these three over the
 first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget;
 on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves,
-and, where SUPE ran, the steps each method needs to reach SUPE's final success rate (the paper's sample-efficiency
-claim); there the falls column counts wall strikes, the maze's own unsafe events.
+and, where SUPE ran, the steps each method needs to reach SUPE's final success rate and its final score (the
+paper's sample-efficiency claim); there the falls column counts wall strikes, the maze's own unsafe events.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 
@@ -63,22 +63,23 @@ def table_methods(task: str, runs: list) -> list[str]:
     return [m for m in METHODS if m in ran or m in planned]
 
 
-def supe_final_success(runs: list) -> float | None:
-    """SUPE's final success rate on a task (0-1): the mean over its runs of their last evaluation's; None without SUPE."""
-    finals = [float(r.columns["success"][-1]) for r in runs if r.method == "supe" and "success" in r.columns]
+def supe_final(runs: list, column: str = "success") -> float | None:
+    """SUPE's final ``column`` on a task (``"success"``, 0-1, or ``"normalized"``): the mean over its runs of their last
+    evaluation's; None without SUPE."""
+    finals = [float(r.columns[column][-1]) for r in runs if r.method == "supe" and column in r.columns]
     return float(np.mean(finals)) if finals else None
 
 
-def steps_to_reach(run, target: float) -> float:
-    """The first evaluation step whose success rate is at least ``target`` (issue 20's sample-efficiency reading); NaN if
+def steps_to_reach(run, target: float, column: str = "success") -> float:
+    """The first evaluation step whose ``column`` is at least ``target`` (issue 20's sample-efficiency reading); NaN if
     the run never reached it."""
-    reached = run.steps[run.columns["success"] >= target - 1e-9]
+    reached = run.steps[run.columns[column] >= target - 1e-9]
     return float(reached[0]) if len(reached) else float("nan")
 
 
-def reach_cell(members: list, target: float) -> str:
-    """Steps to ``target`` over the seeds that reached it, and how many did."""
-    steps = [steps_to_reach(r, target) for r in members]
+def reach_cell(members: list, target: float, column: str = "success") -> str:
+    """Steps to ``target`` of ``column`` over the seeds that reached it, and how many did."""
+    steps = [steps_to_reach(r, target, column) for r in members]
     reached = np.asarray([v / 1000.0 for v in steps if np.isfinite(v)])
     if not len(reached):
         return f"not reached (0/{len(steps)} seeds)"
@@ -176,10 +177,14 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     lines += [f"Command for each run: {', '.join(f'`{c}`' for c in shapes)}; then `python -m benchmarks.report`.", ""]
     window = f"first {SAFETY_WINDOW // 1000}k"
     success = scores_success(runs)
-    target = supe_final_success(runs) if success else None
+    target = supe_final(runs) if success else None
+    # A run that starts at SUPE's final success rate (pi_z inheriting OPAL-IQL's) reads 0k whatever its score: the
+    # score's column tells those apart.
+    score_target = supe_final(runs, "normalized") if success else None
     rates = " success % at 50k | 100k | 300k |" if success else ""
-    if target is not None:
-        rates += f" steps to SUPE's final success rate ({100 * target:.0f}%) |"
+    if target is not None and score_target is not None:
+        rates += (f" steps to SUPE's final success rate ({100 * target:.0f}%) | steps to SUPE's final score "
+                  f"({score_target:.1f}) |")
     unsafe = "wall strikes" if get_task(task).family == "maze2d" else "falls"  # the CSV's falls column counts either
     header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
               f"env-steps/s, {window} | seeds |")
@@ -187,7 +192,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     for method in table_methods(task, runs):
         members = [r for r in runs if r.method == method]
         if not members:
-            rest = (" - | - | - |" if success else "") + (" - |" if target is not None else "")
+            rest = (" - | - | - |" if success else "") + (" - | - |" if target is not None else "")
             lines.append(f"| {method} | not run | not run | not run | not run |{rest} - | - | - | 0 |")
             continue
         dips, falls, speeds = first_window(members)
@@ -196,8 +201,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
         if success:
             row += [cell([100.0 * value_at(r, b, "success") for r in members], digits=0) for b in BUDGETS]
-        if target is not None:
-            row.append(reach_cell(members, target))
+        if target is not None and score_target is not None:
+            row += [reach_cell(members, target), reach_cell(members, score_target, "normalized")]
         row.append(cell(dips))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))

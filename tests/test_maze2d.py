@@ -397,7 +397,7 @@ def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_from
     assert "no gate" in capsys.readouterr().err
 
 
-def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_success_rate(tmp_path):
+def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_success_rate_and_score(tmp_path):
     import csv
 
     from benchmarks import run as bench
@@ -412,18 +412,19 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
                 writer = csv.DictWriter(f, fieldnames=bench.COLUMNS, restval="nan")
                 writer.writeheader()
                 for step, rate in zip((0, 50_000, 100_000), rates, strict=True):
-                    writer.writerow({"step": step, "normalized": 100 * rate, "return": rate, "falls": step // 1000,
+                    score = (100 if method == "supe" else 50) * rate  # SAC succeeds as often at half SUPE's score
+                    writer.writerow({"step": step, "normalized": score, "return": rate, "falls": step // 1000,
                                      "steps_per_s": 50.0, "success": rate})
             draw = {"task_id": "maze2d-medium", "protocol": "generated", "dataset_goal_step_fraction": 0.025,
                     "dataset_normalized_score": None}
             (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": draw,
                                                                "command": f"python -m benchmarks.run --methods {method} --seeds {seed}"}))
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
-    assert "| steps to SUPE's final success rate (70%) |" in report
+    assert "| steps to SUPE's final success rate (70%) | steps to SUPE's final score (70.0) |" in report
     rows = {line.split(" | ")[0][2:]: line for line in report.splitlines() if line.startswith("| supe |") or line.startswith("| sac |")}
-    assert "| 100k (1/2 seeds) |" in rows["supe"]  # seed 0 at 100k; seed 1 ended at 60%
-    assert "| 50k (1/2 seeds) |" in rows["sac"]
-    assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | 0 |" in report
+    assert "| 100k (1/2 seeds) | 100k (1/2 seeds) |" in rows["supe"]  # seed 0 at 100k; seed 1 ended at 60%
+    assert "| 50k (1/2 seeds) | not reached (0/2 seeds) |" in rows["sac"]
+    assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | - | 0 |" in report
     assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
 
 
