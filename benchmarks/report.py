@@ -182,7 +182,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     # score's column tells those apart.
     score_target = supe_final(runs, "normalized") if success else None
     rates = " success % at 50k | 100k | 300k |" if success else ""
-    if target is not None and score_target is not None:
+    reach = target is not None and score_target is not None
+    if reach:
         rates += (f" steps to SUPE's final success rate ({100 * target:.0f}%) | steps to SUPE's final score "
                   f"({score_target:.1f}) |")
     unsafe = "wall strikes" if get_task(task).family == "maze2d" else "falls"  # the CSV's falls column counts either
@@ -192,7 +193,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     for method in table_methods(task, runs):
         members = [r for r in runs if r.method == method]
         if not members:
-            rest = (" - | - | - |" if success else "") + (" - | - |" if target is not None else "")
+            rest = (" - | - | - |" if success else "") + (" - | - |" if reach else "")
             lines.append(f"| {method} | not run | not run | not run | not run |{rest} - | - | - | 0 |")
             continue
         dips, falls, speeds = first_window(members)
@@ -201,7 +202,8 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         row += [cell([value_at(r, b) for r in members]) for b in BUDGETS]
         if success:
             row += [cell([100.0 * value_at(r, b, "success") for r in members], digits=0) for b in BUDGETS]
-        if target is not None and score_target is not None:
+        if reach:
+            assert target is not None and score_target is not None
             row += [reach_cell(members, target), reach_cell(members, score_target, "normalized")]
         row.append(cell(dips))
         row.append(cell(falls, digits=0))

@@ -197,8 +197,9 @@ METHODS = {
                                             ("latent_init_critic", True), ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # ... with the locomotion gate entry's hand-over too (_GATE_FROZEN): pi_z frozen after the lockout, and where the
     # gate fires it executes the blend at the hand-over guard's alpha, raised from 0 only as probe windows show the
-    # blend loses nothing. With the gate held shut the 20-30k models play 50-52 at 100% success, and as trained the
-    # gate's picks cost 4-57 points in 7 of 10 (benchmarks/results/gate_cost, RESULTS.md).
+    # blend loses nothing (what predict plays; training's fired windows run at the guard's scheduled alpha). With the
+    # gate held shut the ten 20-30k gate models read play 49.6-51.7 (39.1 on two) at 100% success; as trained the
+    # gate's picks cost 4-57 points in 7, gain 24 in 1 and do nothing in 2 (benchmarks/results/gate_cost, RESULTS.md).
     "spaars_supe+guarded_gate": Method("spaars_sac", "spaars_gate.yml", True, _GATE_FROZEN),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),

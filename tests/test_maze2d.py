@@ -512,6 +512,7 @@ def test_the_guarded_gate_over_skills_holds_pi_z_and_plays_it_where_it_fires_unt
             held = model.policy.decode(model.policy._held["predict"]["z"], obs)
         np.testing.assert_allclose(action, model.policy.to_env_scale(held).numpy(), atol=1e-5)
         if step == 0:
+            assert model.policy._held["predict"]["raw"].any()  # some windows fired: they too play Dec(z, s)
             np.testing.assert_allclose(action, model.policy.to_env_scale(a_z).numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="and not handover_guard"):
         SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data,
