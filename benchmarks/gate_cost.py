@@ -1,10 +1,12 @@
-"""What the gate's picks cost a saved gate model: deterministic evaluation episodes as trained and with the gate held
-shut (the model's pi_z alone, as ``predict`` plays it), from the same starts:
+"""What the gate's picks cost a saved gate model: deterministic evaluation episodes as trained, with the gate held
+shut (the model's pi_z alone, as ``predict`` plays it) and with it held open (every window handed to pi_raw, as
+``predict`` plays it: the accepted blend where ``handover_guard`` keeps one), from the same starts:
 
     python -m benchmarks.gate_cost maze2d-medium \
         logs/benchmarks/checkpoints/maze2d-medium/spaars_supe/seed0/step_000020000/model.zip
 
-Where shutting the gate scores higher, the gate handed windows to a pi_raw its critic overrates. Writes
+Where shutting the gate scores higher, the gate handed windows to a pi_raw its critic overrates; the open arm says
+whether that pi_raw can play at all, i.e. whether the gate chose badly between two policies or had only one. Writes
 ``benchmarks/results/gate_cost/<task>_<label>.json`` with the provenance: each arm's episode returns, mean, D4RL
 normalized score and success rate (the maze2d tasks' ``info["success"]`` at the episode's end).
 """
@@ -28,17 +30,28 @@ from sb3_spaars.spaars.spaars import SPAARS
 OUT_DIR = Path("benchmarks/results/gate_cost")
 
 
-def evaluate_arm(model: SPAARS, task: str, episodes: int, seed: int, gate_margin: float) -> dict[str, Any]:
-    """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires),
-    on a fresh env reset with ``seed``, so every arm starts from the same states. The model's margin is restored."""
-    saved = model.policy.gate_margin
+# Each arm's gate: (margin, sigma_max), None for the model's own. Shut: no advantage exceeds inf. Open: every finite
+# advantage exceeds -inf and every finite ensemble std is below inf.
+ARMS: dict[str, tuple[float, float] | None] = {"as_trained": None, "gate_shut": (float("inf"), float("inf")),
+                                               "gate_open": (-float("inf"), float("inf"))}  # fmt: skip
+
+
+def evaluate_arm(
+    model: SPAARS, task: str, episodes: int, seed: int, gate_margin: float, gate_sigma_max: float | None = None
+) -> dict[str, Any]:
+    """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires) and
+    its ``gate_sigma_max`` (the model's own when None), on a fresh env reset with ``seed``, so every arm starts from
+    the same states. The model's gate settings are restored."""
+    policy = model.policy
+    saved = policy.gate_margin, policy.gate_sigma_max
     env = gym.make(task)
     env.reset(seed=seed)
     try:
-        model.policy.gate_margin = gate_margin
+        policy.gate_margin = gate_margin
+        policy.gate_sigma_max = saved[1] if gate_sigma_max is None else gate_sigma_max
         returns, success = evaluate_episodes(model, env, episodes)
     finally:
-        model.policy.gate_margin = saved
+        policy.gate_margin, policy.gate_sigma_max = saved
     mean = float(np.mean(returns))
     return {"returns": returns, "mean_return": round(mean, 3),
             "normalized": round(float(sb3_spaars.get_normalized_score(task, mean)), 3), "success": success}  # fmt: skip
@@ -51,11 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     if (opened := open_or_report(args, "gate", "a {variant}-variant model has no gate to shut; give a gate model")) is None:
         return 2
     path, model = opened
-    margin = float(model.policy.gate_margin)
-    arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, m)
-            for name, m in (("as_trained", margin), ("gate_shut", float("inf")))}  # fmt: skip
-    record = {**saved_model_record(parser.prog, args, model, argv), "episodes": args.episodes, "gate_margin": margin,
-              "phase": int(model.phase), **arms}  # fmt: skip
+    own = float(model.policy.gate_margin), float(model.policy.gate_sigma_max)
+    arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, *(gate or own)) for name, gate in ARMS.items()}
+    record = {**saved_model_record(parser.prog, args, model, argv), "episodes": args.episodes, "gate_margin": own[0],
+              "gate_sigma_max": own[1], "phase": int(model.phase), **arms}  # fmt: skip
+    if model.policy.keep_accepted_raw:  # the guarded gate: the open arm plays the blend at this alpha
+        record["accepted_alpha"] = float(model.policy.accepted_alpha)
     write_record(path, record)
     print(json.dumps({name: {k: arm[k] for k in ("normalized", "success")} for name, arm in arms.items()}))
     print(f"-> {path}")

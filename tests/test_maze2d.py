@@ -366,7 +366,8 @@ def test_gate_map_draws_where_the_window_held_gate_fires_and_refuses_what_it_can
     assert "not a maze2d task" in capsys.readouterr().err
 
 
-def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_from_the_same_starts(tmp_path, capsys):
+def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_and_open_from_the_same_starts(tmp_path, capsys):
+    import torch as th
     from stable_baselines3.common.evaluation import evaluate_policy
 
     from benchmarks import gate_cost
@@ -383,14 +384,19 @@ def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_from
     record = json.loads((tmp_path / "maze2d-umaze_g.json").read_text())
     assert record["gate_margin"] == 0.0 and record["episodes"] == 2 and "commit" in record
     loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
-    for name, margin in (("as_trained", 0.0), ("gate_shut", float("inf"))):  # the same episodes, by hand
+    sigma_max = loaded.policy.gate_sigma_max
+    for name, margin in (("as_trained", 0.0), ("gate_shut", float("inf")), ("gate_open", -float("inf"))):  # by hand
         env = gym.make("maze2d-umaze")
         env.reset(seed=0)
-        loaded.policy.gate_margin = margin
+        loaded.policy.gate_margin, loaded.policy.gate_sigma_max = margin, (sigma_max if name == "as_trained" else float("inf"))
         returns, _ = evaluate_policy(loaded, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True, warn=False)
         assert record[name]["returns"] == [float(r) for r in returns] and record[name]["success"] in (0.0, 0.5, 1.0)
-    gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0)
-    assert loaded.policy.gate_margin == float("inf")  # the arm's margin is put back afterwards
+    with th.no_grad():  # held open, every window goes to pi_raw: predict plays it alone (no guard, no blend)
+        obs = th.as_tensor(data["observations"][:16], dtype=th.float32)
+        action, _ = loaded.predict(obs.numpy(), episode_start=np.ones(16, dtype=bool), deterministic=True)
+        np.testing.assert_allclose(action, loaded.policy.to_env_scale(loaded.policy.actor(obs, deterministic=True)).numpy(), atol=1e-5)
+    gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0, 1.0)
+    assert (loaded.policy.gate_margin, loaded.policy.gate_sigma_max) == (-float("inf"), float("inf"))  # put back afterwards
     assert gate_cost.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     SPAARS("MlpPolicy", "maze2d-umaze", **settings).save(tmp_path / "schedule.zip")
     assert gate_cost.main(["maze2d-umaze", str(tmp_path / "schedule.zip"), "--out", str(tmp_path)]) == 2
