@@ -201,6 +201,13 @@ METHODS = {
     # gate held shut the ten 20-30k gate models read play 49.6-51.7 (39.1 on two) at 100% success; as trained the
     # gate's picks cost 4-57 points in 7, gain 24 in 1 and do nothing in 2 (benchmarks/results/gate_cost, RESULTS.md).
     "spaars_supe+guarded_gate": Method("spaars_sac", "spaars_gate.yml", True, _GATE_FROZEN),
+    # ... with the soft target charging pi_z's density only while pi_z trains (latent_charge_training_only): here never,
+    # as pi_z holds still through the lockout's reference window and is frozen after it, so the target charges pi_raw's
+    # density alone, where the gate gave pi_raw the window. Held open, the gate models' pi_raw scores -5.0 (0% success)
+    # at 20-30k, where RLPD scores 107 / 156 at 30k: their critic charges ~2.3 per step for pi_z's KL, above the goal's
+    # reward of 1, and rates the goal below the start (RESULTS.md).
+    "spaars_supe+guarded_gate_raw_charge": Method("spaars_sac", "spaars_gate.yml", True,
+                                                  (*_GATE_FROZEN, ("latent_charge_training_only", True))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -770,6 +770,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         handover = (gate.pop("gate_latent"), gate.pop("handover_guard"))  # the locomotion gate entry's, as its lockout
         assert handover == ("frozen", True) == (locomotion["gate_latent"], locomotion["handover_guard"])
         assert gate == bench.METHODS["spaars_supe+safe_latent"].hyperparams(task)
+        uncharged = bench.METHODS["spaars_supe+guarded_gate_raw_charge"].hyperparams(task)
+        assert uncharged.pop("latent_charge_training_only") is True
+        assert uncharged == bench.METHODS["spaars_supe+guarded_gate"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -525,6 +525,43 @@ def test_the_guarded_gate_over_skills_holds_pi_z_and_plays_it_where_it_fires_unt
                **{**guarded, "gate_latent": "guarded"})  # fmt: skip
 
 
+def test_latent_charge_training_only_charges_no_density_for_a_pi_z_that_holds_still(tmp_path):
+    """latent_charge_training_only: the soft target charges pi_z's density only while pi_z trains; in the trust
+    region's reference window and after the lockout with gate_latent='frozen' it charges pi_raw's alone, where the gate
+    gave the window to pi_raw."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    guarded = dict(latent_divergence="prior_kl", latent_kl_ramp="returns", latent_kl_tolerance=2.0, latent_kl_evidence="mode",
+                   latent_kl_rollback=True, latent_target_kl=5.0, handover_guard=True, gate_latent="frozen")
+    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
+    charges = {}
+    for only in (False, True):
+        model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=50,
+                       learning_starts=20, batch_size=32, gate_margin=0.0, gate_sigma_max=1e9, seed=0,
+                       latent_charge_training_only=only, policy_kwargs={"net_arch": [16], "n_critics": 2}, **guarded)  # fmt: skip
+        for phase, steps in ((1, 30), (2, 40)):  # inside the reference window, then past the lockout
+            model.learn(steps, reset_num_timesteps=False)
+            assert int(model.policy.phase) == phase and model.latent_holds_still
+            with th.no_grad():
+                nxt, charge = model.next_behaviour(obs, model.policy.role)
+                ent_z, ent_raw = model.log_latent_ent_coef.exp(), model.log_ent_coef.exp()
+            latent = ent_z * nxt.log_prob_z
+            raw = ent_raw * nxt.log_prob_raw if nxt.log_prob_raw is not None else th.zeros_like(latent)
+            fired = nxt.uses_raw
+            th.testing.assert_close(charge, th.where(fired, raw, th.zeros_like(latent) if only else latent))
+            charges[only, phase] = (charge, fired, latent)
+    for phase in (1, 2):
+        charge, fired, latent = charges[False, phase]
+        assert latent[~fired].abs().min() > 0  # what the paper's target charges and the setting leaves out
+    assert charges[True, 2][1].any() and (charges[True, 2][0][charges[True, 2][1]] != 0).all()  # pi_raw's windows: charged
+    saved = tmp_path / "uncharged.zip"
+    model.save(saved)
+    assert SPAARS.load(saved, offline_data=data).latent_charge_training_only
+
+
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
     import torch as th
 

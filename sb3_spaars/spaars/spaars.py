@@ -470,6 +470,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     :param latent_charge_per_decision: not in the paper (``False``: every raw step): with temporal skills (H > 1) the
         soft target charges pi_z's density ``1 / H`` per raw step, once per H-step decision, as SUPE's critic over
         windows does (:func:`~sb3_spaars.spaars.equations.latent_charge_share`); no effect with H = 1.
+    :param latent_charge_training_only: not in the paper (``False``: the paper's soft target charges pi_z's density
+        whenever pi_z acts at s'): charge it only in updates where pi_z trains, none while it holds still (the trust
+        region's reference window, ``gate_latent="frozen"`` after the lockout). The charge prices the exploration of
+        the actor being improved; a pi_z that takes no step is part of the environment to the actor that does, and its
+        charge only reshapes the task's reward: on maze2d, pi_z's KL at OPAL-IQL's temperature charges ~2.3 per raw
+        step, above the goal's reward of 1, so the charged critic rates the goal lower than the start (RESULTS.md).
     :param critic_mc_floor: not in the paper (``False`` = the paper's soft target): the soft TD target of each
         dataset transition is held at or above the discounted return that followed it in the dataset,
         ``y = max(y_soft, G)`` (:func:`~sb3_spaars.spaars.equations.monte_carlo_floor`; Cal-QL's Monte Carlo lower
@@ -553,6 +559,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         offline_reward: str = "dataset",
         optimistic_rnd_coef: float = 1.0,
         latent_charge_per_decision: bool = False,
+        latent_charge_training_only: bool = False,
         critic_mc_floor: bool = False,
         critic_pretrain_steps: int = 0,
         frozen_feature_cache: bool = True,
@@ -672,6 +679,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.offline_ratio = offline_ratio
         self.offline_reward, self.optimistic_rnd_coef = offline_reward, float(optimistic_rnd_coef)
         self.latent_charge_per_decision = bool(latent_charge_per_decision)
+        self.latent_charge_training_only = bool(latent_charge_training_only)
         self.offline_rows: tuple[int, int] | None = None  # the buffer rows the offline data fills
         self.critic_mc_floor = bool(critic_mc_floor)
         self._mc_floor: np.ndarray | None = None  # per buffer row (critic_mc_floor), rebuilt from the buffer, not saved
@@ -1242,6 +1250,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             next_obs, deterministic=False, critic=critic, with_latent=False, role=role, prior=next_prior
         )
         share = latent_charge_share(policy.skill_model.horizon, getattr(self, "latent_charge_per_decision", False))
+        if getattr(self, "latent_charge_training_only", False) and self.latent_holds_still:
+            share = 0.0
         return nxt, entropy_charge(role.target_charges, nxt.log_prob_z, nxt.log_prob_raw, ent_z, ent_raw, nxt.uses_raw, share)
 
     @th.no_grad()
