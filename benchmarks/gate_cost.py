@@ -6,7 +6,9 @@ shut (the model's pi_z alone, as ``predict`` plays it) and with it held open (ev
         logs/benchmarks/checkpoints/maze2d-medium/spaars_supe/seed0/step_000020000/model.zip
 
 Where shutting the gate scores higher, the gate handed windows to a pi_raw its critic overrates; the open arm says
-whether that pi_raw can play at all, i.e. whether the gate chose badly between two policies or had only one. Writes
+whether that pi_raw can play at all, i.e. whether the gate chose badly between two policies or had only one. With
+``handover_guard`` the open arm plays the accepted blend, so a guarded model also gets ``raw_alone``: pi_raw's current
+weights by their mode at every step (what the guard's next candidates draw on, not what ``predict`` plays). Writes
 ``benchmarks/results/gate_cost/<task>_<label>.json`` with the provenance: each arm's episode returns, mean, D4RL
 normalized score and success rate (the maze2d tasks' ``info["success"]`` at the episode's end).
 """
@@ -20,6 +22,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 
 import sb3_spaars
 from benchmarks.checkpoints import open_or_report, saved_model_parser, saved_model_record, write_record
@@ -36,12 +39,32 @@ ARMS: dict[str, tuple[float, float] | None] = {"as_trained": None, "gate_shut": 
                                                "gate_open": (-float("inf"), float("inf"))}  # fmt: skip
 
 
+class RawAlone:
+    """A gate model's pi_raw, its current weights by their mode at every step, behind SB3's ``predict``."""
+
+    def __init__(self, model: SPAARS) -> None:
+        self.policy = model.policy
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+        obs = th.as_tensor(np.asarray(observation), dtype=th.float32).reshape(-1, self.policy.observation_space.shape[0])
+        with th.no_grad():
+            action = self.policy.to_env_scale(self.policy.actor(obs, deterministic=True))
+        return action.numpy(), None
+
+
 def evaluate_arm(
-    model: SPAARS, task: str, episodes: int, seed: int, gate_margin: float, gate_sigma_max: float | None = None
+    model: SPAARS,
+    task: str,
+    episodes: int,
+    seed: int,
+    gate_margin: float,
+    gate_sigma_max: float | None = None,
+    raw_alone: bool = False,
 ) -> dict[str, Any]:
     """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires) and
-    its ``gate_sigma_max`` (the model's own when None), on a fresh env reset with ``seed``, so every arm starts from
-    the same states. The model's gate settings are restored."""
+    its ``gate_sigma_max`` (the model's own when None), or of pi_raw alone (``raw_alone``, :class:`RawAlone`), on a
+    fresh env reset with ``seed``, so every arm starts from the same states. The model's gate settings are restored."""
     policy = model.policy
     saved = policy.gate_margin, policy.gate_sigma_max
     env = gym.make(task)
@@ -49,7 +72,7 @@ def evaluate_arm(
     try:
         policy.gate_margin = gate_margin
         policy.gate_sigma_max = saved[1] if gate_sigma_max is None else gate_sigma_max
-        returns, success = evaluate_episodes(model, env, episodes)
+        returns, success = evaluate_episodes(RawAlone(model) if raw_alone else model, env, episodes)  # type: ignore[arg-type]
     finally:
         policy.gate_margin, policy.gate_sigma_max = saved
     mean = float(np.mean(returns))
@@ -70,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
               "gate_sigma_max": own[1], "phase": int(model.phase), **arms}  # fmt: skip
     if model.policy.keep_accepted_raw:  # the guarded gate: the open arm plays the blend at this alpha
         record["accepted_alpha"] = float(model.policy.accepted_alpha)
+        arms["raw_alone"] = record["raw_alone"] = evaluate_arm(model, args.task, args.episodes, args.seed, *own, True)
     write_record(path, record)
     print(json.dumps({name: {k: arm[k] for k in ("normalized", "success")} for name, arm in arms.items()}))
     print(f"-> {path}")

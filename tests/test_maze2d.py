@@ -398,6 +398,22 @@ def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_and_
     gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0, 1.0)
     assert (loaded.policy.gate_margin, loaded.policy.gate_sigma_max) == (-float("inf"), float("inf"))  # put back afterwards
     assert gate_cost.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
+    assert "raw_alone" not in record  # unguarded: the open arm already plays pi_raw alone
+    guarded = SPAARS("MlpPolicy", "maze2d-umaze", variant="gate", warmup_steps=8, handover_guard=True, **settings)
+    guarded.learn(40)
+    guarded.save(tmp_path / "guarded.zip")
+    assert gate_cost.main(["maze2d-umaze", str(tmp_path / "guarded.zip"), "--episodes", "1", "--out", str(tmp_path), "--label", "h"]) == 0
+    record = json.loads((tmp_path / "maze2d-umaze_h.json").read_text())
+    assert record["accepted_alpha"] == 0.0 and record["gate_open"]["returns"] == record["gate_shut"]["returns"]  # alpha 0
+    env = gym.make("maze2d-umaze")
+    env.reset(seed=0)
+    raw = gate_cost.RawAlone(guarded)
+    returns, _ = evaluate_policy(raw, env, n_eval_episodes=1, deterministic=True, return_episode_rewards=True, warn=False)
+    assert record["raw_alone"]["returns"] == [float(r) for r in returns]
+    obs = th.as_tensor(data["observations"][:16], dtype=th.float32)
+    with th.no_grad():
+        expected = guarded.policy.to_env_scale(guarded.policy.actor(obs, deterministic=True)).numpy()
+    np.testing.assert_allclose(raw.predict(obs.numpy())[0], expected, atol=1e-6)  # pi_raw's own mode, not the blend
     SPAARS("MlpPolicy", "maze2d-umaze", **settings).save(tmp_path / "schedule.zip")
     assert gate_cost.main(["maze2d-umaze", str(tmp_path / "schedule.zip"), "--out", str(tmp_path)]) == 2
     assert "no gate" in capsys.readouterr().err
