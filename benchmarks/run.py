@@ -208,6 +208,12 @@ METHODS = {
     # reward of 1, and rates the goal below the start (RESULTS.md).
     "spaars_supe+guarded_gate_raw_charge": Method("spaars_sac", "spaars_gate.yml", True,
                                                   (*_GATE_FROZEN, ("latent_charge_training_only", True))),
+    # ... fitted on the dataset's own rewards (no SUPE optimistic labels, no RND bonus), as RLPD's critic is: held open,
+    # the row above's pi_raw navigates from none of ten starts at 30k (its 20% are two starts beside the goal), and its
+    # shared critic rates states ten cells from the goal above those three to six away (RESULTS.md).
+    "spaars_supe+raw_charge_no_novelty": Method("spaars_sac", "spaars_gate.yml", True,
+                                                (*_GATE_FROZEN, ("latent_charge_training_only", True),
+                                                 ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),
