@@ -47,10 +47,10 @@ class RawAlone:
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
-        obs = th.as_tensor(np.asarray(observation), dtype=th.float32).reshape(-1, self.policy.observation_space.shape[0])
+        obs, _ = self.policy.obs_to_tensor(observation)
         with th.no_grad():
-            action = self.policy.to_env_scale(self.policy.actor(obs, deterministic=True))
-        return action.numpy(), None
+            action = self.policy.to_env_scale(self.policy.raw_action(obs, deterministic=True)[0])
+        return action.cpu().numpy(), None
 
 
 def evaluate_arm(
@@ -93,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
               "gate_sigma_max": own[1], "phase": int(model.phase), **arms}  # fmt: skip
     if model.policy.keep_accepted_raw:  # the guarded gate: the open arm plays the blend at this alpha
         record["accepted_alpha"] = float(model.policy.accepted_alpha)
-        arms["raw_alone"] = record["raw_alone"] = evaluate_arm(model, args.task, args.episodes, args.seed, *own, True)
+        arms["raw_alone"] = record["raw_alone"] = evaluate_arm(
+            model, args.task, args.episodes, args.seed, *own, raw_alone=True
+        )
     write_record(path, record)
     print(json.dumps({name: {k: arm[k] for k in ("normalized", "success")} for name, arm in arms.items()}))
     print(f"-> {path}")

@@ -774,9 +774,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         assert uncharged.pop("latent_charge_training_only") is True
         assert uncharged == bench.METHODS["spaars_supe+guarded_gate"].hyperparams(task)
         plain_gate = bench.METHODS["spaars_supe+raw_charge_no_novelty"].hyperparams(task)
+        assert plain_gate.pop("latent_charge_training_only") is True
         assert {plain_gate.pop("offline_reward"), plain_gate.pop("rnd_coef")} == {"dataset", 0.0}
-        charged = bench.METHODS["spaars_supe+guarded_gate_raw_charge"].hyperparams(task)
-        assert {charged.pop("offline_reward"), charged.pop("rnd_coef")} == {"optimistic", 0.1} and plain_gate == charged
+        assert {uncharged.pop("offline_reward"), uncharged.pop("rnd_coef")} == {"optimistic", 0.1} and plain_gate == uncharged
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():
