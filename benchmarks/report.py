@@ -99,21 +99,29 @@ def cell(values: list[float], digits: int = 1) -> str:
     return f"{shown:.{digits}f} +/- {half[0]:.{digits}f} (n={len(values)})"
 
 
-def against_sac(runs: list, budget: int = 100_000) -> str:
-    """One line naming the methods whose mean score at ``budget`` is below SAC from scratch's, and by how much."""
-    means = {}
+def against(runs: list, reference: str = "sac", name: str = "SAC", label: str = "SAC from scratch",
+            budget: int = 100_000) -> str:
+    """One line naming the methods whose mean score at ``budget`` is below ``reference``'s, by how much, and over how
+    many seeds each mean is (one seed against two is a reading, not a verdict).
+
+    :param reference: the harness row to compare against (``"sac"``; ``"supe"`` on the maze tasks, issue 20)
+    :param name: how the line names it
+    :param label: how the line's head names it
+    """
+    means: dict[str, tuple[float, int]] = {}
     for method in METHODS:
         values = [v for v in (value_at(r, budget) for r in runs if r.method == method) if np.isfinite(v)]
         if values:
-            means[method] = float(np.mean(values))
-    head = f"Against SAC from scratch at {budget // 1000}k (means over seeds"
-    if "sac" not in means:
-        return head + "): SAC has no finished run here yet."
-    others = {m: v - means["sac"] for m, v in means.items() if m != "sac"}
-    below = [f"**{m}** ({d:+.1f})" for m, d in others.items() if d < 0]
-    above = [f"{m} ({d:+.1f})" for m, d in others.items() if d >= 0]
-    return (f"{head}, SAC {means['sac']:.1f}): loses to SAC: {', '.join(below) or 'none'}; "
-            f"at or above SAC: {', '.join(above) or 'none'}.")
+            means[method] = (float(np.mean(values)), len(values))
+    head = f"Against {label} at {budget // 1000}k (means over seeds"
+    if reference not in means:
+        return head + f"): {name} has no run that reached {budget // 1000}k here yet."
+    base, base_n = means[reference]
+    others = {m: (v - base, n) for m, (v, n) in means.items() if m != reference}
+    below = [f"**{m}** ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d < 0]
+    above = [f"{m} ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d >= 0]
+    return (f"{head}, {name} {base:.1f}, n={base_n}): loses to {name}: {', '.join(below) or 'none'}; "
+            f"at or above {name}: {', '.join(above) or 'none'}.")
 
 
 def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:
@@ -210,7 +218,10 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
         row.append(cell(speeds))
         row.append(str(len(done)))
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", against_sac(runs), "", f"![{task}]({curves_link})", ""]
+    lines += ["", against(runs), ""]
+    if reach:  # the navigation tasks: issue 20's question is SPAARS-SUPE against SUPE
+        lines += [against(runs, "supe", "SUPE", "SUPE"), ""]
+    lines += [f"![{task}]({curves_link})", ""]
     if success_link:
         lines += [f"![{task}: success rate]({success_link})", ""]
     return lines

@@ -214,6 +214,13 @@ METHODS = {
     "spaars_supe+raw_charge_no_novelty": Method("spaars_sac", "spaars_gate.yml", True,
                                                 (*_GATE_FROZEN, ("latent_charge_training_only", True),
                                                  ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
+    # ... with the soft target bootstrapping from the better of the two actors' actions at s' (gate_target="greedy"), not
+    # the margin-gated pick: at 30-60k the row above's critic values a still state on the goal at 19-64 (staying for
+    # good is worth 100) and ranks pi_raw's full-throttle action above braking there on 85-92% of states; at 60k no
+    # action clears the margin over pi_z's on any of them (benchmarks/results/goal_values, RESULTS.md).
+    "spaars_supe+greedy_target": Method("spaars_sac", "spaars_gate.yml", True,
+                                        (*_GATE_FROZEN, ("latent_charge_training_only", True),
+                                         ("offline_reward", "dataset"), ("rnd_coef", 0.0), ("gate_target", "greedy"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

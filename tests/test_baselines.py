@@ -337,7 +337,8 @@ def test_report_names_the_methods_that_lose_to_sac(tmp_path):
                                                                "command": f"python -m benchmarks.run --methods {method} --seeds {seed} --steps 9"}))
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith("Against SAC"))
-    assert "SAC 25.0" in line and "loses to SAC: **latent_sac** (-14.0)" in line and "rlpd (+40.0)" in line
+    assert "SAC 25.0, n=2" in line and "loses to SAC: **latent_sac** (-14.0, n=2)" in line and "rlpd (+40.0, n=2)" in line
+    assert not any(x.startswith("Against SUPE") for x in report.splitlines())  # a locomotion task: no SUPE to read
     assert "Command for each run: `python -m benchmarks.run --methods <method> --seeds <seed> --steps 9`;" in report
     assert "| rlpd | 1.0 +/- 0.0 (n=2) | 32.5 +/- 31.8 (n=2) | 65.0 +/- 63.5 (n=2) |" in report
     # seed 1 ran on a regenerated dataset: each draw gets its own line, naming the runs that used it
@@ -777,6 +778,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         assert plain_gate.pop("latent_charge_training_only") is True
         assert {plain_gate.pop("offline_reward"), plain_gate.pop("rnd_coef")} == {"dataset", 0.0}
         assert {uncharged.pop("offline_reward"), uncharged.pop("rnd_coef")} == {"optimistic", 0.1} and plain_gate == uncharged
+        greedy = bench.METHODS["spaars_supe+greedy_target"].hyperparams(task)
+        assert greedy.pop("gate_target") == "greedy"
+        assert greedy == bench.METHODS["spaars_supe+raw_charge_no_novelty"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -448,6 +448,8 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
     assert "| 50k (1/2 seeds) | not reached (0/2 seeds) |" in rows["sac"]
     assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | - | 0 |" in report
     assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
+    line = next(x for x in report.splitlines() if x.startswith("Against SUPE"))
+    assert line == "Against SUPE at 100k (means over seeds, SUPE 70.0, n=2): loses to SUPE: **sac** (-40.0, n=2); at or above SUPE: none."
 
 
 def test_the_soft_target_charges_pi_z_once_per_h_step_decision_when_asked(tmp_path):
@@ -578,6 +580,43 @@ def test_latent_charge_training_only_charges_no_density_for_a_pi_z_that_holds_st
     assert SPAARS.load(saved, offline_data=data).latent_charge_training_only
 
 
+def test_greedy_gate_target_bootstraps_from_the_better_actor_while_acting_keeps_the_margin(tmp_path):
+    """gate_target='greedy': the soft target's a' is pi_raw's action wherever the target ensemble's mean rates it above
+    pi_z's, whatever the margin; the gate that acts still decides with the margin, and the setting survives save/load."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.spaars.spaars import check_settings
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
+    picks = {}
+    for target in ("gate", "greedy"):
+        model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=20,
+                       learning_starts=10, batch_size=32, gate_margin=1e6, gate_target=target, seed=0,
+                       policy_kwargs={"net_arch": [16], "n_critics": 2})  # fmt: skip
+        model.learn(40)
+        role = model.policy.role
+        assert role.acts == "gate"
+        with th.no_grad():
+            th.manual_seed(1)
+            nxt, _ = model.next_behaviour(obs, role)
+            th.manual_seed(1)
+            acting = model.policy.behaviour_action(obs, critic=model.critic_target, with_latent=False, role=role)
+            q_raw, q_z = model.critic_target(obs, nxt.a_raw).mean(0), model.critic_target(obs, nxt.a_z).mean(0)
+        assert not acting.uses_raw.any()  # acting keeps its margin: nothing clears 1e6
+        picks[target] = (nxt.uses_raw, q_raw > q_z)
+    assert not picks["gate"][0].any()  # the paper's target: the gate's own pick, pi_z everywhere
+    fired, better = picks["greedy"]
+    assert 0 < int(better.sum()) < len(better) and th.equal(fired, better)
+    model.save(tmp_path / "greedy.zip")
+    assert SPAARS.load(tmp_path / "greedy.zip", offline_data=data).gate_target == "greedy"
+    with pytest.raises(ValueError, match="variant='gate'"):
+        check_settings(variant="schedule", gate_target="greedy")
+    with pytest.raises(ValueError, match="gate_target"):
+        check_settings(variant="gate", gate_target="max")
+
+
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
     import torch as th
 
@@ -596,6 +635,50 @@ def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
         assert warm.policy.latent_actor.sample(obs)[1].abs().max() == 0.0  # pi_z^0 is the inherited pi_z, not the cold one
     th.testing.assert_close(start_mode, actor.mean_log_std(actor.trunk, obs)[0])
     assert (start_mode - cold_start).abs().max() > 0.1
+
+
+def test_goal_values_reads_the_critic_at_the_goal_and_braking_stops_the_mass_there(tmp_path, capsys):
+    import torch as th
+
+    from benchmarks import goal_values
+    from sb3_spaars import SPAARS
+
+    env = gym.make("maze2d-umaze")
+    task = env.unwrapped
+    obs, _ = env.reset(seed=0, options={"goal_cell": np.asarray(task.goal_cell), "reset_cell": np.asarray(task.goal_cell)})
+    for _ in range(5):  # push it, then brake onto the goal: it stops there and stays
+        obs, *_ = env.step(np.array([1.0, 1.0]))
+    assert np.linalg.norm(obs[2:4]) > 1.0
+    for _ in range(60):
+        obs, reward, *_ = env.step(goal_values.brake_onto(task.goal_xy, obs[None])[0])
+    assert reward == 1.0 and np.linalg.norm(obs[2:4]) < 0.05
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, gate_margin=0.5,
+                   policy_kwargs={"net_arch": [16], "n_critics": 2}, seed=0)  # fmt: skip
+    model.save(tmp_path / "gate.zip")
+    states = np.asarray(data["observations"][:64], dtype=np.float64)
+    reading = goal_values.critic_at_goal(model, task.goal_xy, states, 32, 0, np.asarray(data["actions"][:64]))
+    policy, obs_t = model.policy, th.as_tensor(states, dtype=th.float32)
+    with th.no_grad():
+        q_raw = policy.critic(obs_t, policy.raw_action(obs_t, deterministic=True)[0]).mean(0)
+        brake = policy.to_unit_scale(th.as_tensor(goal_values.brake_onto(task.goal_xy, states), dtype=th.float32))
+        q_brake = policy.critic(obs_t, brake).mean(0)
+    assert reading["q"]["raw"] == pytest.approx(float(q_raw.mean()), abs=2e-3)
+    assert reading["share_raw_above_brake"] == pytest.approx(float((q_raw > q_brake).float().mean()), abs=1e-4)
+    assert reading["q"]["worst_random"] <= reading["q"]["best_random"] and set(reading["q"]) >= {"zero", "pi_z", "data"}
+    assert 0.0 <= reading["share_brake_clears_margin"] <= reading["share_any_action_clears_margin"] <= 1.0
+
+    argv = ["maze2d-umaze", str(tmp_path / "gate.zip"), "--states", "200", "--candidates", "16", "--out", str(tmp_path),
+            "--label", "g"]  # fmt: skip
+    assert goal_values.main(argv) == 0
+    record = json.loads((tmp_path / "maze2d-umaze_g.json").read_text())
+    assert record["value_of_staying"] == pytest.approx(1.0 / (1.0 - model.gamma), abs=0.01) and "commit" in record
+    assert record["still_at_goal"]["states"] == 200 and record["still_at_goal"]["mean_speed"] < 0.3
+    assert 0 < record["dataset_rows_in_goal"]["states"] <= 200 and record["dataset_in_goal"]["rows"] >= record["dataset_rows_in_goal"]["states"]
+    assert goal_values.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
+    assert goal_values.main(["hopper-medium", str(tmp_path / "gate.zip"), "--out", str(tmp_path)]) == 2
+    assert "not a maze2d task" in capsys.readouterr().err
 
 
 def test_latent_drift_reads_how_far_pi_z_moved_from_the_policy_it_inherited(tmp_path, capsys):

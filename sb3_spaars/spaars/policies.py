@@ -565,6 +565,7 @@ class SPAARSPolicy(BasePolicy):
         role: PhaseRole | None = None,
         accepted: bool = False,
         prior: tuple[th.Tensor, th.Tensor] | None = None,
+        gate: tuple[float, float] | None = None,
     ) -> BehaviourAction:
         """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
@@ -572,7 +573,8 @@ class SPAARSPolicy(BasePolicy):
         the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
         phase buffer costs a sync per call). ``accepted``: the accepted copy of the actor that acts plays instead (see
         ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``). ``prior``: p(z | s)
-        at ``obs`` when the caller has it.
+        at ``obs`` when the caller has it. ``gate``: the ``(margin, sigma_max)`` the gate decides with instead of the
+        policy's (the soft target's ``gate_target="greedy"``: ``(0, inf)``).
         """
         obs = obs.float()
         role = role if role is not None else self.role
@@ -611,7 +613,8 @@ class SPAARSPolicy(BasePolicy):
             critic = critic if critic is not None else self.critic
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
-            fired = gate_fires(advantage, sigma, self.gate_margin, self.gate_sigma_max)
+            margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
+            fired = gate_fires(advantage, sigma, margin, sigma_max)
             action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)

@@ -104,6 +104,7 @@ CHECKED_SETTINGS = (
     "handover_guard",
     "handover_reference",
     "gate_latent",
+    "gate_target",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -113,6 +114,7 @@ CHECKED_SETTINGS = (
 
 HANDOVER_REFERENCES = ("handover", "accepted")
 GATE_LATENTS = ("train", "frozen", "guarded")
+GATE_TARGETS = ("gate", "greedy")
 OFFLINE_REWARDS = ("dataset", "optimistic")
 
 # The settings that name one of a few choices: each setting's default and its choices.
@@ -128,6 +130,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
     "handover_reference": ("handover", HANDOVER_REFERENCES),
     "gate_latent": ("train", GATE_LATENTS),
+    "gate_target": ("gate", GATE_TARGETS),
     "offline_reward": ("dataset", OFFLINE_REWARDS),
 }
 
@@ -243,6 +246,8 @@ def check_settings(**settings: Any) -> None:
     _check_latent_loss(settings)
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
+    if settings.get("gate_target", "gate") != "gate" and settings.get("variant", "gate") != "gate":
+        raise ValueError("gate_target sets what the gate variant's soft target bootstraps from: set variant='gate'.")
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -448,6 +453,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         trust region goes on deciding windows of probes after the lockout (the gated policy by its mode, pi_z's
         candidate in it), accepting or rolling back pi_z as in Phase 1; ``predict`` plays the accepted pi_z. On
         maze2d-medium a pi_z trained after the lockout leaves the inherited policy within 10k steps (RESULTS.md).
+    :param gate_target: the action a' the gate variant's soft target bootstraps from at s'. ``"gate"`` (the paper's):
+        the gate's own pick, margin and sigma veto included, so the shared critic values the gated policy as it plays.
+        ``"greedy"`` (not in the paper): the better, by the target ensemble's mean Q, of pi_z's action and the action
+        the gate plays where it fires (pi_raw's; the guarded gate's blend), with no margin and no veto: the critic
+        values the policy the gate would become (policy iteration's greedy step over the pair), and the margin and
+        veto stay where they guard, in acting. Under the gate's own target a change that pays only when repeated
+        (stopping on maze2d's goal) is worth one step's reward against the rest of the gated policy, below the margin
+        (m = 3 on 0/1 rewards): ``benchmarks.goal_values`` reads it in RESULTS.md.
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -552,6 +565,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         handover_guard: bool = False,
         handover_reference: str = "handover",
         gate_latent: str = "train",
+        gate_target: str = "gate",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -605,6 +619,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             handover_guard=handover_guard,
             handover_reference=handover_reference,
             gate_latent=gate_latent,
+            gate_target=gate_target,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -666,6 +681,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         )
         self.handover_guard = bool(handover_guard)
         self.gate_latent = gate_latent
+        self.gate_target = gate_target
         self.handover_windows = self.new_handover_windows(
             int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
         )
@@ -929,6 +945,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         model), and the policy's flag for a ``gate_latent`` given at load."""
         self.raw_anchor_target = getattr(self, "raw_anchor_target", "latent_actor")  # saved before the setting
         self.gate_latent = getattr(self, "gate_latent", "train")
+        self.gate_target = getattr(self, "gate_target", "gate")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         self.latent_critic = getattr(self, "latent_critic", "shared")
@@ -937,7 +954,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                        latent_critic=self.latent_critic,
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
-                       gate_latent=self.gate_latent, latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
+                       gate_latent=self.gate_latent, gate_target=self.gate_target,
+                       latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
         guarded = self.gate_latent == "guarded"
         if self.policy.guard_gated_latent != guarded:  # SB3 built the policy from the saved kwargs
             self.policy.guard_gated_latent = self.policy_kwargs["guard_gated_latent"] = guarded
@@ -1246,9 +1264,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ``next_prior``: p(z | s') when the caller has it (:class:`~sb3_spaars.spaars.frozen_features.FrozenFeatures`)."""
         ent_z, ent_raw = self.log_latent_ent_coef.detach().exp(), self.log_ent_coef.detach().exp()
         policy, critic = self.policy, self.critic_target
-        nxt = policy.behaviour_action(
-            next_obs, deterministic=False, critic=critic, with_latent=False, role=role, prior=next_prior
-        )
+        # gate_target="greedy": decide at s' by the better action, with no margin and no veto
+        gate = (0.0, float("inf")) if role.acts == "gate" and self.gate_target == "greedy" else None
+        nxt = policy.behaviour_action(next_obs, False, critic, with_latent=False, role=role, prior=next_prior, gate=gate)
         share = latent_charge_share(policy.skill_model.horizon, getattr(self, "latent_charge_per_decision", False))
         if getattr(self, "latent_charge_training_only", False) and self.latent_holds_still:
             share = 0.0
