@@ -8,6 +8,8 @@ first 100k steps, so that a run extended to 300k compares with the others), and 
 on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves,
 and, where SUPE ran, the steps each method needs to reach SUPE's final success rate and its final score (the
 paper's sample-efficiency claim); there the falls column counts wall strikes, the maze's own unsafe events.
+Under each table, the methods below SAC from scratch's mean at 100k, and on the maze tasks below SUPE's, each mean with
+its seed count.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
 """
 

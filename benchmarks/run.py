@@ -221,6 +221,15 @@ METHODS = {
     "spaars_supe+greedy_target": Method("spaars_sac", "spaars_gate.yml", True,
                                         (*_GATE_FROZEN, ("latent_charge_training_only", True),
                                          ("offline_reward", "dataset"), ("rnd_coef", 0.0), ("gate_target", "greedy"))),
+    # ... with the gate picking each training window by one ensemble member drawn at random (gate_exploration=
+    # "thompson"), pi_raw executing its own action where that member rates it better (no hand-over guard, whose fired
+    # windows run the blend at the guard's alpha, 0.17 at 30k): the row above's pi_raw acts on 1-2% of windows and
+    # mostly through a blend, and at 30k still does not stop on the goal; the critic's Q range over 256 actions there is
+    # 2-5 (benchmarks/results/goal_values, RESULTS.md). predict keeps the paper's margin and veto.
+    "spaars_supe+thompson_gate": Method("spaars_sac", "spaars_gate.yml", True,
+                                        (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
+                                         ("latent_charge_training_only", True), ("offline_reward", "dataset"),
+                                         ("rnd_coef", 0.0), ("gate_target", "greedy"), ("gate_exploration", "thompson"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

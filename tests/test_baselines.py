@@ -781,6 +781,10 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         greedy = bench.METHODS["spaars_supe+greedy_target"].hyperparams(task)
         assert greedy.pop("gate_target") == "greedy"
         assert greedy == bench.METHODS["spaars_supe+raw_charge_no_novelty"].hyperparams(task)
+        thompson = bench.METHODS["spaars_supe+thompson_gate"].hyperparams(task)
+        popped = (thompson.pop("gate_exploration"), thompson.pop("gate_target"), greedy.pop("handover_guard"))
+        assert popped == ("thompson", "greedy", True)
+        assert thompson == greedy  # the greedy row without the hand-over guard, pi_raw's windows its own
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

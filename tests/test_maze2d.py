@@ -617,6 +617,46 @@ def test_greedy_gate_target_bootstraps_from_the_better_actor_while_acting_keeps_
         check_settings(variant="gate", gate_target="max")
 
 
+def test_thompson_gate_explores_by_one_member_in_training_while_predict_keeps_the_margin(tmp_path):
+    """gate_exploration='thompson': training's windows go to pi_raw exactly where a randomly drawn ensemble member
+    rates its action above pi_z's, on some windows and not all; predict's gate keeps the margin (nothing clears 1e6);
+    the setting survives save/load and is refused outside the gate variant."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.spaars.equations import thompson_gate_fires
+    from sb3_spaars.spaars.spaars import check_settings
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=20,
+                   learning_starts=10, batch_size=32, gate_margin=1e6, gate_exploration="thompson", seed=0,
+                   policy_kwargs={"net_arch": [16], "n_critics": 5})  # fmt: skip
+    model.learn(60)
+    policy, role = model.policy, model.policy.role
+    assert role.acts == "gate" and policy.thompson_gate
+    with th.no_grad():
+        th.manual_seed(3)  # by the modes, the member drawn per state is the only random draw
+        explored = policy.behaviour_action(obs, True, role=role, thompson=True)
+        q_raw, q_z = policy.critic(obs, explored.a_raw), policy.critic(obs, explored.a_z)
+        th.manual_seed(3)
+        expected = thompson_gate_fires(q_raw, q_z)
+        assert th.equal(explored.uses_raw, expected) and 0 < int(expected.sum()) < len(expected)
+        votes = (q_raw > q_z).float().mean(0)  # where every member agrees, every draw decides alike
+        assert expected[votes == 1].all() and not expected[votes == 0].any()
+        assert policy.act(obs, caller="rollout").uses_raw.any()  # training's windows: Thompson's picks
+        assert not policy.act(obs, caller="predict").uses_raw.any()  # predict keeps its margin: nothing clears 1e6
+    model.save(tmp_path / "thompson.zip")
+    loaded = SPAARS.load(tmp_path / "thompson.zip", offline_data=data)
+    assert loaded.gate_exploration == "thompson" and loaded.policy.thompson_gate
+    off = SPAARS.load(tmp_path / "thompson.zip", offline_data=data, gate_exploration="gate")
+    assert not off.policy.thompson_gate
+    with pytest.raises(ValueError, match="variant='gate'"):
+        check_settings(variant="schedule", gate_exploration="thompson")
+    with pytest.raises(ValueError, match="gate_exploration"):
+        check_settings(variant="gate", gate_exploration="ucb")
+
+
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
     import torch as th
 

@@ -87,6 +87,21 @@ def gate_fires(advantage: th.Tensor, sigma_raw: th.Tensor, margin: float, sigma_
     return (advantage > margin) & (sigma_raw < sigma_max)
 
 
+def thompson_gate_fires(q_raw: th.Tensor, q_z: th.Tensor) -> th.Tensor:
+    """Not in the paper: the gate's pick in training by one ensemble member ``k`` drawn per state (Thompson
+    sampling over the ensemble), use pi_raw iff ``Q_k(s, a_raw) > Q_k(s, a_z)``.
+
+    pi_raw acts with the probability that the ensemble's members rate it better: about always where they agree it
+    is, about never where they agree it is not, and in between where they disagree, with no margin to set.
+
+    :param q_raw: ``(K, B)`` Q-values of the raw policy's action.
+    :param q_z: ``(K, B)`` Q-values of the decoded latent action.
+    """
+    member = th.randint(q_raw.shape[0], (q_raw.shape[1],), device=q_raw.device)
+    rows = th.arange(q_raw.shape[1], device=q_raw.device)
+    return q_raw[member, rows] > q_z[member, rows]
+
+
 # -- the critic -----------------------------------------------------------------------------------------------
 def ensemble_target(q_next: th.Tensor) -> th.Tensor:
     """The bootstrap value: the min over a random pair of target members (drawn by

@@ -30,6 +30,7 @@ from sb3_spaars.spaars.equations import (
     gaussian_log_density,
     prior_log_ratio,
     start_log_ratio,
+    thompson_gate_fires,
 )
 from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
@@ -187,6 +188,9 @@ class SPAARSPolicy(BasePolicy):
     :param renorm_warmup_steps: critic updates that normalize with the batch's own statistics first (CrossQ's).
     :param gate_margin: m.
     :param gate_sigma_max: sigma_max.
+    :param thompson_gate: not in the paper (``SPAARS(gate_exploration="thompson")`` sets it): in training's rollouts
+        the gate picks each window by one ensemble member drawn at random (:func:`thompson_gate_fires`), not by the
+        margin and veto; ``predict`` keeps the paper's gate.
     :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``),
         ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``) or ``"start_kl"`` (``log pi_z(z | s) - log pi_z^0(z | s)``),
         see :class:`LatentActor`; it is the ``log_prob_z`` of every :class:`BehaviourAction`.
@@ -234,6 +238,7 @@ class SPAARSPolicy(BasePolicy):
         renorm_warmup_steps: int = 100_000,
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
+        thompson_gate: bool = False,
         latent_divergence: str = "entropy",
         keep_accepted_latent: bool = False,
         guard_gated_latent: bool = False,
@@ -264,6 +269,7 @@ class SPAARSPolicy(BasePolicy):
         pi_arch, qf_arch = (net_arch["pi"], net_arch["qf"]) if isinstance(net_arch, dict) else (net_arch, net_arch)
         self.net_arch, self.n_critics, self.variant = net_arch, n_critics, variant
         self.gate_margin, self.gate_sigma_max = gate_margin, gate_sigma_max
+        self.thompson_gate = bool(thompson_gate)
         self.skill_model_spec = skill_model_spec
         self.rnd_hidden, self.rnd_learning_rate = tuple(rnd_hidden), rnd_learning_rate
         obs_dim, action_dim = get_flattened_obs_dim(observation_space), get_action_dim(action_space)
@@ -360,6 +366,7 @@ class SPAARSPolicy(BasePolicy):
             renorm_warmup_steps=self.renorm_warmup_steps,
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
+            thompson_gate=self.thompson_gate,
             latent_divergence=self.latent_divergence,
             keep_accepted_latent=self.keep_accepted_latent,
             guard_gated_latent=self.guard_gated_latent,
@@ -566,6 +573,7 @@ class SPAARSPolicy(BasePolicy):
         accepted: bool = False,
         prior: tuple[th.Tensor, th.Tensor] | None = None,
         gate: tuple[float, float] | None = None,
+        thompson: bool = False,
     ) -> BehaviourAction:
         """The action the current phase executes at ``obs`` (per state; see :meth:`act` for H-step holding).
 
@@ -574,7 +582,9 @@ class SPAARSPolicy(BasePolicy):
         phase buffer costs a sync per call). ``accepted``: the accepted copy of the actor that acts plays instead (see
         ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``). ``prior``: p(z | s)
         at ``obs`` when the caller has it. ``gate``: the ``(margin, sigma_max)`` the gate decides with instead of the
-        policy's (the soft target's ``gate_target="greedy"``: ``(0, inf)``).
+        policy's (the soft target's ``gate_target="greedy"``: ``(0, inf)``). ``thompson``: the gate picks by one
+        ensemble member drawn per state instead (:func:`thompson_gate_fires`; training's rollouts with
+        ``thompson_gate``).
         """
         obs = obs.float()
         role = role if role is not None else self.role
@@ -614,7 +624,7 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
-            fired = gate_fires(advantage, sigma, margin, sigma_max)
+            fired = thompson_gate_fires(q_raw, q_z) if thompson else gate_fires(advantage, sigma, margin, sigma_max)
             action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)
@@ -684,7 +694,10 @@ class SPAARSPolicy(BasePolicy):
         horizon = self.skill_model.horizon
         role = self.role
         accepted = self.plays_accepted(caller, role)
-        out = self.behaviour_action(obs, deterministic, with_latent=with_latent, role=role, accepted=accepted)
+        thompson = self.thompson_gate and caller == "rollout"
+        out = self.behaviour_action(
+            obs, deterministic, with_latent=with_latent, role=role, accepted=accepted, thompson=thompson
+        )
         if horizon == 1 or out.a_z is None:
             return out
         n = obs.shape[0]

@@ -105,6 +105,7 @@ CHECKED_SETTINGS = (
     "handover_reference",
     "gate_latent",
     "gate_target",
+    "gate_exploration",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -115,6 +116,7 @@ CHECKED_SETTINGS = (
 HANDOVER_REFERENCES = ("handover", "accepted")
 GATE_LATENTS = ("train", "frozen", "guarded")
 GATE_TARGETS = ("gate", "greedy")
+GATE_EXPLORATIONS = ("gate", "thompson")
 OFFLINE_REWARDS = ("dataset", "optimistic")
 
 # The settings that name one of a few choices: each setting's default and its choices.
@@ -131,6 +133,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "handover_reference": ("handover", HANDOVER_REFERENCES),
     "gate_latent": ("train", GATE_LATENTS),
     "gate_target": ("gate", GATE_TARGETS),
+    "gate_exploration": ("gate", GATE_EXPLORATIONS),
     "offline_reward": ("dataset", OFFLINE_REWARDS),
 }
 
@@ -198,8 +201,13 @@ def _check_latent_loss(settings: dict[str, Any]) -> None:
         )
 
 
-def _check_gate_latent(settings: dict[str, Any]) -> None:
-    """``check_settings``'s part for ``gate_latent``: the gate variant's, and ``"guarded"`` with its trust region."""
+def _check_gate_settings(settings: dict[str, Any]) -> None:
+    """``check_settings``'s part for the gate variant's own settings (``gate_latent``, ``gate_target``,
+    ``gate_exploration``): refused on the schedule variant, and ``gate_latent="guarded"`` with its trust region."""
+    for name, sets in (("gate_target", "what the gate variant's soft target bootstraps from"),
+                       ("gate_exploration", "how the gate variant picks its actor in training")):  # fmt: skip
+        if settings.get(name, "gate") != "gate" and settings.get("variant", "gate") != "gate":
+            raise ValueError(f"{name} sets {sets}: set variant='gate'.")
     if settings.get("gate_latent", "train") != "train" and settings.get("variant", "gate") != "gate":
         raise ValueError(
             "gate_latent acts on the gate variant's Phase 2; the schedule variant's pi_z is frozen after Phase 1 "
@@ -242,12 +250,10 @@ def check_settings(**settings: Any) -> None:
             "raw_anchor_target='accepted' pulls pi_raw toward the hand-over guard's accepted copy: set handover_guard=True "
             "(or use raw_anchor_target='trailing')."
         )
-    _check_gate_latent(settings)
+    _check_gate_settings(settings)
     _check_latent_loss(settings)
     if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
         raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
-    if settings.get("gate_target", "gate") != "gate" and settings.get("variant", "gate") != "gate":
-        raise ValueError("gate_target sets what the gate variant's soft target bootstraps from: set variant='gate'.")
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -461,6 +467,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         veto stay where they guard, in acting. Under the gate's own target a change that pays only when repeated
         (stopping on maze2d's goal) is worth one step's reward against the rest of the gated policy, below the margin
         (m = 3 on 0/1 rewards): ``benchmarks.goal_values`` reads it in RESULTS.md.
+    :param gate_exploration: how the gate variant picks the actor of each window in training's rollouts. ``"gate"``
+        (the paper's): as it acts in ``predict``, by the margin and the veto. ``"thompson"`` (not in the paper):
+        by one ensemble member drawn per window, pi_raw where that member rates its action above pi_z's
+        (:func:`~sb3_spaars.spaars.equations.thompson_gate_fires`), so pi_raw acts in training about as often as the
+        ensemble believes it is better, and the critic sees pi_raw's own actions; ``predict`` keeps the margin and
+        veto. Under the paper's gate pi_raw acts on 1-2% of maze2d's windows and the critic cannot tell its actions
+        apart at the goal (``benchmarks.goal_values``, RESULTS.md).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -566,6 +579,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         handover_reference: str = "handover",
         gate_latent: str = "train",
         gate_target: str = "gate",
+        gate_exploration: str = "gate",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -620,6 +634,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             handover_reference=handover_reference,
             gate_latent=gate_latent,
             gate_target=gate_target,
+            gate_exploration=gate_exploration,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -638,6 +653,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("latent_divergence", latent_divergence)
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
         policy_kwargs.setdefault("guard_gated_latent", gate_latent == "guarded")
+        policy_kwargs.setdefault("thompson_gate", gate_exploration == "thompson")
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
         policy_kwargs.setdefault("window_critic", latent_critic == "window")
@@ -682,6 +698,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.handover_guard = bool(handover_guard)
         self.gate_latent = gate_latent
         self.gate_target = gate_target
+        self.gate_exploration = gate_exploration
         self.handover_windows = self.new_handover_windows(
             int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
         )
@@ -946,6 +963,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.raw_anchor_target = getattr(self, "raw_anchor_target", "latent_actor")  # saved before the setting
         self.gate_latent = getattr(self, "gate_latent", "train")
         self.gate_target = getattr(self, "gate_target", "gate")
+        self.gate_exploration = getattr(self, "gate_exploration", "gate")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         self.latent_critic = getattr(self, "latent_critic", "shared")
@@ -955,10 +973,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
                        gate_latent=self.gate_latent, gate_target=self.gate_target,
+                       gate_exploration=self.gate_exploration,
                        latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
         guarded = self.gate_latent == "guarded"
         if self.policy.guard_gated_latent != guarded:  # SB3 built the policy from the saved kwargs
             self.policy.guard_gated_latent = self.policy_kwargs["guard_gated_latent"] = guarded
+        thompson = self.gate_exploration == "thompson"
+        if self.policy.thompson_gate != thompson:  # saved before the setting, or given at load
+            self.policy.thompson_gate = self.policy_kwargs["thompson_gate"] = thompson
 
     def check_offline_reward(self, path: Any, offline_reward: str) -> None:
         """``load(offline_reward=...)`` may only repeat the saved setting: the labeller is in the file, or absent."""
