@@ -8,7 +8,9 @@ shut (the model's pi_z alone, as ``predict`` plays it) and with it held open (ev
 Where shutting the gate scores higher, the gate handed windows to a pi_raw its critic overrates; the open arm says
 whether that pi_raw can play at all, i.e. whether the gate chose badly between two policies or had only one. With
 ``handover_guard`` the open arm plays the accepted blend, so a guarded model also gets ``raw_alone``: pi_raw's current
-weights by their mode at every step (what the guard's next candidates draw on, not what ``predict`` plays). Writes
+weights by their mode at every step (what the guard's next candidates draw on, not what ``predict`` plays). The
+``unanimous`` arm plays ``predict`` with ``gate_rule="unanimous"`` (pi_raw's window where every ensemble member rates
+it above pi_z's; the shut and open arms use the paper's rule). Writes
 ``benchmarks/results/gate_cost/<task>_<label>.json`` with the provenance: each arm's episode returns, mean, D4RL
 normalized score and success rate (the maze2d tasks' ``info["success"]`` at the episode's end).
 """
@@ -33,10 +35,14 @@ from sb3_spaars.spaars.spaars import SPAARS
 OUT_DIR = Path("benchmarks/results/gate_cost")
 
 
-# Each arm's gate: (margin, sigma_max), None for the model's own. Shut: no advantage exceeds inf. Open: every finite
-# advantage exceeds -inf and every finite ensemble std is below inf.
-ARMS: dict[str, tuple[float, float] | None] = {"as_trained": None, "gate_shut": (float("inf"), float("inf")),
-                                               "gate_open": (-float("inf"), float("inf"))}  # fmt: skip
+# Each arm's gate: (margin, sigma_max, gate_rule), None for the model's own. Shut: no advantage exceeds inf. Open:
+# every finite advantage exceeds -inf and every finite ensemble std is below inf. Unanimous: the margin is unread.
+ARMS: dict[str, tuple[float, float, str] | None] = {
+    "as_trained": None,
+    "gate_shut": (float("inf"), float("inf"), "margin"),
+    "gate_open": (-float("inf"), float("inf"), "margin"),
+    "unanimous": (float("inf"), float("inf"), "unanimous"),
+}
 
 
 class RawAlone:
@@ -61,20 +67,23 @@ def evaluate_arm(
     gate_margin: float,
     gate_sigma_max: float | None = None,
     raw_alone: bool = False,
+    gate_rule: str | None = None,
 ) -> dict[str, Any]:
-    """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires) and
-    its ``gate_sigma_max`` (the model's own when None), or of pi_raw alone (``raw_alone``, :class:`RawAlone`), on a
-    fresh env reset with ``seed``, so every arm starts from the same states. The model's gate settings are restored."""
+    """``episodes`` deterministic episodes with the gate's margin set to ``gate_margin`` (``inf``: it never fires),
+    its ``gate_sigma_max`` and ``gate_rule`` (the model's own when None), or of pi_raw alone (``raw_alone``,
+    :class:`RawAlone`), on a fresh env reset with ``seed``, so every arm starts from the same states. The model's gate
+    settings are restored."""
     policy = model.policy
-    saved = policy.gate_margin, policy.gate_sigma_max
+    saved = policy.gate_margin, policy.gate_sigma_max, policy.gate_rule
     env = gym.make(task)
     env.reset(seed=seed)
     try:
         policy.gate_margin = gate_margin
         policy.gate_sigma_max = saved[1] if gate_sigma_max is None else gate_sigma_max
+        policy.gate_rule = saved[2] if gate_rule is None else gate_rule
         returns, success = evaluate_episodes(RawAlone(model) if raw_alone else model, env, episodes)  # type: ignore[arg-type]
     finally:
-        policy.gate_margin, policy.gate_sigma_max = saved
+        policy.gate_margin, policy.gate_sigma_max, policy.gate_rule = saved
     mean = float(np.mean(returns))
     return {"returns": returns, "mean_return": round(mean, 3),
             "normalized": round(float(sb3_spaars.get_normalized_score(task, mean)), 3), "success": success}  # fmt: skip
@@ -87,14 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     if (opened := open_or_report(args, "gate", "a {variant}-variant model has no gate to shut; give a gate model")) is None:
         return 2
     path, model = opened
-    own = float(model.policy.gate_margin), float(model.policy.gate_sigma_max)
-    arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, *(gate or own)) for name, gate in ARMS.items()}
+    own = float(model.policy.gate_margin), float(model.policy.gate_sigma_max), str(model.policy.gate_rule)
+    arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, *(gate or own)[:2], gate_rule=(gate or own)[2])
+            for name, gate in ARMS.items()}  # fmt: skip
     record = {**saved_model_record(parser.prog, args, model, argv), "episodes": args.episodes, "gate_margin": own[0],
-              "gate_sigma_max": own[1], "phase": int(model.phase), **arms}  # fmt: skip
+              "gate_sigma_max": own[1], "gate_rule": own[2], "phase": int(model.phase), **arms}  # fmt: skip
     if model.policy.keep_accepted_raw:  # the guarded gate: the open arm plays the blend at this alpha
         record["accepted_alpha"] = float(model.policy.accepted_alpha)
         arms["raw_alone"] = record["raw_alone"] = evaluate_arm(
-            model, args.task, args.episodes, args.seed, *own, raw_alone=True
+            model, args.task, args.episodes, args.seed, *own[:2], raw_alone=True
         )
     write_record(path, record)
     print(json.dumps({name: {k: arm[k] for k in ("normalized", "success")} for name, arm in arms.items()}))

@@ -230,6 +230,15 @@ METHODS = {
                                         (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
                                          ("latent_charge_training_only", True), ("offline_reward", "dataset"),
                                          ("rnd_coef", 0.0), ("gate_target", "greedy"), ("gate_exploration", "thompson"))),
+    # ... acting by the unanimous rule (gate_rule="unanimous": pi_raw's window where every member rates it better): at
+    # 30k the row above's pi_raw alone scores 127.8 (9/10 at the goal) against pi_z's 49.6, its mean advantage over
+    # pi_z is positive on 93% of predict's states and above m = 3 on none (benchmarks/results/gate_stats, RESULTS.md).
+    # Training is the row above's, step for step: the rule only decides predict's windows.
+    "spaars_supe+thompson_unanimous": Method("spaars_sac", "spaars_gate.yml", True,
+                                             (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
+                                              ("latent_charge_training_only", True), ("offline_reward", "dataset"),
+                                              ("rnd_coef", 0.0), ("gate_target", "greedy"),
+                                              ("gate_exploration", "thompson"), ("gate_rule", "unanimous"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -785,6 +785,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         popped = (thompson.pop("gate_exploration"), thompson.pop("gate_target"), greedy.pop("handover_guard"))
         assert popped == ("thompson", "greedy", True)
         assert thompson == greedy  # the greedy row without the hand-over guard, pi_raw's windows its own
+        unanimous = bench.METHODS["spaars_supe+thompson_unanimous"].hyperparams(task)
+        assert unanimous.pop("gate_rule") == "unanimous"
+        assert unanimous == bench.METHODS["spaars_supe+thompson_gate"].hyperparams(task)  # training is the Thompson row's
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -385,18 +385,23 @@ def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_and_
     assert record["gate_margin"] == 0.0 and record["episodes"] == 2 and "commit" in record
     loaded = SPAARS.load(tmp_path / "gate.zip", env=gym.make("maze2d-umaze"), offline_data=False, buffer_size=1)
     sigma_max = loaded.policy.gate_sigma_max
-    for name, margin in (("as_trained", 0.0), ("gate_shut", float("inf")), ("gate_open", -float("inf"))):  # by hand
+    arms = (("unanimous", float("inf"), "unanimous"), ("as_trained", 0.0, "margin"), ("gate_shut", float("inf"), "margin"),
+            ("gate_open", -float("inf"), "margin"))  # fmt: skip
+    for name, margin, rule in arms:  # by hand
         env = gym.make("maze2d-umaze")
         env.reset(seed=0)
         loaded.policy.gate_margin, loaded.policy.gate_sigma_max = margin, (sigma_max if name == "as_trained" else float("inf"))
+        loaded.policy.gate_rule = rule
         returns, _ = evaluate_policy(loaded, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True, warn=False)
         assert record[name]["returns"] == [float(r) for r in returns] and record[name]["success"] in (0.0, 0.5, 1.0)
+    assert record["gate_rule"] == "margin"
     with th.no_grad():  # held open, every window goes to pi_raw: predict plays it alone (no guard, no blend)
         obs = th.as_tensor(data["observations"][:16], dtype=th.float32)
         action, _ = loaded.predict(obs.numpy(), episode_start=np.ones(16, dtype=bool), deterministic=True)
         np.testing.assert_allclose(action, loaded.policy.to_env_scale(loaded.policy.actor(obs, deterministic=True)).numpy(), atol=1e-5)
-    gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0, 1.0)
+    gate_cost.evaluate_arm(loaded, "maze2d-umaze", 1, 0, 5.0, 1.0, gate_rule="unanimous")
     assert (loaded.policy.gate_margin, loaded.policy.gate_sigma_max) == (-float("inf"), float("inf"))  # put back afterwards
+    assert loaded.policy.gate_rule == "margin"
     assert gate_cost.main(argv) == 2 and "exists" in capsys.readouterr().err  # never overwritten without --overwrite
     assert "raw_alone" not in record  # unguarded: the open arm already plays pi_raw alone
     guarded = SPAARS("MlpPolicy", "maze2d-umaze", variant="gate", warmup_steps=8, handover_guard=True, **settings)
@@ -617,6 +622,21 @@ def test_greedy_gate_target_bootstraps_from_the_better_actor_while_acting_keeps_
         check_settings(variant="gate", gate_target="max")
 
 
+def _gate_past_its_lockout(tmp_path, n_critics: int, **settings):
+    """A tiny SPAARS-SUPE gate model 40 steps past its 20-step lockout, with a margin (1e6) no advantage clears; its
+    offline data and 256 of the data's observations."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+
+    opal, data, _ = _opal_and_opal_iql(tmp_path)
+    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=20,
+                   learning_starts=10, batch_size=32, gate_margin=1e6, seed=0,
+                   policy_kwargs={"net_arch": [16], "n_critics": n_critics}, **settings)  # fmt: skip
+    model.learn(60)
+    return model, data, th.as_tensor(data["observations"][:256], dtype=th.float32)
+
+
 def test_thompson_gate_explores_by_one_member_in_training_while_predict_keeps_the_margin(tmp_path):
     """gate_exploration='thompson': training's windows go to pi_raw exactly where a randomly drawn ensemble member
     rates its action above pi_z's, on some windows and not all; predict's gate keeps the margin (nothing clears 1e6);
@@ -627,12 +647,7 @@ def test_thompson_gate_explores_by_one_member_in_training_while_predict_keeps_th
     from sb3_spaars.spaars.equations import thompson_gate_fires
     from sb3_spaars.spaars.spaars import check_settings
 
-    opal, data, _ = _opal_and_opal_iql(tmp_path)
-    obs = th.as_tensor(data["observations"][:256], dtype=th.float32)
-    model = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=opal, variant="gate", offline_data=data, warmup_steps=20,
-                   learning_starts=10, batch_size=32, gate_margin=1e6, gate_exploration="thompson", seed=0,
-                   policy_kwargs={"net_arch": [16], "n_critics": 5})  # fmt: skip
-    model.learn(60)
+    model, data, obs = _gate_past_its_lockout(tmp_path, n_critics=5, gate_exploration="thompson")
     policy, role = model.policy, model.policy.role
     assert role.acts == "gate" and policy.thompson_gate
     with th.no_grad():
@@ -655,6 +670,38 @@ def test_thompson_gate_explores_by_one_member_in_training_while_predict_keeps_th
         check_settings(variant="schedule", gate_exploration="thompson")
     with pytest.raises(ValueError, match="gate_exploration"):
         check_settings(variant="gate", gate_exploration="ucb")
+
+
+def test_unanimous_gate_rule_hands_pi_raw_the_windows_every_member_rates_it_better_on(tmp_path):
+    """gate_rule='unanimous': predict's window goes to pi_raw exactly where every ensemble member rates its action
+    above pi_z's, whatever the margin; the setting is saved, can be given at load, and is refused outside the gate
+    variant."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.spaars.spaars import check_settings
+
+    model, data, obs = _gate_past_its_lockout(tmp_path, n_critics=2, gate_rule="unanimous")
+    policy = model.policy
+    assert policy.role.acts == "gate" and policy.gate_rule == "unanimous"
+    with th.no_grad():
+        out = policy.behaviour_action(obs, True, role=policy.role)
+        q_raw, q_z = policy.critic(obs, out.a_raw), policy.critic(obs, out.a_z)
+        unanimous = (q_raw > q_z).all(0)
+        assert th.equal(out.uses_raw, unanimous) and 0 < int(unanimous.sum()) < len(unanimous)  # no margin clears 1e6
+        action, _ = model.predict(obs.numpy(), episode_start=np.ones(len(obs), dtype=bool), deterministic=True)
+        expected = th.where(unanimous.unsqueeze(-1), out.a_raw, out.a_z)  # a fresh window: this step's pick
+        np.testing.assert_allclose(action, policy.to_env_scale(expected).numpy(), atol=1e-5)
+    model.save(tmp_path / "unanimous.zip")
+    assert SPAARS.load(tmp_path / "unanimous.zip", offline_data=data).policy.gate_rule == "unanimous"
+    margin = SPAARS.load(tmp_path / "unanimous.zip", offline_data=data, gate_rule="margin")
+    assert margin.policy.gate_rule == "margin"
+    with th.no_grad():
+        assert not margin.policy.behaviour_action(obs, True, role=margin.policy.role).uses_raw.any()  # 1e6 again
+    with pytest.raises(ValueError, match="variant='gate'"):
+        check_settings(variant="schedule", gate_rule="unanimous")
+    with pytest.raises(ValueError, match="gate_rule"):
+        check_settings(variant="gate", gate_rule="majority")
 
 
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):

@@ -23,6 +23,7 @@ RAW_ANCHOR_TARGETS = ("latent_actor", "trailing", "accepted")
 LATENT_ACTOR_LOSSES = ("sac", "awr")
 LATENT_AWR_ADVANTAGES = ("step", "window")  # latent_actor_loss="awr"'s weights: the first step's, or the chunk's
 LATENT_CRITICS = ("shared", "window")  # what pi_z's loss reads: the shared Q(s, a), or a window critic Q_H(s, z)
+GATE_RULES = ("margin", "unanimous")  # the gate's decision where it does not explore: the paper's, or every member's
 AWR_MAX_WEIGHT = 100.0  # IQL's and AWAC's cap on exp(A / temperature)
 
 
@@ -100,6 +101,19 @@ def thompson_gate_fires(q_raw: th.Tensor, q_z: th.Tensor) -> th.Tensor:
     member = th.randint(q_raw.shape[0], (q_raw.shape[1],), device=q_raw.device)
     rows = th.arange(q_raw.shape[1], device=q_raw.device)
     return q_raw[member, rows] > q_z[member, rows]
+
+
+def unanimous_gate_fires(q_raw: th.Tensor, q_z: th.Tensor) -> th.Tensor:
+    """Not in the paper: use pi_raw iff every ensemble member rates its action above pi_z's,
+    ``min_k [Q_k(s, a_raw) - Q_k(s, a_z)] > 0``.
+
+    Thompson exploration's counterpart for acting: a window goes to pi_raw with certainty only where no member
+    doubts it, so the members' disagreement is the margin, in Q's own units whatever the reward scale.
+
+    :param q_raw: ``(K, B)`` Q-values of the raw policy's action.
+    :param q_z: ``(K, B)`` Q-values of the decoded latent action.
+    """
+    return (q_raw > q_z).all(0)
 
 
 # -- the critic -----------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from sb3_spaars.common.networks import SQUASHED_LOG_STD_BOUNDS, mlp
 from sb3_spaars.rnd import RND
 from sb3_spaars.skills.base import SkillModel
 from sb3_spaars.spaars.equations import (
+    GATE_RULES,
     LATENT_DIVERGENCES,
     blend_action,
     exploitation_advantage,
@@ -31,6 +32,7 @@ from sb3_spaars.spaars.equations import (
     prior_log_ratio,
     start_log_ratio,
     thompson_gate_fires,
+    unanimous_gate_fires,
 )
 from sb3_spaars.spaars.phases import PhaseRole, phase_role
 
@@ -191,6 +193,9 @@ class SPAARSPolicy(BasePolicy):
     :param thompson_gate: not in the paper (``SPAARS(gate_exploration="thompson")`` sets it): in training's rollouts
         the gate picks each window by one ensemble member drawn at random (:func:`thompson_gate_fires`), not by the
         margin and veto; ``predict`` keeps the paper's gate.
+    :param gate_rule: how the gate decides where it does not explore by one member (``predict``, and training's
+        rollouts without ``thompson_gate``): ``"margin"`` (the paper's, :func:`gate_fires`) or ``"unanimous"`` (not in
+        the paper, ``SPAARS(gate_rule="unanimous")``: :func:`unanimous_gate_fires`).
     :param latent_divergence: what pi_z's SAC charges: ``"entropy"`` (the paper's ``log pi_z(z | s)``),
         ``"prior_kl"`` (``log pi_z(z | s) - log p(z | s)``) or ``"start_kl"`` (``log pi_z(z | s) - log pi_z^0(z | s)``),
         see :class:`LatentActor`; it is the ``log_prob_z`` of every :class:`BehaviourAction`.
@@ -239,6 +244,7 @@ class SPAARSPolicy(BasePolicy):
         gate_margin: float = 3.0,
         gate_sigma_max: float = 10.0,
         thompson_gate: bool = False,
+        gate_rule: str = "margin",
         latent_divergence: str = "entropy",
         keep_accepted_latent: bool = False,
         guard_gated_latent: bool = False,
@@ -270,6 +276,8 @@ class SPAARSPolicy(BasePolicy):
         self.net_arch, self.n_critics, self.variant = net_arch, n_critics, variant
         self.gate_margin, self.gate_sigma_max = gate_margin, gate_sigma_max
         self.thompson_gate = bool(thompson_gate)
+        check_choice("gate_rule", gate_rule, GATE_RULES)
+        self.gate_rule = gate_rule
         self.skill_model_spec = skill_model_spec
         self.rnd_hidden, self.rnd_learning_rate = tuple(rnd_hidden), rnd_learning_rate
         obs_dim, action_dim = get_flattened_obs_dim(observation_space), get_action_dim(action_space)
@@ -367,6 +375,7 @@ class SPAARSPolicy(BasePolicy):
             gate_margin=self.gate_margin,
             gate_sigma_max=self.gate_sigma_max,
             thompson_gate=self.thompson_gate,
+            gate_rule=self.gate_rule,
             latent_divergence=self.latent_divergence,
             keep_accepted_latent=self.keep_accepted_latent,
             guard_gated_latent=self.guard_gated_latent,
@@ -624,7 +633,12 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
-            fired = thompson_gate_fires(q_raw, q_z) if thompson else gate_fires(advantage, sigma, margin, sigma_max)
+            if thompson:
+                fired = thompson_gate_fires(q_raw, q_z)
+            elif gate is None and self.gate_rule == "unanimous":
+                fired = unanimous_gate_fires(q_raw, q_z)
+            else:
+                fired = gate_fires(advantage, sigma, margin, sigma_max)
             action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)

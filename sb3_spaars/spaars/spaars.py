@@ -49,6 +49,7 @@ from sb3_spaars.spaars.curriculum import (
 from sb3_spaars.spaars.equations import (
     ALPHA_KINDS,
     BC_TARGETS,
+    GATE_RULES,
     LATENT_ACTOR_LOSSES,
     LATENT_AWR_ADVANTAGES,
     LATENT_CRITICS,
@@ -106,6 +107,7 @@ CHECKED_SETTINGS = (
     "gate_latent",
     "gate_target",
     "gate_exploration",
+    "gate_rule",
     "policy_delay",
     "bc_target",
     "offline_ratio",
@@ -134,6 +136,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "gate_latent": ("train", GATE_LATENTS),
     "gate_target": ("gate", GATE_TARGETS),
     "gate_exploration": ("gate", GATE_EXPLORATIONS),
+    "gate_rule": ("margin", GATE_RULES),
     "offline_reward": ("dataset", OFFLINE_REWARDS),
 }
 
@@ -203,10 +206,12 @@ def _check_latent_loss(settings: dict[str, Any]) -> None:
 
 def _check_gate_settings(settings: dict[str, Any]) -> None:
     """``check_settings``'s part for the gate variant's own settings (``gate_latent``, ``gate_target``,
-    ``gate_exploration``): refused on the schedule variant, and ``gate_latent="guarded"`` with its trust region."""
+    ``gate_exploration``, ``gate_rule``): refused on the schedule variant, and ``gate_latent="guarded"`` with its
+    trust region."""
     for name, sets in (("gate_target", "what the gate variant's soft target bootstraps from"),
-                       ("gate_exploration", "how the gate variant picks its actor in training")):  # fmt: skip
-        if settings.get(name, "gate") != "gate" and settings.get("variant", "gate") != "gate":
+                       ("gate_exploration", "how the gate variant picks its actor in training"),
+                       ("gate_rule", "how the gate variant decides")):  # fmt: skip
+        if settings.get(name, CHOICES[name][0]) != CHOICES[name][0] and settings.get("variant", "gate") != "gate":
             raise ValueError(f"{name} sets {sets}: set variant='gate'.")
     if settings.get("gate_latent", "train") != "train" and settings.get("variant", "gate") != "gate":
         raise ValueError(
@@ -474,6 +479,12 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         ensemble believes it is better, and the critic sees pi_raw's own actions; ``predict`` keeps the margin and
         veto. Under the paper's gate pi_raw acts on 1-2% of maze2d's windows and the critic cannot tell its actions
         apart at the goal (``benchmarks.goal_values``, RESULTS.md).
+    :param gate_rule: how the gate variant decides where it does not explore by one member (``predict``; training's
+        rollouts too with ``gate_exploration="gate"``). ``"margin"`` (the paper's): ``A_exploit > m`` and
+        ``sigma_raw < sigma_max``. ``"unanimous"`` (not in the paper): pi_raw where every ensemble member rates its
+        action above pi_z's (:func:`~sb3_spaars.spaars.equations.unanimous_gate_fires`), with no margin in reward
+        units to set. On maze2d's 0/1 rewards the paper's m = 3 is above every advantage the critic sees even where
+        pi_raw alone outscores pi_z (``benchmarks.gate_stats``, RESULTS.md).
     :param top_quantiles_to_drop_per_net: with a quantile critic (``policy_kwargs["n_quantiles"] > 1``, as
         :class:`~sb3_spaars.spaars.tqc.SPAARSTQC` builds it), how many of each member's top quantiles TQC's
         target drops; unused with the scalar critic.
@@ -580,6 +591,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         gate_latent: str = "train",
         gate_target: str = "gate",
         gate_exploration: str = "gate",
+        gate_rule: str = "margin",
         top_quantiles_to_drop_per_net: int = 2,
         policy_delay: int = 1,
         offline_data: Any = None,
@@ -635,6 +647,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             gate_latent=gate_latent,
             gate_target=gate_target,
             gate_exploration=gate_exploration,
+            gate_rule=gate_rule,
             policy_delay=policy_delay,
             bc_target=bc_target,
             offline_ratio=offline_ratio,
@@ -654,6 +667,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         policy_kwargs.setdefault("keep_accepted_latent", bool(latent_kl_rollback))
         policy_kwargs.setdefault("guard_gated_latent", gate_latent == "guarded")
         policy_kwargs.setdefault("thompson_gate", gate_exploration == "thompson")
+        policy_kwargs.setdefault("gate_rule", gate_rule)
         policy_kwargs.setdefault("keep_accepted_raw", bool(handover_guard))
         policy_kwargs.setdefault("keep_trailing_raw", raw_anchor_target == "trailing")
         policy_kwargs.setdefault("window_critic", latent_critic == "window")
@@ -699,6 +713,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_latent = gate_latent
         self.gate_target = gate_target
         self.gate_exploration = gate_exploration
+        self.gate_rule = gate_rule
         self.handover_windows = self.new_handover_windows(
             int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
         )
@@ -964,6 +979,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_latent = getattr(self, "gate_latent", "train")
         self.gate_target = getattr(self, "gate_target", "gate")
         self.gate_exploration = getattr(self, "gate_exploration", "gate")
+        self.gate_rule = getattr(self, "gate_rule", "margin")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         self.latent_critic = getattr(self, "latent_critic", "shared")
@@ -973,7 +989,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
                        gate_latent=self.gate_latent, gate_target=self.gate_target,
-                       gate_exploration=self.gate_exploration,
+                       gate_exploration=self.gate_exploration, gate_rule=self.gate_rule,
                        latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
         guarded = self.gate_latent == "guarded"
         if self.policy.guard_gated_latent != guarded:  # SB3 built the policy from the saved kwargs
@@ -981,6 +997,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         thompson = self.gate_exploration == "thompson"
         if self.policy.thompson_gate != thompson:  # saved before the setting, or given at load
             self.policy.thompson_gate = self.policy_kwargs["thompson_gate"] = thompson
+        if self.policy.gate_rule != self.gate_rule:
+            self.policy.gate_rule = self.policy_kwargs["gate_rule"] = self.gate_rule
 
     def check_offline_reward(self, path: Any, offline_reward: str) -> None:
         """``load(offline_reward=...)`` may only repeat the saved setting: the labeller is in the file, or absent."""
