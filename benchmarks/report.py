@@ -341,7 +341,8 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
                                       colors=colors, ylabel="evaluation success rate (%)")
         lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix(),
                               success_png.relative_to(out.parent).as_posix() if success_png else None)
-        if any(r.method in ABLATION for r in task_runs):
+        # issue 17's ablation is of the locomotion entries; on maze2d `spaars` is another entry (the schedule over OPAL)
+        if get_task(task).family != "maze2d" and any(r.method in ABLATION for r in task_runs):
             lines += ablation_section(task, task_runs)
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)

@@ -86,7 +86,9 @@ antmaze-large-play: *opal
 # The critic is pretrained on the dataset's own rewards (maze2d's data are labelled; no batch has online rows yet),
 # so that pi_z's first SAC steps do not pull the inherited policy toward a cold critic; Phase 1's RND bonus
 # adds to every row's reward, the optimistic label's own to the dataset rows.
-# The paper's settings otherwise (none of the locomotion entries' safe-improvement settings: unmeasured here). Not run yet.
+# The paper's settings otherwise (none of the locomotion entries' safe-improvement settings: unmeasured here).
+# Measured on maze2d-medium seed 0 (benchmarks/RESULTS.md, issue 20): 176.1 at 100k, still in Phase 1 (the exit
+# test's BC loss stays at ~0.76 against epsilon_bc 0.05), after a dip to -5.0 at 10k.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
