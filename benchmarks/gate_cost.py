@@ -97,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     path, model = opened
     own = float(model.policy.gate_margin), float(model.policy.gate_sigma_max), str(model.policy.gate_rule)
-    arms = {name: evaluate_arm(model, args.task, args.episodes, args.seed, *(gate or own)[:2], gate_rule=(gate or own)[2])
-            for name, gate in ARMS.items()}  # fmt: skip
+    arms = {}
+    for name, gate in ARMS.items():
+        margin, sigma_max, rule = gate or own
+        arms[name] = evaluate_arm(model, args.task, args.episodes, args.seed, margin, sigma_max, gate_rule=rule)
     record = {**saved_model_record(parser.prog, args, model, argv), "episodes": args.episodes, "gate_margin": own[0],
               "gate_sigma_max": own[1], "gate_rule": own[2], "phase": int(model.phase), **arms}  # fmt: skip
     if model.policy.keep_accepted_raw:  # the guarded gate: the open arm plays the blend at this alpha

@@ -55,11 +55,17 @@ NAVIGATION_ROWS = ("sac", "rlpd", "iql", "supe", "spaars", "spaars_supe")  # iss
 SKILL_ONLY_ROWS = ("supe", "spaars_supe")  # need an OPAL over H-step windows: planned on the maze2d tasks only
 
 
+def is_navigation(task: str) -> bool:
+    """The maze2d tasks: SUPE's rows, wall strikes for falls, and none of issue 17's locomotion ablation (there
+    ``spaars`` is the schedule over OPAL, not the locomotion entry the ablation builds up to)."""
+    return get_task(task).family == "maze2d"
+
+
 def table_methods(task: str, runs: list) -> list[str]:
     """The rows of ``task``'s table: every method that ran on it, and the ones still to run there (shown as "not run"):
     on the maze2d tasks the navigation rows, elsewhere every method but the skill-only ones."""
     ran = {r.method for r in runs}
-    navigation = get_task(task).family == "maze2d"
+    navigation = is_navigation(task)
     skill_only = {m for m in METHODS if m.split("+")[0] in SKILL_ONLY_ROWS}  # their A/B rows too
     planned = set(NAVIGATION_ROWS) if navigation else set(METHODS) - skill_only
     return [m for m in METHODS if m in ran or m in planned]
@@ -196,7 +202,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     if reach:
         rates += (f" steps to SUPE's final success rate ({100 * target:.0f}%) | steps to SUPE's final score "
                   f"({score_target:.1f}) |")
-    unsafe = "wall strikes" if get_task(task).family == "maze2d" else "falls"  # the CSV's falls column counts either
+    unsafe = "wall strikes" if is_navigation(task) else "falls"  # the CSV's falls column counts either
     header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
               f"env-steps/s, {window} | seeds |")
     lines += [header, "|---" * (header.count("|") - 1) + "|"]
@@ -341,8 +347,7 @@ def write_report(runs_dir: Path, out: Path, preamble: str = "") -> Path:
                                       colors=colors, ylabel="evaluation success rate (%)")
         lines += task_section(task, task_runs, metas, draws, png.relative_to(out.parent).as_posix(),
                               success_png.relative_to(out.parent).as_posix() if success_png else None)
-        # issue 17's ablation is of the locomotion entries; on maze2d `spaars` is another entry (the schedule over OPAL)
-        if get_task(task).family != "maze2d" and any(r.method in ABLATION for r in task_runs):
+        if not is_navigation(task) and any(r.method in ABLATION for r in task_runs):
             lines += ablation_section(task, task_runs)
     if unfinished:
         lines += unfinished_section(runs_dir, unfinished)

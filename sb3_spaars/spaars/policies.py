@@ -590,10 +590,10 @@ class SPAARSPolicy(BasePolicy):
         the rollouts' manifold distance would use it. ``role``: this phase's row when the caller has it (reading the
         phase buffer costs a sync per call). ``accepted``: the accepted copy of the actor that acts plays instead (see
         ``keep_accepted_latent``, ``keep_accepted_raw``; the blend then mixes at ``accepted_alpha``). ``prior``: p(z | s)
-        at ``obs`` when the caller has it. ``gate``: the ``(margin, sigma_max)`` the gate decides with instead of the
-        policy's (the soft target's ``gate_target="greedy"``: ``(0, inf)``). ``thompson``: the gate picks by one
-        ensemble member drawn per state instead (:func:`thompson_gate_fires`; training's rollouts with
-        ``thompson_gate``).
+        at ``obs`` when the caller has it. ``gate``: the ``(margin, sigma_max)`` the gate decides with, by the margin
+        rule, instead of the policy's ``gate_rule`` and settings (the soft target's ``gate_target="greedy"``:
+        ``(0, inf)``). ``thompson``: the gate picks by one ensemble member drawn per state instead
+        (:func:`thompson_gate_fires`; training's rollouts with ``thompson_gate``).
         """
         obs = obs.float()
         role = role if role is not None else self.role
@@ -633,9 +633,10 @@ class SPAARSPolicy(BasePolicy):
             q_raw, q_z = critic(obs, a_raw), critic(obs, a_z)
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
+            rule = "margin" if gate is not None else self.gate_rule  # a given (margin, sigma_max) is the margin rule's
             if thompson:
                 fired = thompson_gate_fires(q_raw, q_z)
-            elif gate is None and self.gate_rule == "unanimous":
+            elif rule == "unanimous":
                 fired = unanimous_gate_fires(q_raw, q_z)
             else:
                 fired = gate_fires(advantage, sigma, margin, sigma_max)
