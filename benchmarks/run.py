@@ -239,6 +239,16 @@ METHODS = {
                                               ("latent_charge_training_only", True), ("offline_reward", "dataset"),
                                               ("rnd_coef", 0.0), ("gate_target", "greedy"),
                                               ("gate_exploration", "thompson"), ("gate_rule", "unanimous"))),
+    # ... with the hand-over guard over predict alone (handover_guard_scope="predict"): predict plays pi_z until a window
+    # of probes, the unanimous gate by both modes with a frozen pi_raw, scores no worse than pi_z's own probes, then
+    # the last candidate that passed; training explores as the row above, every other episode a probe. The row above
+    # loses the goal at 20k on all three seeds (success 30-60%) as the critic's vote alone hands pi_raw windows.
+    "spaars_supe+guarded_unanimous": Method("spaars_sac", "spaars_gate.yml", True,
+                                            (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
+                                             ("latent_charge_training_only", True), ("offline_reward", "dataset"),
+                                             ("rnd_coef", 0.0), ("gate_target", "greedy"),
+                                             ("gate_exploration", "thompson"), ("gate_rule", "unanimous"),
+                                             ("handover_guard", True), ("handover_guard_scope", "predict"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

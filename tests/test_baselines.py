@@ -788,6 +788,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         unanimous = bench.METHODS["spaars_supe+thompson_unanimous"].hyperparams(task)
         assert unanimous.pop("gate_rule") == "unanimous"
         assert unanimous == bench.METHODS["spaars_supe+thompson_gate"].hyperparams(task)  # training is the Thompson row's
+        guarded = bench.METHODS["spaars_supe+guarded_unanimous"].hyperparams(task)
+        assert (guarded.pop("handover_guard"), guarded.pop("handover_guard_scope")) == (True, "predict")
+        assert guarded == bench.METHODS["spaars_supe+thompson_unanimous"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

@@ -704,6 +704,84 @@ def test_unanimous_gate_rule_hands_pi_raw_the_windows_every_member_rates_it_bett
         check_settings(variant="gate", gate_rule="majority")
 
 
+def test_a_guard_over_predict_alone_deploys_the_unanimous_gate_only_once_probes_pass_and_never_rolls_back_pi_raw(tmp_path):
+    """handover_guard_scope='predict': after the lockout training's gate plays pi_raw's own action where it fires (alpha
+    1) and pi_raw trains through the reference window; probes play the gate's rule, not Thompson's draw; predict plays
+    pi_z alone until a window passes, then the candidate that passed; a failure leaves both the accepted copy and the
+    training pi_raw as they are. Saved; refused on the schedule variant, without the guard, and as a change at load."""
+    import torch as th
+
+    from sb3_spaars import SPAARS
+    from sb3_spaars.spaars.curriculum import WindowVerdict
+    from sb3_spaars.spaars.equations import thompson_gate_fires
+    from sb3_spaars.spaars.spaars import check_settings
+
+    settings = dict(gate_exploration="thompson", gate_rule="unanimous", handover_guard=True)
+    model, data, obs = _gate_past_its_lockout(tmp_path, n_critics=2, handover_guard_scope="predict", **settings)
+    policy = model.policy
+
+    def weights(actor) -> th.Tensor:
+        return th.cat([p.detach().flatten() for p in actor.parameters()])
+
+    assert policy.role.acts == "gate" and float(policy.alpha) == 1.0 and float(policy.accepted_alpha) == 0.0
+    assert float(policy.candidate("alpha")) == 0.0  # the reference window's candidate: pi_z alone
+    assert not model.raw_holds_still and not th.equal(weights(policy.actor), weights(policy.candidate("raw")))
+    with th.no_grad():
+        probes = th.arange(len(obs)) % 2 == 0
+        th.manual_seed(5)
+        out = policy.behaviour_action(obs, probes, role=policy.role, thompson=True)
+        q_raw, q_z = policy.critic(obs, out.a_raw), policy.critic(obs, out.a_z)
+        assert th.equal(out.uses_raw[probes], (q_raw > q_z).all(0)[probes])  # the probes: the unanimous rule
+        th.manual_seed(5)  # the same draws with no probe: the sampled rows' picks are Thompson's
+        explored = policy.behaviour_action(obs, th.zeros_like(probes), role=policy.role, thompson=True)
+        assert th.equal(out.uses_raw[~probes], explored.uses_raw[~probes])
+        q_raw, q_z = policy.critic(obs, explored.a_raw), policy.critic(obs, explored.a_z)
+        th.manual_seed(5)
+        policy.behaviour_action(obs, th.zeros_like(probes), role=policy.role)  # the draws before the gate's
+        assert th.equal(explored.uses_raw, thompson_gate_fires(q_raw, q_z))
+        fired = out.uses_raw & ~probes  # training's sampled rows: where they fire, pi_raw's own action
+        assert fired.any()
+        th.testing.assert_close(out.action[fired], out.a_raw[fired])
+
+        def predicted() -> np.ndarray:
+            return model.predict(obs.numpy(), episode_start=np.ones(len(obs), dtype=bool), deterministic=True)[0]
+
+        z_mode = policy.to_env_scale(policy.latent_action(obs, True)[2]).numpy()
+        np.testing.assert_allclose(predicted(), z_mode, atol=1e-5)  # nothing accepted: pi_z alone
+        model.handover_windows.reference = 10.0  # as add_return sets it before the reference's verdict
+        model.handover_decided(WindowVerdict(True, 10.0, 0.0, reference=True))
+        assert float(policy.candidate("alpha")) == 1.0  # the next candidate: the gate as training plays it
+        candidate = weights(policy.candidate("raw"))
+        model.handover_decided(WindowVerdict(True, 12.0, 1.0, reference=False))
+        assert float(policy.accepted_alpha) == 1.0 and th.equal(weights(policy.accepted_actor), candidate)
+        a_raw = policy.raw_action(obs, True, accepted=True)[0]
+        unanimous = (policy.critic(obs, a_raw) > policy.critic(obs, policy.latent_action(obs, True)[2])).all(0)
+        expected = th.where(unanimous.unsqueeze(-1), a_raw, policy.latent_action(obs, True)[2])
+        np.testing.assert_allclose(predicted(), policy.to_env_scale(expected).numpy(), atol=1e-5)
+        next(policy.actor.parameters()).add_(0.5)  # pi_raw trains on
+        training = weights(policy.actor)
+        model.handover_decided(WindowVerdict(False, 2.0, 1.0, reference=False))
+        assert th.equal(weights(policy.accepted_actor), candidate) and th.equal(weights(policy.actor), training)
+    model.save(tmp_path / "guarded.zip")
+    loaded = SPAARS.load(tmp_path / "guarded.zip", offline_data=data)
+    assert loaded.handover_guard_scope == "predict" and float(loaded.policy.alpha) == 1.0
+    with pytest.raises(ValueError, match="handover_guard_scope"):
+        SPAARS.load(tmp_path / "guarded.zip", offline_data=data, handover_guard_scope="training")
+    with pytest.raises(ValueError, match="variant='gate'"):
+        check_settings(variant="schedule", handover_guard=True, handover_guard_scope="predict")
+    with pytest.raises(ValueError, match="set handover_guard=True"):
+        check_settings(variant="gate", handover_guard=False, handover_guard_scope="predict")
+    # A model trained without the guard may start it at load, over predict alone.
+    unguarded = SPAARS("MlpPolicy", "maze2d-umaze", skill_model=policy.skill_model, variant="gate", offline_data=data,
+                       warmup_steps=20, learning_starts=10, batch_size=32, gate_exploration="thompson", seed=0,
+                       policy_kwargs={"net_arch": [16], "n_critics": 2})  # fmt: skip
+    unguarded.learn(40)
+    unguarded.save(tmp_path / "unguarded.zip")
+    started = SPAARS.load(tmp_path / "unguarded.zip", offline_data=data, handover_guard=True, handover_guard_scope="predict")
+    assert started.handover_guard_scope == "predict" and float(started.policy.alpha) == 1.0
+    assert float(started.policy.accepted_alpha) == 0.0 and not started.raw_holds_still
+
+
 def test_start_kl_holds_pi_z_to_the_policy_it_inherited(tmp_path):
     import torch as th
 

@@ -196,7 +196,7 @@ def test_bad_input_fails_at_construction():
     ({"latent_ent_coef": -0.1}, "latent_ent_coef -0.1"),
     ({"latent_target_entropy": "maybe"}, "latent_target_entropy 'maybe'"),
     ({"handover_reference": "best"}, "Unknown handover_reference 'best'"),
-    ({"handover_reference": "accepted"}, "handover_reference sets what the hand-over guard tests against"),
+    ({"handover_reference": "accepted"}, "handover_reference sets what the hand-over guard tests or moves"),
     ({"policy_kwargs": {"n_critic": 5}}, r"policy_kwargs \['n_critic'\] are not arguments of SPAARSPolicy"),
 ])
 def test_bad_settings_fail_before_phase_0_pretrains(isolated_data_dirs, setting, message):

@@ -197,6 +197,7 @@ class CurriculumHost(Protocol):
     latent_kl_rollback: bool
     kl_trust_region: LatentKLTrustRegion
     handover_guard: bool
+    handover_guard_scope: str
     handover_windows: ReturnWindows
     target_latent_entropy: float | None
 
@@ -281,7 +282,8 @@ class AlphaScheduleCallback(BaseCallback):
                         model.handover_decided(verdict)
         if model.phase == 2:
             if model.handover_guard:  # Phase 3 comes from the guard's verdict at alpha = 1
-                model.set_alpha(model.guarded_alpha())
+                if model.handover_guard_scope == "training":  # "predict": training's gate stays at alpha = 1
+                    model.set_alpha(model.guarded_alpha())
                 return True
             model.set_alpha(alpha_schedule(model.num_timesteps, model.phase_start, model.alpha_steps, model.alpha_kind))
             if model.alpha >= 1.0:

@@ -512,12 +512,14 @@ class SPAARSPolicy(BasePolicy):
         frozen.requires_grad_(False)
         return frozen
 
-    def snapshot_candidate(self, kind: str) -> None:
+    def snapshot_candidate(self, kind: str, alpha: float | None = None) -> None:
         """The next window's probes play a frozen copy of the current pi_z (``"latent"``) or pi_raw and alpha
-        (``"raw"``): the window then tests one fixed policy, the one a pass accepts."""
+        (``"raw"``; ``alpha`` given: that one instead of the current): the window then tests one fixed policy, the one
+        a pass accepts."""
         self._candidates[kind] = self.frozen_copy(self.latent_actor if kind == "latent" else self.actor)
         if kind == "raw":
-            self._candidates["alpha"] = self.alpha.detach().clone()
+            current = self.alpha.detach().clone()
+            self._candidates["alpha"] = current if alpha is None else th.full_like(current, float(alpha))
 
     def candidate(self, kind: str) -> Any:
         """The open window's candidate (:meth:`snapshot_candidate`; taken now if there is none yet)."""
@@ -593,7 +595,8 @@ class SPAARSPolicy(BasePolicy):
         at ``obs`` when the caller has it. ``gate``: the ``(margin, sigma_max)`` the gate decides with, by the margin
         rule, instead of the policy's ``gate_rule`` and settings (the soft target's ``gate_target="greedy"``:
         ``(0, inf)``). ``thompson``: the gate picks by one ensemble member drawn per state instead
-        (:func:`thompson_gate_fires`; training's rollouts with ``thompson_gate``).
+        (:func:`thompson_gate_fires`; training's rollouts with ``thompson_gate``), except on the probes' rows, which
+        play the policy's rule as ``predict`` does.
         """
         obs = obs.float()
         role = role if role is not None else self.role
@@ -634,12 +637,13 @@ class SPAARSPolicy(BasePolicy):
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
             rule = "margin" if gate is not None else self.gate_rule  # a given (margin, sigma_max) is the margin rule's
-            if thompson:
-                fired = thompson_gate_fires(q_raw, q_z)
-            elif rule == "unanimous":
+            if rule == "unanimous":
                 fired = unanimous_gate_fires(q_raw, q_z)
             else:
                 fired = gate_fires(advantage, sigma, margin, sigma_max)
+            if thompson:  # the probes measure what predict plays, so they keep the rule
+                explored = thompson_gate_fires(q_raw, q_z)
+                fired = explored if probes is None else th.where(probes, fired, explored)
             action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)

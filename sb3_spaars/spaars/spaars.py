@@ -104,6 +104,7 @@ CHECKED_SETTINGS = (
     "latent_kl_rollback",
     "handover_guard",
     "handover_reference",
+    "handover_guard_scope",
     "gate_latent",
     "gate_target",
     "gate_exploration",
@@ -116,6 +117,7 @@ CHECKED_SETTINGS = (
 )
 
 HANDOVER_REFERENCES = ("handover", "accepted")
+HANDOVER_GUARD_SCOPES = ("training", "predict")
 GATE_LATENTS = ("train", "frozen", "guarded")
 GATE_TARGETS = ("gate", "greedy")
 GATE_EXPLORATIONS = ("gate", "thompson")
@@ -133,6 +135,7 @@ CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "raw_critic_input": ("raw", RAW_CRITIC_INPUTS),
     "raw_anchor_target": ("latent_actor", RAW_ANCHOR_TARGETS),
     "handover_reference": ("handover", HANDOVER_REFERENCES),
+    "handover_guard_scope": ("training", HANDOVER_GUARD_SCOPES),
     "gate_latent": ("train", GATE_LATENTS),
     "gate_target": ("gate", GATE_TARGETS),
     "gate_exploration": ("gate", GATE_EXPLORATIONS),
@@ -228,6 +231,19 @@ def _check_gate_settings(settings: dict[str, Any]) -> None:
         )
 
 
+def _check_handover_settings(settings: dict[str, Any]) -> None:
+    """``check_settings``'s part for the hand-over guard's own settings (``handover_reference``,
+    ``handover_guard_scope``): refused without the guard, and the scope ``"predict"`` on the schedule variant."""
+    for name in ("handover_reference", "handover_guard_scope"):
+        if settings.get(name, CHOICES[name][0]) != CHOICES[name][0] and not settings.get("handover_guard", True):
+            raise ValueError(f"{name} sets what the hand-over guard tests or moves: set handover_guard=True.")
+    if settings.get("handover_guard_scope", "training") == "predict" and settings.get("variant", "gate") != "gate":
+        raise ValueError(
+            "handover_guard_scope='predict' leaves the training actors to the gate; the schedule variant's alpha is the "
+            "hand-over itself: use handover_guard_scope='training' (or variant='gate')."
+        )
+
+
 def latent_temperature_start(coef: str | float) -> float | None:
     """The number in ``latent_ent_coef`` (``0.2`` or ``"auto_0.2"``), ``None`` where it holds none (``"auto"``,
     ``"auto_inherit"``, a typo)."""
@@ -257,8 +273,7 @@ def check_settings(**settings: Any) -> None:
         )
     _check_gate_settings(settings)
     _check_latent_loss(settings)
-    if settings.get("handover_reference", "handover") != "handover" and not settings.get("handover_guard", True):
-        raise ValueError("handover_reference sets what the hand-over guard tests against: set handover_guard=True.")
+    _check_handover_settings(settings)
     for name in ("gate_margin", "gate_sigma_max"):
         if name in settings and float(settings[name]) < 0:
             raise ValueError(f"{name} ({float(settings[name])}) must be >= 0.")
@@ -454,6 +469,16 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         against. ``"handover"``: the first window's return, what Phase 1 handed over, throughout; a candidate in Phase
         3 may then fall back to that level however far the accepted ones rose above it. ``"accepted"``: each passed
         window becomes the reference, so a candidate must be no worse than the last accepted candidate's own return.
+    :param handover_guard_scope: not in the paper (the guard is not): what ``handover_guard``'s verdicts move.
+        ``"training"``: the training actors, as above (the guarded alpha ramp, pi_raw held through the reference
+        window and rolled back on a failure), and ``predict`` plays the accepted copies. ``"predict"`` (gate variant
+        only): ``predict`` alone. Training's gate picks pi_raw's own action where it fires (alpha = 1, its
+        ``gate_exploration``), pi_raw trains from the lockout's end and is never held or rolled back; the probes play
+        the gate by its ``gate_rule`` and both actors' modes, with a frozen snapshot of pi_raw (the reference window:
+        pi_z alone), and a pass hands ``predict`` that snapshot (a failure keeps the last accepted one, pi_z alone
+        until a first pass). The deployed policy then changes only on measured returns, while exploration and
+        pi_raw's learning go on unguarded (with ``gate_exploration="thompson"`` the unanimous gate loses the goal
+        at 20k on every maze2d-medium seed as the critic's vote alone hands pi_raw windows, RESULTS.md).
     :param gate_latent: the gate variant's pi_z after the lockout. ``"train"`` (the paper's): it keeps its SAC step
         through the decoder beside pi_raw's. ``"frozen"`` (not in the paper; PEX's frozen offline policy): it stays
         the pi_z the lockout handed over (the accepted one with ``latent_kl_rollback``), as the schedule variant's
@@ -588,6 +613,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_kl_rollback: bool = False,
         handover_guard: bool = False,
         handover_reference: str = "handover",
+        handover_guard_scope: str = "training",
         gate_latent: str = "train",
         gate_target: str = "gate",
         gate_exploration: str = "gate",
@@ -644,6 +670,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             latent_kl_rollback=latent_kl_rollback,
             handover_guard=handover_guard,
             handover_reference=handover_reference,
+            handover_guard_scope=handover_guard_scope,
             gate_latent=gate_latent,
             gate_target=gate_target,
             gate_exploration=gate_exploration,
@@ -710,6 +737,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             window=int(latent_kl_window), tolerance=float(latent_kl_tolerance), evidence=latent_kl_evidence
         )
         self.handover_guard = bool(handover_guard)
+        self.handover_guard_scope = handover_guard_scope
         self.gate_latent = gate_latent
         self.gate_target = gate_target
         self.gate_exploration = gate_exploration
@@ -928,11 +956,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         latent_critic = kwargs.pop("latent_critic", None)
         guard = kwargs.pop("handover_guard", None)
         reference = kwargs.pop("handover_reference", None)
+        scope = kwargs.pop("handover_guard_scope", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if offline_reward is not None:
             model.check_offline_reward(path, offline_reward)
         if reference is not None:
             model.handover_windows.ratchet = reference == "accepted"
+        model.load_guard_scope(path, scope)
         if guard is not None and bool(guard) != model.handover_guard:
             if not guard:
                 raise ValueError(
@@ -950,7 +980,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         if model.handover_guard:
             model.handover_windows.returns = []
             if model.phase >= 2:  # the restarted window's candidate: the loaded pi_raw and alpha, where the ramp stands
-                model.policy.snapshot_candidate("raw")
+                model.snapshot_handover_candidate()
                 model.handover_candidate_position = model.handover_position()
         for (name, kind), value in region.items():
             setattr(model.kl_trust_region, name, kind(value))
@@ -972,6 +1002,15 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             model.policy_kwargs[key] = value  # the next save keeps it
         return model
 
+    def load_guard_scope(self, path: Any, scope: str | None) -> None:
+        """``load(handover_guard_scope=...)``: a saved guard keeps the scope its training actors followed; a guard that
+        starts at this load (``handover_guard=True`` on a model trained without it) may take either."""
+        self.handover_guard_scope = getattr(self, "handover_guard_scope", "training")  # saved before the setting
+        if self.handover_guard:
+            refuse_change(path, "handover_guard_scope", self.handover_guard_scope, scope, "the guard's training actors")
+        elif scope is not None:
+            self.handover_guard_scope = scope
+
     def check_loaded_settings(self) -> None:
         """After ``load``: what only the saved model can tell (a gate model given an anchor, a ramp on an entropy
         model), and the policy's flag for a ``gate_latent`` given at load."""
@@ -980,6 +1019,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_target = getattr(self, "gate_target", "gate")
         self.gate_exploration = getattr(self, "gate_exploration", "gate")
         self.gate_rule = getattr(self, "gate_rule", "margin")
+        self.handover_guard_scope = getattr(self, "handover_guard_scope", "training")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         self.latent_critic = getattr(self, "latent_critic", "shared")
@@ -988,8 +1028,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                        latent_critic=self.latent_critic,
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
-                       gate_latent=self.gate_latent, gate_target=self.gate_target,
-                       gate_exploration=self.gate_exploration, gate_rule=self.gate_rule,
+                       handover_guard_scope=self.handover_guard_scope, gate_latent=self.gate_latent,
+                       gate_target=self.gate_target, gate_exploration=self.gate_exploration, gate_rule=self.gate_rule,
                        latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
         guarded = self.gate_latent == "guarded"
         if self.policy.guard_gated_latent != guarded:  # SB3 built the policy from the saved kwargs
@@ -1083,8 +1123,9 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     @property
     def raw_holds_still(self) -> bool:
         """``handover_guard``'s reference window: pi_raw takes no step until the probes have measured the policy
-        Phase 1 handed over."""
-        return self.handover_guard and self.phase >= 2 and self.handover_windows.reference is None
+        Phase 1 handed over (``handover_guard_scope="training"``)."""
+        guarded = self.handover_guard and self.handover_guard_scope == "training"
+        return guarded and self.phase >= 2 and self.handover_windows.reference is None
 
     @property
     def handover_reference(self) -> str:
@@ -1123,12 +1164,25 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.trailing_since = self.num_timesteps
 
     def start_handover_guard(self) -> None:
-        """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted."""
+        """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted (with
+        ``handover_guard_scope="predict"``: pi_z alone, while training's gate goes to alpha = 1)."""
+        predict_only = self.handover_guard_scope == "predict"
         self.handover_windows.restart()
         self.handover_base = self.handover_accepted_position = self.handover_candidate_position = float(self.alpha)
         self.handover_since = self.num_timesteps
-        self.policy.snapshot_candidate("raw")
+        self.policy.snapshot_candidate("raw", alpha=0.0 if predict_only else None)
         self.policy.accept_raw()
+        if predict_only:
+            self.set_alpha(1.0)
+            self.handover_base = self.handover_accepted_position = self.handover_candidate_position = 0.0
+
+    def snapshot_handover_candidate(self) -> None:
+        """The guard's next candidate: pi_raw and alpha as they are now; with ``handover_guard_scope="predict"`` the
+        reference window's candidate is the accepted policy's alpha (pi_z alone), not training's."""
+        alpha = None
+        if self.handover_guard_scope == "predict" and self.handover_windows.reference is None:
+            alpha = float(self.policy.accepted_alpha)
+        self.policy.snapshot_candidate("raw", alpha=alpha)
 
     def handover_position(self) -> float:
         """Where the guarded alpha ramp of the training actors stands (0..1): held while the reference is measured,
@@ -1146,7 +1200,18 @@ class SPAARS(OfflineDataLoadMixin, SAC):
     def handover_decided(self, verdict: WindowVerdict) -> None:
         """The guard decided a window: a pass accepts its candidate, the pi_raw and alpha its probes played (entering
         Phase 3 once that alpha is 1), a failure restores the training pi_raw and alpha to the accepted ones; the
-        next window's candidate is the training pi_raw and alpha as they then are."""
+        next window's candidate is the training pi_raw and alpha as they then are. With
+        ``handover_guard_scope="predict"`` a verdict moves only what ``predict`` plays: a pass accepts the candidate, a
+        failure keeps the accepted one, and the training actors are left as they are."""
+        if self.handover_guard_scope == "predict":
+            if verdict.passed and not verdict.reference:
+                self.policy.accept_raw()
+                self.handover_accepted_position = float(self.policy.accepted_alpha)
+            self.snapshot_handover_candidate()
+            self.handover_candidate_position = float(self.alpha)
+            self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
+            self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
+            return
         if verdict.reference:  # the ramp starts now
             self.handover_since = self.num_timesteps
         elif verdict.passed:
