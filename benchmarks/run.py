@@ -93,6 +93,11 @@ _ROLLBACK_GUARD = (*_TRUST_MODE, ("latent_kl_rollback", True), ("handover_guard"
 _GUARD_ACCEPTED = (*_ROLLBACK_GUARD, ("raw_anchor_coef", 0.4), ("raw_anchor_target", "accepted"))
 # ... with the guard's windows tested against the last accepted one (a ratchet): spaars_sac.yml's locomotion default.
 _RATCHET = (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))
+# The maze gate rows' Thompson exploration: pi_z frozen after its guarded lockout, the greedy target, no RND, and each
+# training window picked by one ensemble member drawn at random; then the same acting by the unanimous rule.
+_THOMPSON = (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"), ("latent_charge_training_only", True),
+             ("offline_reward", "dataset"), ("rnd_coef", 0.0), ("gate_target", "greedy"), ("gate_exploration", "thompson"))
+_THOMPSON_UNANIMOUS = (*_THOMPSON, ("gate_rule", "unanimous"))
 
 # _ROLLBACK_GUARD with the gate's pi_z frozen after its lockout: spaars_gate.yml's locomotion default.
 _GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
@@ -226,29 +231,19 @@ METHODS = {
     # windows run the blend at the guard's alpha, 0.17 at 30k): the row above's pi_raw acts on 1-2% of windows and
     # mostly through a blend, and at 30k still does not stop on the goal; the critic's Q range over 256 actions there is
     # 2-5 (benchmarks/results/goal_values, RESULTS.md). predict keeps the paper's margin and veto.
-    "spaars_supe+thompson_gate": Method("spaars_sac", "spaars_gate.yml", True,
-                                        (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
-                                         ("latent_charge_training_only", True), ("offline_reward", "dataset"),
-                                         ("rnd_coef", 0.0), ("gate_target", "greedy"), ("gate_exploration", "thompson"))),
+    "spaars_supe+thompson_gate": Method("spaars_sac", "spaars_gate.yml", True, _THOMPSON),
     # ... acting by the unanimous rule (gate_rule="unanimous": pi_raw's window where every member rates it better): at
     # 30k the row above's pi_raw alone scores 127.8 (9/10 at the goal) against pi_z's 49.6, its mean advantage over
     # pi_z is positive on 93% of predict's states and above m = 3 on none (benchmarks/results/gate_stats, RESULTS.md).
     # Training is the row above's, step for step: the rule only decides predict's windows.
-    "spaars_supe+thompson_unanimous": Method("spaars_sac", "spaars_gate.yml", True,
-                                             (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
-                                              ("latent_charge_training_only", True), ("offline_reward", "dataset"),
-                                              ("rnd_coef", 0.0), ("gate_target", "greedy"),
-                                              ("gate_exploration", "thompson"), ("gate_rule", "unanimous"))),
+    "spaars_supe+thompson_unanimous": Method("spaars_sac", "spaars_gate.yml", True, _THOMPSON_UNANIMOUS),
     # ... with the hand-over guard over predict alone (handover_guard_scope="predict"): predict plays pi_z until a window
     # of probes, the unanimous gate by both modes with a frozen pi_raw, scores no worse than pi_z's own probes, then
     # the last candidate that passed; training explores as the row above, every other episode a probe. The row above
     # loses the goal at 20k on all three seeds (success 30-60%) as the critic's vote alone hands pi_raw windows.
     "spaars_supe+guarded_unanimous": Method("spaars_sac", "spaars_gate.yml", True,
-                                            (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"),
-                                             ("latent_charge_training_only", True), ("offline_reward", "dataset"),
-                                             ("rnd_coef", 0.0), ("gate_target", "greedy"),
-                                             ("gate_exploration", "thompson"), ("gate_rule", "unanimous"),
-                                             ("handover_guard", True), ("handover_guard_scope", "predict"))),
+                                            (*_THOMPSON_UNANIMOUS, ("handover_guard", True),
+                                             ("handover_guard_scope", "predict"))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -637,13 +637,15 @@ class SPAARSPolicy(BasePolicy):
             advantage, sigma = exploitation_advantage(q_raw, q_z)
             margin, sigma_max = gate if gate is not None else (self.gate_margin, self.gate_sigma_max)
             rule = "margin" if gate is not None else self.gate_rule  # a given (margin, sigma_max) is the margin rule's
-            if rule == "unanimous":
-                fired = unanimous_gate_fires(q_raw, q_z)
+            if thompson and probes is None:  # no probe row: the rule's picks would all be overwritten
+                fired = thompson_gate_fires(q_raw, q_z)
             else:
-                fired = gate_fires(advantage, sigma, margin, sigma_max)
-            if thompson:  # the probes measure what predict plays, so they keep the rule
-                explored = thompson_gate_fires(q_raw, q_z)
-                fired = explored if probes is None else th.where(probes, fired, explored)
+                if rule == "unanimous":
+                    fired = unanimous_gate_fires(q_raw, q_z)
+                else:
+                    fired = gate_fires(advantage, sigma, margin, sigma_max)
+                if thompson and probes is not None:  # the probes measure what predict plays, so they keep the rule
+                    fired = th.where(probes, fired, thompson_gate_fires(q_raw, q_z))
             action = self.executed_action(a_z, a_raw, fired, role, raw_accepted, probe_alpha)
             # The guarded gate executes a blend where it fires, which neither Q was read at: the caller evaluates it.
             q_chosen = None if self.keep_accepted_raw else th.where(fired.unsqueeze(0), q_raw, q_z)

@@ -1019,7 +1019,6 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_target = getattr(self, "gate_target", "gate")
         self.gate_exploration = getattr(self, "gate_exploration", "gate")
         self.gate_rule = getattr(self, "gate_rule", "margin")
-        self.handover_guard_scope = getattr(self, "handover_guard_scope", "training")
         self.latent_actor_loss = getattr(self, "latent_actor_loss", "sac")
         self.latent_awr_advantage = getattr(self, "latent_awr_advantage", "step")
         self.latent_critic = getattr(self, "latent_critic", "shared")
@@ -1167,14 +1166,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """The guard's start: a new reference window, from pi_raw's and alpha's current values, accepted (with
         ``handover_guard_scope="predict"``: pi_z alone, while training's gate goes to alpha = 1)."""
         predict_only = self.handover_guard_scope == "predict"
+        start = 0.0 if predict_only else float(self.alpha)
         self.handover_windows.restart()
-        self.handover_base = self.handover_accepted_position = self.handover_candidate_position = float(self.alpha)
+        self.handover_base = self.handover_accepted_position = self.handover_candidate_position = start
         self.handover_since = self.num_timesteps
-        self.policy.snapshot_candidate("raw", alpha=0.0 if predict_only else None)
+        self.policy.snapshot_candidate("raw", alpha=start)
         self.policy.accept_raw()
         if predict_only:
             self.set_alpha(1.0)
-            self.handover_base = self.handover_accepted_position = self.handover_candidate_position = 0.0
 
     def snapshot_handover_candidate(self) -> None:
         """The guard's next candidate: pi_raw and alpha as they are now; with ``handover_guard_scope="predict"`` the
@@ -1208,10 +1207,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                 self.policy.accept_raw()
                 self.handover_accepted_position = float(self.policy.accepted_alpha)
             self.snapshot_handover_candidate()
-            self.handover_candidate_position = float(self.alpha)
-            self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
-            self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
-            return
+        else:
+            self.move_training_actors(verdict)
+        self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
+        self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
+
+    def move_training_actors(self, verdict: WindowVerdict) -> None:
+        """:meth:`handover_decided` with ``handover_guard_scope="training"``: the guarded ramp, the pass's accept or
+        the failure's rollback, the next candidate, and Phase 3 once an accepted alpha is 1."""
         if verdict.reference:  # the ramp starts now
             self.handover_since = self.num_timesteps
         elif verdict.passed:
@@ -1222,10 +1225,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             self.handover_base, self.handover_since = self.handover_accepted_position, self.num_timesteps
             self.restart_trailing_average()  # pi_bar had followed the rejected candidate
         self.set_alpha(self.guarded_alpha())
-        self.policy.snapshot_candidate("raw")
+        self.snapshot_handover_candidate()
         self.handover_candidate_position = self.handover_position()
-        self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
-        self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
         if (self.variant, 3) in PHASE_TABLE and self.phase == 2 and self.handover_accepted_position >= 1.0:
             self.start_phase(3, "alpha reached 1 and passed the hand-over guard")
 
