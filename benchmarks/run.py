@@ -98,6 +98,8 @@ _RATCHET = (*_GUARD_ACCEPTED, ("handover_reference", "accepted"))
 _THOMPSON = (*_TRUST_MODE, ("latent_kl_rollback", True), ("gate_latent", "frozen"), ("latent_charge_training_only", True),
              ("offline_reward", "dataset"), ("rnd_coef", 0.0), ("gate_target", "greedy"), ("gate_exploration", "thompson"))
 _THOMPSON_UNANIMOUS = (*_THOMPSON, ("gate_rule", "unanimous"))
+# ... with the hand-over guard over predict alone.
+_GUARDED_UNANIMOUS = (*_THOMPSON_UNANIMOUS, ("handover_guard", True), ("handover_guard_scope", "predict"))
 
 # _ROLLBACK_GUARD with the gate's pi_z frozen after its lockout: spaars_gate.yml's locomotion default.
 _GATE_FROZEN = (*_ROLLBACK_GUARD, ("gate_latent", "frozen"))
@@ -241,9 +243,12 @@ METHODS = {
     # of probes, the unanimous gate by both modes with a frozen pi_raw, scores no worse than pi_z's own probes, then
     # the last candidate that passed; training explores as the row above, every other episode a probe. The row above
     # loses the goal at 20k on all three seeds (success 30-60%) as the critic's vote alone hands pi_raw windows.
-    "spaars_supe+guarded_unanimous": Method("spaars_sac", "spaars_gate.yml", True,
-                                            (*_THOMPSON_UNANIMOUS, ("handover_guard", True),
-                                             ("handover_guard_scope", "predict"))),
+    "spaars_supe+guarded_unanimous": Method("spaars_sac", "spaars_gate.yml", True, _GUARDED_UNANIMOUS),
+    # ... with a window that clears pi_z's reference by two standard errors passing before it is full
+    # (handover_early_pass): the row above accepts every candidate, 235-485 against pi_z's 126-147, but only at a
+    # window's end, so predict plays a pi_raw up to 12k steps old (150.9 against pi_raw's own 174.5 at 60k, RESULTS.md).
+    "spaars_supe+guarded_early": Method("spaars_sac", "spaars_gate.yml", True,
+                                        (*_GUARDED_UNANIMOUS, ("handover_early_pass", True))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),
     "spaars+prior_kl": Method("spaars_sac", _UNGUARDED, True, (("latent_divergence", "prior_kl"),)),

@@ -791,6 +791,9 @@ def test_spaars_supe_safe_latent_is_its_entry_with_the_locomotion_gates_lockout(
         guarded = bench.METHODS["spaars_supe+guarded_unanimous"].hyperparams(task)
         assert (guarded.pop("handover_guard"), guarded.pop("handover_guard_scope")) == (True, "predict")
         assert guarded == bench.METHODS["spaars_supe+thompson_unanimous"].hyperparams(task)
+        early = bench.METHODS["spaars_supe+guarded_early"].hyperparams(task)
+        assert early.pop("handover_early_pass") is True
+        assert early == bench.METHODS["spaars_supe+guarded_unanimous"].hyperparams(task)
 
 
 def test_the_default_spaars_entry_is_the_measured_ratcheted_arm():

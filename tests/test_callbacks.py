@@ -35,6 +35,34 @@ def test_return_windows_test_the_first_window_or_the_last_accepted(ratchet):
     assert (windows.decisions, windows.failures) == (2, int(ratchet))
 
 
+def test_return_windows_early_pass_needs_evidence_that_the_candidate_is_better():
+    """With early_pass a window after the reference passes from its third return once its mean clears the reference by
+    two standard errors of the difference; one that does not is decided at its end by the usual test, and a window
+    that would pass at its end (no evidence of worse) does not pass early. The reference itself always fills."""
+    windows = ReturnWindows(window=6, tolerance=2.0, early_pass=True)
+    reference = [100.0, 110.0, 90.0, 105.0, 95.0, 100.0]
+    assert [windows.add_return(r) for r in reference[:5]] == [None] * 5  # no early reference
+    first = windows.add_return(reference[5])
+    assert first is not None and first.reference and first.episodes == 6
+    # Far above: 300, 310 are two returns (too few), the third decides.
+    assert windows.add_return(300.0) is None and windows.add_return(310.0) is None
+    early = windows.add_return(305.0)
+    assert early is not None and early.passed and early.episodes == 3 and early.margin < 0
+    assert (windows.decisions, windows.early_passes, windows.returns) == (1, 1, [])
+    # Level with the reference: never clears it early, passes at the full window (within the tolerance).
+    level = [windows.add_return(r) for r in (101.0, 99.0, 102.0, 98.0, 100.0, 100.0)]
+    assert level[:5] == [None] * 5 and level[5] is not None and level[5].passed and level[5].episodes == 6
+    # Far below: no early verdict either way; it fails at the window's end.
+    low = [windows.add_return(r) for r in (10.0, 12.0, 11.0, 9.0, 10.0, 10.0)]
+    assert low[:5] == [None] * 5 and low[5] is not None and not low[5].passed
+    assert (windows.decisions, windows.failures, windows.early_passes) == (3, 1, 1)
+    # Clearing the reference needs a spread to read: two returns far above are not enough, without early_pass none is.
+    plain = ReturnWindows(window=6, tolerance=2.0)
+    for r in reference:
+        plain.add_return(r)
+    assert [plain.add_return(r) for r in (300.0, 310.0, 305.0, 300.0, 310.0)] == [None] * 5
+
+
 def test_detector_plateaus_only_after_a_flat_window():
     detector = RNDPlateauDetector(tau=0.01, window=5, ema_coef=0.5)
     for value in [10.0, 8.0, 6.0, 4.0, 3.0, 2.5]:

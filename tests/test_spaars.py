@@ -197,6 +197,7 @@ def test_bad_input_fails_at_construction():
     ({"latent_target_entropy": "maybe"}, "latent_target_entropy 'maybe'"),
     ({"handover_reference": "best"}, "Unknown handover_reference 'best'"),
     ({"handover_reference": "accepted"}, "handover_reference sets what the hand-over guard tests or moves"),
+    ({"handover_early_pass": True}, "handover_early_pass decides the hand-over guard's windows"),
     ({"policy_kwargs": {"n_critic": 5}}, r"policy_kwargs \['n_critic'\] are not arguments of SPAARSPolicy"),
 ])
 def test_bad_settings_fail_before_phase_0_pretrains(isolated_data_dirs, setting, message):
@@ -1021,6 +1022,21 @@ def test_handover_reference_sets_the_guards_ratchet_and_survives_save_load(tmp_p
         SPAARS.load(tmp_path / "unguarded.zip", handover_reference="accepted")
     guarded_at_load = SPAARS.load(tmp_path / "unguarded.zip", handover_guard=True, handover_reference="accepted")
     assert guarded_at_load.handover_windows.ratchet
+
+
+def test_handover_early_pass_is_saved_and_may_change_at_load(tmp_path):
+    """handover_early_pass sets the guard's windows' early_pass; it is saved, a guarded model may take it or drop it at
+    load (it decides only the windows to come), a guard started at load takes it, and an unguarded model refuses it."""
+    early = hopper_spaars(handover_guard=True, handover_early_pass=True)
+    assert early.handover_windows.early_pass and not hopper_spaars(handover_guard=True).handover_early_pass
+    early.save(tmp_path / "early.zip")
+    assert SPAARS.load(tmp_path / "early.zip").handover_early_pass
+    assert not SPAARS.load(tmp_path / "early.zip", handover_early_pass=False).handover_early_pass
+    hopper_spaars().save(tmp_path / "unguarded.zip")
+    with pytest.raises(ValueError, match="handover_early_pass decides the hand-over guard's windows"):
+        SPAARS.load(tmp_path / "unguarded.zip", handover_early_pass=True)
+    started = SPAARS.load(tmp_path / "unguarded.zip", handover_guard=True, handover_early_pass=True)
+    assert started.handover_guard and started.handover_windows.early_pass
 
 
 class LockoutLog(BaseCallback):

@@ -64,14 +64,29 @@ class RNDPlateauDetector:
         return abs(self.history[-1] - before) / abs(before)
 
 
+# ReturnWindows(early_pass=True): the fewest episodes whose spread a window reads before the window is full, and the
+# standard errors of the difference by which their mean must then clear the reference.
+EARLY_PASS_EPISODES = 3
+EARLY_PASS_SE = 2.0
+
+
 class WindowVerdict(NamedTuple):
     """A window of returns, decided: ``passed`` its test, its ``mean``, the ``margin`` it was allowed (``reference``:
-    it was the first window, which sets the reference and passes)."""
+    it was the first window, which sets the reference and passes; ``episodes``: how many it read, fewer than the
+    window for an early pass)."""
 
     passed: bool
     mean: float
     margin: float
     reference: bool
+    episodes: int = 0
+
+
+def window_statistics(returns: list[float]) -> tuple[float, float]:
+    """The mean of a window's returns and its standard error (0 for a single return)."""
+    mean = float(np.mean(returns))
+    se = float(np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else 0.0
+    return mean, se
 
 
 @dataclass
@@ -91,18 +106,25 @@ class ReturnWindows:
     :param evidence: whose returns decide: ``"training"`` (every episode) or ``"mode"`` (the probes).
     :param ratchet: a window that passes becomes the reference (its mean and standard error): each candidate is then
         tested against the last accepted one's own return, not against the first window's.
+    :param early_pass: a window after the reference passes before it is full, from its ``EARLY_PASS_EPISODES``-th
+        episode on, once its mean clears the reference by ``EARLY_PASS_SE`` standard errors of the difference
+        (evidence that the candidate is better, where the full window's test asks for no evidence that it is worse);
+        a window that never clears it is decided at its end as before. A candidate far better than the reference
+        is then accepted after a few episodes instead of a whole window.
     """
 
     window: int = 10
     tolerance: float = 0.0
     evidence: str = "training"
     ratchet: bool = False
+    early_pass: bool = False
     probing: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # per env: this episode is a probe
     reference_se: float = 0.0
     reference: float | None = None
     returns: list[float] = field(default_factory=list)
     decisions: int = 0  # windows decided after the reference
     failures: int = 0  # of which failed the test
+    early_passes: int = 0  # of which passed before they were full
 
     def probe_mask(self, n_envs: int) -> np.ndarray | None:
         """Which envs' current episodes play by the mode (``None``: none, or ``evidence="training"``)."""
@@ -128,21 +150,31 @@ class ReturnWindows:
     def add_return(self, episode_return: float) -> WindowVerdict | None:
         """Count one episode of evidence; at a window's end, its verdict (``None`` mid-window)."""
         self.returns.append(float(episode_return))
-        if len(self.returns) < self.window:
+        episodes = len(self.returns)
+        full = episodes >= self.window
+        if not full and not (self.early_pass and self.reference is not None and episodes >= EARLY_PASS_EPISODES):
             return None
-        mean = float(np.mean(self.returns))
-        se = float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns))) if len(self.returns) > 1 else 0.0
-        self.returns = []
+        mean, se = window_statistics(self.returns)
         if self.reference is None:
+            self.returns = []
             self.reference, self.reference_se = mean, se
-            return WindowVerdict(True, mean, 0.0, True)
-        margin = self.tolerance * float(np.hypot(se, self.reference_se))
-        passed = trust_region_passes(mean, self.reference, margin)
+            return WindowVerdict(True, mean, 0.0, True, episodes)
+        spread = float(np.hypot(se, self.reference_se))
+        if full:
+            margin = self.tolerance * spread
+            passed = trust_region_passes(mean, self.reference, margin)
+        else:  # early: the margin counts against the candidate, which must clear the reference, not just hold it
+            margin = -EARLY_PASS_SE * spread
+            if not trust_region_passes(mean, self.reference, margin):
+                return None
+            passed = True
+            self.early_passes += 1
+        self.returns = []
         if passed and self.ratchet:
             self.reference, self.reference_se = mean, se
         self.decisions += 1
         self.failures += int(not passed)
-        return WindowVerdict(passed, mean, margin, False)
+        return WindowVerdict(passed, mean, margin, False, episodes)
 
 
 @dataclass

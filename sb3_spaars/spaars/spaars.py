@@ -105,6 +105,7 @@ CHECKED_SETTINGS = (
     "handover_guard",
     "handover_reference",
     "handover_guard_scope",
+    "handover_early_pass",
     "gate_latent",
     "gate_target",
     "gate_exploration",
@@ -233,10 +234,13 @@ def _check_gate_settings(settings: dict[str, Any]) -> None:
 
 def _check_handover_settings(settings: dict[str, Any]) -> None:
     """``check_settings``'s part for the hand-over guard's own settings (``handover_reference``,
-    ``handover_guard_scope``): refused without the guard, and the scope ``"predict"`` on the schedule variant."""
+    ``handover_guard_scope``, ``handover_early_pass``): refused without the guard, and the scope ``"predict"`` on the
+    schedule variant."""
     for name in ("handover_reference", "handover_guard_scope"):
         if settings.get(name, CHOICES[name][0]) != CHOICES[name][0] and not settings.get("handover_guard", True):
             raise ValueError(f"{name} sets what the hand-over guard tests or moves: set handover_guard=True.")
+    if settings.get("handover_early_pass") and not settings.get("handover_guard", True):
+        raise ValueError("handover_early_pass decides the hand-over guard's windows: set handover_guard=True.")
     if settings.get("handover_guard_scope", "training") == "predict" and settings.get("variant", "gate") != "gate":
         raise ValueError(
             "handover_guard_scope='predict' leaves the training actors to the gate; the schedule variant's alpha is the "
@@ -479,6 +483,13 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         until a first pass). The deployed policy then changes only on measured returns, while exploration and
         pi_raw's learning go on unguarded (with ``gate_exploration="thompson"`` the unanimous gate loses the goal
         at 20k on every maze2d-medium seed as the critic's vote alone hands pi_raw windows, RESULTS.md).
+    :param handover_early_pass: not in the paper (the guard is not; ``False``): a guard window after the reference
+        passes before it is full once its probes' mean clears the reference by two standard errors of the
+        difference, from its third probe on (:class:`~sb3_spaars.spaars.curriculum.ReturnWindows`' ``early_pass``);
+        otherwise it is decided at its end by ``latent_kl_tolerance`` as before. The full window's test asks for no
+        evidence that the candidate is worse, this one for evidence that it is better, so a candidate far above the
+        reference is accepted a few probes after it was taken, not a whole window later (with
+        ``handover_guard_scope="predict"`` each accepted snapshot of pi_raw was up to a window old, RESULTS.md).
     :param gate_latent: the gate variant's pi_z after the lockout. ``"train"`` (the paper's): it keeps its SAC step
         through the decoder beside pi_raw's. ``"frozen"`` (not in the paper; PEX's frozen offline policy): it stays
         the pi_z the lockout handed over (the accepted one with ``latent_kl_rollback``), as the schedule variant's
@@ -614,6 +625,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         handover_guard: bool = False,
         handover_reference: str = "handover",
         handover_guard_scope: str = "training",
+        handover_early_pass: bool = False,
         gate_latent: str = "train",
         gate_target: str = "gate",
         gate_exploration: str = "gate",
@@ -671,6 +683,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
             handover_guard=handover_guard,
             handover_reference=handover_reference,
             handover_guard_scope=handover_guard_scope,
+            handover_early_pass=handover_early_pass,
             gate_latent=gate_latent,
             gate_target=gate_target,
             gate_exploration=gate_exploration,
@@ -743,7 +756,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         self.gate_exploration = gate_exploration
         self.gate_rule = gate_rule
         self.handover_windows = self.new_handover_windows(
-            int(latent_kl_window), float(latent_kl_tolerance), ratchet=handover_reference == "accepted"
+            int(latent_kl_window), float(latent_kl_tolerance), handover_reference == "accepted", bool(handover_early_pass)
         )
         # The guarded alpha ramp's positions (0..1): where the training actors' ramp last (re)started, what the open
         # window's candidate and the last accepted candidate played; and the env step the ramp (re)started at.
@@ -957,11 +970,14 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         guard = kwargs.pop("handover_guard", None)
         reference = kwargs.pop("handover_reference", None)
         scope = kwargs.pop("handover_guard_scope", None)
+        early_pass = kwargs.pop("handover_early_pass", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if offline_reward is not None:
             model.check_offline_reward(path, offline_reward)
         if reference is not None:
             model.handover_windows.ratchet = reference == "accepted"
+        if early_pass is not None:  # only how the next windows are decided: a saved guard may take it or drop it
+            model.handover_windows.early_pass = bool(early_pass)
         model.load_guard_scope(path, scope)
         if guard is not None and bool(guard) != model.handover_guard:
             if not guard:
@@ -1027,7 +1043,8 @@ class SPAARS(OfflineDataLoadMixin, SAC):
                        latent_critic=self.latent_critic,
                        latent_divergence=self.latent_divergence, raw_anchor_target=self.raw_anchor_target,
                        handover_guard=self.handover_guard, handover_reference=self.handover_reference,
-                       handover_guard_scope=self.handover_guard_scope, gate_latent=self.gate_latent,
+                       handover_guard_scope=self.handover_guard_scope, handover_early_pass=self.handover_early_pass,
+                       gate_latent=self.gate_latent,
                        gate_target=self.gate_target, gate_exploration=self.gate_exploration, gate_rule=self.gate_rule,
                        latent_kl_rollback=self.latent_kl_rollback)  # fmt: skip
         guarded = self.gate_latent == "guarded"
@@ -1131,19 +1148,23 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         """``handover_reference``, as the guard's windows hold it (their ``ratchet``)."""
         return "accepted" if self.handover_windows.ratchet else "handover"
 
+    @property
+    def handover_early_pass(self) -> bool:
+        """``handover_early_pass``, as the guard's windows hold it."""
+        return self.handover_windows.early_pass
+
     @staticmethod
-    def new_handover_windows(window: int, tolerance: float, ratchet: bool) -> ReturnWindows:
+    def new_handover_windows(window: int, tolerance: float, ratchet: bool, early_pass: bool) -> ReturnWindows:
         """``handover_guard``'s windows: the probes' returns only."""
-        return ReturnWindows(window=window, tolerance=tolerance, evidence="mode", ratchet=ratchet)
+        return ReturnWindows(window=window, tolerance=tolerance, evidence="mode", ratchet=ratchet, early_pass=early_pass)
 
     def enable_handover_guard(self) -> None:
         """Turn ``handover_guard`` on for a model trained without it (``load(handover_guard=True)``: a hand-over replayed
         from a Phase-1 checkpoint); its windows take the KL trust region's size and tolerance. A model already past
         Phase 1 starts the guard now, from its current pi_raw and alpha."""
         self.handover_guard = True
-        self.handover_windows = self.new_handover_windows(
-            self.kl_trust_region.window, self.kl_trust_region.tolerance, self.handover_windows.ratchet
-        )
+        region, windows = self.kl_trust_region, self.handover_windows
+        self.handover_windows = self.new_handover_windows(region.window, region.tolerance, windows.ratchet, windows.early_pass)
         self.policy.add_accepted_raw()
         self.policy_kwargs["keep_accepted_raw"] = True  # the next save rebuilds the policy with the copy
         if self.phase >= 2:
@@ -1210,6 +1231,7 @@ class SPAARS(OfflineDataLoadMixin, SAC):
         else:
             self.move_training_actors(verdict)
         self.logger.record("spaars/handover_rollbacks", self.handover_windows.failures)
+        self.logger.record("spaars/handover_early_passes", self.handover_windows.early_passes)
         self.logger.record("spaars/handover_accepted_position", self.handover_accepted_position)
 
     def move_training_actors(self, verdict: WindowVerdict) -> None:
