@@ -82,13 +82,6 @@ class WindowVerdict(NamedTuple):
     episodes: int = 0
 
 
-def window_statistics(returns: list[float]) -> tuple[float, float]:
-    """The mean of a window's returns and its standard error (0 for a single return)."""
-    mean = float(np.mean(returns))
-    se = float(np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else 0.0
-    return mean, se
-
-
 @dataclass
 class ReturnWindows:
     """Not in the paper: the evidence safe policy improvement reads, finished episodes' returns in windows of
@@ -154,26 +147,24 @@ class ReturnWindows:
         full = episodes >= self.window
         if not full and not (self.early_pass and self.reference is not None and episodes >= EARLY_PASS_EPISODES):
             return None
-        mean, se = window_statistics(self.returns)
+        mean = float(np.mean(self.returns))
+        se = float(np.std(self.returns, ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
         if self.reference is None:
             self.returns = []
             self.reference, self.reference_se = mean, se
             return WindowVerdict(True, mean, 0.0, True, episodes)
         spread = float(np.hypot(se, self.reference_se))
-        if full:
-            margin = self.tolerance * spread
-            passed = trust_region_passes(mean, self.reference, margin)
-        else:  # early: the margin counts against the candidate, which must clear the reference, not just hold it
-            margin = -EARLY_PASS_SE * spread
-            if not trust_region_passes(mean, self.reference, margin):
-                return None
-            passed = True
-            self.early_passes += 1
+        # Full: no evidence that the candidate is worse. Early: evidence that it is better (the margin counts against it).
+        margin = self.tolerance * spread if full else -EARLY_PASS_SE * spread
+        passed = trust_region_passes(mean, self.reference, margin)
+        if not full and not passed:  # the window goes on
+            return None
         self.returns = []
         if passed and self.ratchet:
             self.reference, self.reference_se = mean, se
         self.decisions += 1
         self.failures += int(not passed)
+        self.early_passes += int(not full)
         return WindowVerdict(passed, mean, margin, False, episodes)
 
 
