@@ -51,8 +51,9 @@ def success_runs(runs: list) -> list:
     return [replace(r, normalized=100.0 * r.columns["success"]) for r in runs if "success" in r.columns]
 
 
-NAVIGATION_ROWS = ("sac", "rlpd", "iql", "supe", "spaars", "spaars_supe")  # issue 20's table on the maze2d tasks
-SKILL_ONLY_ROWS = ("supe", "spaars_supe")  # need an OPAL over H-step windows: planned on the maze2d tasks only
+# issue 20's table on the maze2d tasks; its "iql" is OPAL-IQL fine-tuned, as SUPE's paper compares
+NAVIGATION_ROWS = ("sac", "rlpd", "opal_iql", "supe", "spaars", "spaars_supe")
+SKILL_ONLY_ROWS = ("opal_iql", "supe", "spaars_supe")  # need an OPAL over H-step windows: planned on the maze2d tasks only
 
 
 def is_navigation(task: str) -> bool:

@@ -243,7 +243,7 @@ def test_harness_writes_the_columns_and_skips_finished_runs(tmp_path, harness_wo
     row = next(line for line in report.splitlines() if line.startswith("| latent_sac |"))
     assert f"{float(rows[0]['normalized']):.1f} (n=1)" in row and row.endswith("| 1 |")
     assert "| sac | not run" in report and (tmp_path / "results" / "curves_hopper-medium.png").is_file()
-    assert "| spaars_supe" not in report and "| supe |" not in report  # skill-only rows and their A/B rows: mazes only
+    assert "| spaars_supe" not in report and "| supe |" not in report and "| opal_iql |" not in report  # skill-only: mazes
 
     # Extending the finished run resumes from its last checkpoint: earlier rows stay, the JSON lists both segments.
     assert bench.main([*argv[:6], "--steps", "400", *argv[8:]]) == 0

@@ -453,6 +453,7 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
     assert "| 50k (1/2 seeds) | not reached (0/2 seeds) |" in rows["sac"]
     assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | - | 0 |" in report
     assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
+    assert "| opal_iql | not run |" in report and "| iql |" not in report  # the table's IQL is OPAL-IQL fine-tuned
     line = next(x for x in report.splitlines() if x.startswith("Against SUPE"))
     assert line == "Against SUPE at 100k (means over seeds, SUPE 70.0, n=2): loses to SUPE: **sac** (-40.0, n=2); at or above SUPE: none."
 
