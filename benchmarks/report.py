@@ -6,8 +6,8 @@ Per task and method: normalized score at 50k / 100k / 300k env steps (mean and 9
 offline-to-online dip (lowest evaluation minus the first), training falls and env-steps/s (these three over the
 first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget;
 on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves,
-and, where SUPE ran, the steps each method needs to reach SUPE's final success rate and its final score (the
-paper's sample-efficiency claim); there the falls column counts wall strikes, the maze's own unsafe events.
+and, where SUPE ran, the steps each method needs to hold SUPE's final success rate (every later evaluation at or
+above it) and to reach its final score (the paper's sample-efficiency claim); there the falls column counts wall strikes, the maze's own unsafe events.
 Under each table, the methods below SAC from scratch's mean at 100k, and on the maze tasks below SUPE's, each mean with
 its seed count.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
@@ -79,16 +79,22 @@ def supe_final(runs: list, column: str = "success") -> float | None:
     return float(np.mean(finals)) if finals else None
 
 
-def steps_to_reach(run, target: float, column: str = "success") -> float:
-    """The first evaluation step whose ``column`` is at least ``target`` (issue 20's sample-efficiency reading); NaN if
-    the run never reached it."""
-    reached = run.steps[run.columns[column] >= target - 1e-9]
+def steps_to_reach(run, target: float, column: str = "success", hold: bool = False) -> float:
+    """The first evaluation step whose ``column`` is at least ``target`` (issue 20's sample-efficiency reading), or with
+    ``hold`` the first from which every later evaluation of the run is too; NaN if the run never reached (or ends
+    below) it. A run whose warm start is at the target at step 0 and then dips reaches it at 0k but holds it only
+    from where it recovers."""
+    at_target = run.columns[column] >= target - 1e-9
+    if hold:
+        below = np.flatnonzero(~at_target)
+        at_target = np.arange(len(at_target)) > (below[-1] if len(below) else -1)
+    reached = run.steps[at_target]
     return float(reached[0]) if len(reached) else float("nan")
 
 
-def reach_cell(members: list, target: float, column: str = "success") -> str:
-    """Steps to ``target`` of ``column`` over the seeds that reached it, and how many did."""
-    steps = [steps_to_reach(r, target, column) for r in members]
+def reach_cell(members: list, target: float, column: str = "success", hold: bool = False) -> str:
+    """Steps to ``target`` of ``column`` (``hold``: to hold it) over the seeds that did, and how many did."""
+    steps = [steps_to_reach(r, target, column, hold) for r in members]
     reached = np.asarray([v / 1000.0 for v in steps if np.isfinite(v)])
     if not len(reached):
         return f"not reached (0/{len(steps)} seeds)"
@@ -195,13 +201,13 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
     window = f"first {SAFETY_WINDOW // 1000}k"
     success = scores_success(runs)
     target = supe_final(runs) if success else None
-    # A run that starts at SUPE's final success rate (pi_z inheriting OPAL-IQL's) reads 0k whatever its score: the
-    # score's column tells those apart.
+    # A run that starts at SUPE's final success rate (pi_z inheriting OPAL-IQL's) would reach it at 0k whatever came
+    # after, so the success column counts the steps to hold it; the score's, the steps to reach it.
     score_target = supe_final(runs, "normalized") if success else None
     rates = " success % at 50k | 100k | 300k |" if success else ""
     reach = target is not None and score_target is not None
     if reach:
-        rates += (f" steps to SUPE's final success rate ({100 * target:.0f}%) | steps to SUPE's final score "
+        rates += (f" steps to hold SUPE's final success rate ({100 * target:.0f}%) | steps to SUPE's final score "
                   f"({score_target:.1f}) |")
     unsafe = "wall strikes" if is_navigation(task) else "falls"  # the CSV's falls column counts either
     header = (f"| method | step 0 | 50k | 100k | 300k |{rates} dip (min - first), {window} | {unsafe}, {window} | "
@@ -221,7 +227,7 @@ def task_section(task: str, runs: list, metas: dict[str, dict], draws: list[tupl
             row += [cell([100.0 * value_at(r, b, "success") for r in members], digits=0) for b in BUDGETS]
         if reach:
             assert target is not None and score_target is not None
-            row += [reach_cell(members, target), reach_cell(members, score_target, "normalized")]
+            row += [reach_cell(members, target, hold=True), reach_cell(members, score_target, "normalized")]
         row.append(cell(dips))
         row.append(cell(falls, digits=0))
         row.append(cell(speeds))

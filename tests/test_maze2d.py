@@ -424,13 +424,14 @@ def test_gate_cost_evaluates_a_gate_model_as_trained_and_with_its_gate_shut_and_
     assert "no gate" in capsys.readouterr().err
 
 
-def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_success_rate_and_score(tmp_path):
+def test_report_reads_the_steps_each_method_needs_to_hold_supes_final_success_rate_and_reach_its_score(tmp_path):
     import csv
 
     from benchmarks import run as bench
     from benchmarks.report import write_report
 
-    success = {"supe": [(0.0, 0.5, 0.8), (0.0, 0.2, 0.6)], "sac": [(0.0, 0.7, 0.9), (0.0, 0.1, 0.3)]}  # SUPE's final: 0.7
+    success = {"supe": [(0.0, 0.5, 0.8), (0.0, 0.2, 0.6)], "sac": [(0.0, 0.7, 0.9), (0.0, 0.1, 0.3)],  # SUPE's final: 0.7
+               "opal_iql": [(0.8, 0.5, 0.9)]}  # a warm start at the target that dips: it holds the target from 100k
     for method, seeds in success.items():
         folder = tmp_path / "runs" / "maze2d-medium" / method
         folder.mkdir(parents=True)
@@ -447,15 +448,17 @@ def test_report_reads_how_many_steps_each_method_needs_to_reach_supes_final_succ
             (folder / f"seed{seed}.json").write_text(json.dumps({"status": "finished", "commit": "abc", "dataset_provenance": draw,
                                                                "command": f"python -m benchmarks.run --methods {method} --seeds {seed}"}))
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
-    assert "| steps to SUPE's final success rate (70%) | steps to SUPE's final score (70.0) |" in report
-    rows = {line.split(" | ")[0][2:]: line for line in report.splitlines() if line.startswith("| supe |") or line.startswith("| sac |")}
+    assert "| steps to hold SUPE's final success rate (70%) | steps to SUPE's final score (70.0) |" in report
+    rows = {line.split(" | ")[0][2:]: line for line in report.splitlines() if line.startswith(("| supe |", "| sac |", "| opal_iql |"))}
     assert "| 100k (1/2 seeds) | 100k (1/2 seeds) |" in rows["supe"]  # seed 0 at 100k; seed 1 ended at 60%
     assert "| 50k (1/2 seeds) | not reached (0/2 seeds) |" in rows["sac"]
+    assert "| 100k (1/1 seeds) | not reached (0/1 seeds) |" in rows["opal_iql"]  # reached at 0k, lost at 50k
     assert "| rlpd | not run | not run | not run | not run | - | - | - | - | - | - | - | - | 0 |" in report
     assert "| spaars_supe | not run |" in report and "| spaars_paper |" not in report  # the navigation rows, not locomotion's
-    assert "| opal_iql | not run |" in report and "| iql |" not in report  # the table's IQL is OPAL-IQL fine-tuned
+    assert "| iql |" not in report  # the table's IQL is OPAL-IQL fine-tuned
     line = next(x for x in report.splitlines() if x.startswith("Against SUPE"))
-    assert line == "Against SUPE at 100k (means over seeds, SUPE 70.0, n=2): loses to SUPE: **sac** (-40.0, n=2); at or above SUPE: none."
+    assert line == ("Against SUPE at 100k (means over seeds, SUPE 70.0, n=2): loses to SUPE: **sac** (-40.0, n=2), "
+                    "**opal_iql** (-25.0, n=1); at or above SUPE: none.")
 
 
 def test_the_soft_target_charges_pi_z_once_per_h_step_decision_when_asked(tmp_path):
