@@ -7,7 +7,8 @@ offline-to-online dip (lowest evaluation minus the first), training falls and en
 first 100k steps, so that a run extended to 300k compares with the others), and how many seeds reached each budget;
 on tasks that report a success rate (maze2d) also the evaluation success rate at each budget, with its own curves,
 and, where SUPE ran, the steps each method needs to hold SUPE's final success rate (every later evaluation at or
-above it) and to reach its final score (the paper's sample-efficiency claim); there the falls column counts wall strikes, the maze's own unsafe events.
+above it) and to reach its final score (the paper's sample-efficiency claim); there the falls column counts wall
+strikes, the maze's own unsafe events.
 Under each table, the methods below SAC from scratch's mean at 100k, and on the maze tasks below SUPE's, each mean with
 its seed count.
 Cells no finished run reaches are left as "not run". Curves go to ``results/curves_<task>.png`` beside the report (drawn by :mod:`sb3_spaars.plot`).
@@ -85,9 +86,8 @@ def steps_to_reach(run, target: float, column: str = "success", hold: bool = Fal
     below) it. A run whose warm start is at the target at step 0 and then dips reaches it at 0k but holds it only
     from where it recovers."""
     at_target = run.columns[column] >= target - 1e-9
-    if hold:
-        below = np.flatnonzero(~at_target)
-        at_target = np.arange(len(at_target)) > (below[-1] if len(below) else -1)
+    if hold:  # at the target here and at every later evaluation
+        at_target = np.logical_and.accumulate(at_target[::-1])[::-1]
     reached = run.steps[at_target]
     return float(reached[0]) if len(reached) else float("nan")
 
