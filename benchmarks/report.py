@@ -328,7 +328,8 @@ def method_colors() -> dict[str, str]:
     from matplotlib import colormaps
     from matplotlib.colors import to_hex
 
-    palette = [to_hex(c) for name in ("tab20", "tab20b", "tab20c") for c in colormaps[name].colors]  # type: ignore[attr-defined]
+    names = ("tab20", "tab20b", "tab20c", "Dark2", "Set1", "Set2", "Accent")  # qualitative maps, tab20's first
+    palette = list(dict.fromkeys(to_hex(c) for name in names for c in colormaps[name].colors))  # type: ignore[attr-defined]
     assert len(METHODS) <= len(palette), "more methods than distinct colours: extend the palette"
     return {method: palette[i] for i, method in enumerate(METHODS)}
 
