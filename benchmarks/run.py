@@ -144,8 +144,9 @@ METHODS = {
     # the maze tasks it trains what `spaars_gate` does, and `spaars` is its schedule variant (spaars_sac.yml's entries).
     "spaars_supe": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
     # ... updating once per H-step decision (train_freq = H = 4 env steps, one gradient step each), as SUPE's high level
-    # does and as issue 20 specifies: a quarter of the critic, pi_z and pi_raw updates per env step. The paper's row
-    # updates every env step, so its pi_z takes ~9k SAC steps inside the 10k lockout, where it dips (RESULTS.md).
+    # does: a quarter of the updates. Rejected: 3.6-3.9x faster, dips as deep, and at 100k env steps (25k updates)
+    # scores what the every-step row scores at 20-30k (medium 25.7, n=2; large -2.5): the per-step critic is
+    # update-bound, where SUPE's rates whole H-step windows (RESULTS.md).
     "spaars_supe+decision_updates": Method("spaars_sac", "spaars_gate.yml", True, (("train_freq", 4),)),
     # Its optimism on SUPE's scale: SUPE adds one bonus per H-step window, SPAARS-SUPE labels every step, so at the same
     # coefficient its offline rows are H times as optimistic per unit time (Q ~ 117 against a Monte Carlo return of 6 at
