@@ -140,70 +140,71 @@ METHODS = {
     "spaars_tqc": Method("spaars_tqc", "spaars_tqc.yml", uses_skill_model=True),
     "spaars_crossq": Method("spaars_crossq", "spaars_crossq.yml", uses_skill_model=True),
     "supe": Method("supe", "supe.yml", uses_skill_model=True),  # its OPAL is the YAML's LatentActionWrapper's
-    # SPAARS-SUPE (gate) on maze2d: spaars_gate.yml's maze2d entries, over the OPAL SUPE uses, pi_z from OPAL-IQL; on
-    # the maze tasks it trains what `spaars_gate` does, and `spaars` is its schedule variant (spaars_sac.yml's entries).
-    "spaars_supe": Method("spaars_sac", "spaars_gate.yml", uses_skill_model=True),
+    # SPAARS-SUPE (gate) on maze2d as the paper has it: spaars_gate_unguarded.yml's maze2d entries, over the OPAL SUPE
+    # uses, pi_z from OPAL-IQL; `spaars` is its schedule variant (spaars_sac.yml's entries). The `spaars_supe+` rows
+    # change settings of it; on the maze tasks `spaars_gate` trains the one measured best, spaars_supe+guarded_early.
+    "spaars_supe": Method("spaars_sac", _GATE_UNGUARDED, uses_skill_model=True),
     # ... updating once per H-step decision (train_freq = H = 4 env steps, one gradient step each), as SUPE's high level
     # does: a quarter of the updates. Rejected: 3.6-3.9x faster, dips as deep, and at 100k env steps (25k updates)
     # scores what the every-step row scores at 20-30k (medium 25.7, n=2; large -2.5): the per-step critic is
     # update-bound, where SUPE's rates whole H-step windows (RESULTS.md).
-    "spaars_supe+decision_updates": Method("spaars_sac", "spaars_gate.yml", True, (("train_freq", 4),)),
+    "spaars_supe+decision_updates": Method("spaars_sac", _GATE_UNGUARDED, True, (("train_freq", 4),)),
     # Its optimism on SUPE's scale: SUPE adds one bonus per H-step window, SPAARS-SUPE labels every step, so at the same
     # coefficient its offline rows are H times as optimistic per unit time (Q ~ 117 against a Monte Carlo return of 6 at
     # 20k, RESULTS.md); 1/H = 0.25 for the maze entries' H = 4 OPAL.
-    "spaars_supe+window_bonus": Method("spaars_sac", "spaars_gate.yml", True, (("optimistic_rnd_coef", 0.25),)),
+    "spaars_supe+window_bonus": Method("spaars_sac", _GATE_UNGUARDED, True, (("optimistic_rnd_coef", 0.25),)),
     # ... with no novelty paid at all (the dataset's own rewards on its rows, not SUPE's optimistic labels, and no RND
     # bonus over (s, z)): both pay pi_z for leaving what it inherited, and OPAL-IQL's pi_z already reaches the goal in
     # every evaluation at step 0, while SUPE, which starts from the prior, needs them to explore. At 10k the paper's
     # settings read -5 / 7 / -1 from 57 / 51 / 46 (RESULTS.md).
-    "spaars_supe+no_novelty": Method("spaars_sac", "spaars_gate.yml", True, (("offline_reward", "dataset"), ("rnd_coef", 0.0))),
+    "spaars_supe+no_novelty": Method("spaars_sac", _GATE_UNGUARDED, True, (("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # Its soft target pays pi_z's density once per H-step decision, not at every raw step (Q 120 against a soft return
     # of 18 at 20k: the per-step entropy bonus at the early temperature, RESULTS.md).
-    "spaars_supe+charge_per_decision": Method("spaars_sac", "spaars_gate.yml", True, (("latent_charge_per_decision", True),)),
+    "spaars_supe+charge_per_decision": Method("spaars_sac", _GATE_UNGUARDED, True, (("latent_charge_per_decision", True),)),
     # pi_z's SAC charged its KL to the pi_z it inherited, not its entropy: by 10k the entropy's charge at SB3's starting
     # temperature has pulled pi_z's mode from OPAL-IQL's (0.06 -> 7.9-10.4) toward the prior's centre (RESULTS.md).
-    "spaars_supe+start_kl": Method("spaars_sac", "spaars_gate.yml", True, (("latent_divergence", "start_kl"),)),
+    "spaars_supe+start_kl": Method("spaars_sac", _GATE_UNGUARDED, True, (("latent_divergence", "start_kl"),)),
     # With the locomotion gate entry's lockout (pi_z's KL trust region on mode episodes and its rollback, which hold
     # pi_z until a window of probes has measured it), not its frozen pi_z: here pi_z, not pi_raw, is what improves.
-    "spaars_supe+safe_latent": Method("spaars_sac", "spaars_gate.yml", True, _SAFE_LATENT),
+    "spaars_supe+safe_latent": Method("spaars_sac", _GATE_UNGUARDED, True, _SAFE_LATENT),
     # ... with pi_z's temperature starting at OPAL-IQL's AWR temperature 1 / beta, where the inherited policy is already
     # its loss's optimum, not SB3's 1.0: the safe_latent rows' dip comes the moment pi_z starts training (RESULTS.md).
-    "spaars_supe+safe_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+safe_latent_inherit": Method("spaars_sac", _GATE_UNGUARDED, True,
                                               (*_SAFE_LATENT, ("latent_ent_coef", "auto_inherit"))),
     # ... with the trust region still deciding after the lockout (gate_latent='guarded'): pi_z trains under the gate,
     # each window of probes accepts or rolls it back, and evaluations play the accepted pi_z.
-    "spaars_supe+guarded_latent": Method("spaars_sac", "spaars_gate.yml", True, (*_SAFE_LATENT, ("gate_latent", "guarded"))),
+    "spaars_supe+guarded_latent": Method("spaars_sac", _GATE_UNGUARDED, True, (*_SAFE_LATENT, ("gate_latent", "guarded"))),
     # ... with pi_z learning by advantage-weighted regression onto the buffer's latents instead of SAC at its own samples
     # (latent_actor_loss='awr'): by 20k the critic ranks pi_z's drifted mode above OPAL-IQL's at 88-97% of states, and
     # OPAL-IQL fine-tuned by its own in-sample update holds its success (RESULTS.md).
-    "spaars_supe+awr_latent": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+awr_latent": Method("spaars_sac", _GATE_UNGUARDED, True,
                                      (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"))),
     # ... with pi_z's temperature held at OPAL-IQL's 1 / beta, where the inherited policy is AWR's fixed point: the row
     # above's learned temperature ran from 1 to 12 by 20k and flattened AWR's weights into cloning the buffer.
-    "spaars_supe+awr_latent_inherit": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+awr_latent_inherit": Method("spaars_sac", _GATE_UNGUARDED, True,
                                              (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                               ("latent_ent_coef", "inherit"))),
     # ... with each row weighed by the advantage of the H-step chunk whose latent it regresses onto (its summed rewards
     # and V after it, OPAL-IQL's window-level quantity), not its first step's: the row above's probes all fell to 0 from
     # 20k to 30k on three seeds (RESULTS.md).
-    "spaars_supe+awr_window": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+awr_window": Method("spaars_sac", _GATE_UNGUARDED, True,
                                      (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                       ("latent_ent_coef", "inherit"), ("latent_awr_advantage", "window"))),
     # ... pi_z's SAC against a critic over its own H-step decisions, Q_H(s, z) (latent_critic='window', SUPE's high-level
     # critic beside the shared one), not the shared Q(s, a): at the lockout's end the shared critic ranks OPAL-IQL's
     # mode above the prior's mean at only 45-51% of states, though one reaches the goal and the other does not.
-    "spaars_supe+window_critic": Method("spaars_sac", "spaars_gate.yml", True, (*_SAFE_LATENT, ("latent_critic", "window"))),
+    "spaars_supe+window_critic": Method("spaars_sac", _GATE_UNGUARDED, True, (*_SAFE_LATENT, ("latent_critic", "window"))),
     # ... both fixes at once: AWR's in-sample update (pi_z never reads a critic where it has no data) weighed by the
     # window critic, Q_H(s, z_chunk) - Q_H(s, mode) (awr_latent_inherit with latent_critic='window'): by 20k Q_H ranks
     # OPAL-IQL's mode above the prior's mean at 71-85% of states but SAC climbs it at pi_z's own drifted samples.
-    "spaars_supe+awr_window_critic": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+awr_window_critic": Method("spaars_sac", _GATE_UNGUARDED, True,
                                             (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                              ("latent_ent_coef", "inherit"), ("latent_critic", "window"))),
     # ... with Q_H starting as the critic OPAL-IQL's policy was extracted from (latent_init_critic), fitted on the task's
     # own reward as that critic was (no optimistic labels, no RND bonus): at the lockout's end the shared critic reads
     # ~170 at every distance from the goal, or falls toward it, where OPAL-IQL's Q rises toward it (RESULTS.md). WSRL's
     # recipe: a fine-tuned policy keeps the value function it was trained against.
-    "spaars_supe+inherited_critic": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+inherited_critic": Method("spaars_sac", _GATE_UNGUARDED, True,
                                            (*_SAFE_LATENT, ("gate_latent", "guarded"), ("latent_actor_loss", "awr"),
                                             ("latent_ent_coef", "inherit"), ("latent_critic", "window"),
                                             ("latent_init_critic", True), ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
@@ -212,25 +213,25 @@ METHODS = {
     # blend loses nothing (what predict plays; training's fired windows run at the guard's scheduled alpha). With the
     # gate held shut the ten 20-30k gate models read play 49.6-51.7 (39.1 on two) at 100% success; as trained the
     # gate's picks cost 4-57 points in 7, gain 24 in 1 and do nothing in 2 (benchmarks/results/gate_cost, RESULTS.md).
-    "spaars_supe+guarded_gate": Method("spaars_sac", "spaars_gate.yml", True, _GATE_FROZEN),
+    "spaars_supe+guarded_gate": Method("spaars_sac", _GATE_UNGUARDED, True, _GATE_FROZEN),
     # ... with the soft target charging pi_z's density only while pi_z trains (latent_charge_training_only): here never,
     # as pi_z holds still through the lockout's reference window and is frozen after it, so the target charges pi_raw's
     # density alone, where the gate gave pi_raw the window. Held open, the gate models' pi_raw scores -5.0 (0% success)
     # at 20-30k, where RLPD scores 107 / 156 at 30k: their critic charges ~2.3 per step for pi_z's KL, above the goal's
     # reward of 1, and rates the goal below the start (RESULTS.md).
-    "spaars_supe+guarded_gate_raw_charge": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+guarded_gate_raw_charge": Method("spaars_sac", _GATE_UNGUARDED, True,
                                                   (*_GATE_FROZEN, ("latent_charge_training_only", True))),
     # ... fitted on the dataset's own rewards (no SUPE optimistic labels, no RND bonus), as RLPD's critic is: held open,
     # the row above's pi_raw navigates from none of ten starts at 30k (its 20% are two starts beside the goal), and its
     # shared critic rates states ten cells from the goal above those three to six away (RESULTS.md).
-    "spaars_supe+raw_charge_no_novelty": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+raw_charge_no_novelty": Method("spaars_sac", _GATE_UNGUARDED, True,
                                                 (*_GATE_FROZEN, ("latent_charge_training_only", True),
                                                  ("offline_reward", "dataset"), ("rnd_coef", 0.0))),
     # ... with the soft target bootstrapping from the better of the two actors' actions at s' (gate_target="greedy"), not
     # the margin-gated pick: at 30-60k the row above's critic values a still state on the goal at 19-64 (staying for
     # good is worth 100) and ranks pi_raw's full-throttle action above braking there on 85-92% of states; at 60k no
     # action clears the margin over pi_z's on any of them (benchmarks/results/goal_values, RESULTS.md).
-    "spaars_supe+greedy_target": Method("spaars_sac", "spaars_gate.yml", True,
+    "spaars_supe+greedy_target": Method("spaars_sac", _GATE_UNGUARDED, True,
                                         (*_GATE_FROZEN, ("latent_charge_training_only", True),
                                          ("offline_reward", "dataset"), ("rnd_coef", 0.0), ("gate_target", "greedy"))),
     # ... with the gate picking each training window by one ensemble member drawn at random (gate_exploration=
@@ -238,21 +239,22 @@ METHODS = {
     # windows run the blend at the guard's alpha, 0.17 at 30k): the row above's pi_raw acts on 1-2% of windows and
     # mostly through a blend, and at 30k still does not stop on the goal; the critic's Q range over 256 actions there is
     # 2-5 (benchmarks/results/goal_values, RESULTS.md). predict keeps the paper's margin and veto.
-    "spaars_supe+thompson_gate": Method("spaars_sac", "spaars_gate.yml", True, _THOMPSON),
+    "spaars_supe+thompson_gate": Method("spaars_sac", _GATE_UNGUARDED, True, _THOMPSON),
     # ... acting by the unanimous rule (gate_rule="unanimous": pi_raw's window where every member rates it better): at
     # 30k the row above's pi_raw alone scores 127.8 (9/10 at the goal) against pi_z's 49.6, its mean advantage over
     # pi_z is positive on 93% of predict's states and above m = 3 on none (benchmarks/results/gate_stats, RESULTS.md).
     # Training is the row above's, step for step: the rule only decides predict's windows.
-    "spaars_supe+thompson_unanimous": Method("spaars_sac", "spaars_gate.yml", True, _THOMPSON_UNANIMOUS),
+    "spaars_supe+thompson_unanimous": Method("spaars_sac", _GATE_UNGUARDED, True, _THOMPSON_UNANIMOUS),
     # ... with the hand-over guard over predict alone (handover_guard_scope="predict"): predict plays pi_z until a window
     # of probes, the unanimous gate by both modes with a frozen pi_raw, scores no worse than pi_z's own probes, then
     # the last candidate that passed; training explores as the row above, every other episode a probe. The row above
     # loses the goal at 20k on all three seeds (success 30-60%) as the critic's vote alone hands pi_raw windows.
-    "spaars_supe+guarded_unanimous": Method("spaars_sac", "spaars_gate.yml", True, _GUARDED_UNANIMOUS),
+    "spaars_supe+guarded_unanimous": Method("spaars_sac", _GATE_UNGUARDED, True, _GUARDED_UNANIMOUS),
     # ... with a window that clears pi_z's reference by two standard errors passing before it is full
     # (handover_early_pass): the row above accepts every candidate, 235-485 against pi_z's 126-147, but only at a
     # window's end, so predict plays a pi_raw up to 12k steps old (150.9 against pi_raw's own 174.5 at 60k, RESULTS.md).
-    "spaars_supe+guarded_early": Method("spaars_sac", "spaars_gate.yml", True,
+    # spaars_gate.yml's maze2d entries (test_the_default_maze_gate_entry_is_the_measured_guarded_early_row).
+    "spaars_supe+guarded_early": Method("spaars_sac", _GATE_UNGUARDED, True,
                                         (*_GUARDED_UNANIMOUS, ("handover_early_pass", True))),
     # Issue 17's ablation: the first table's entry (spaars_unguarded.yml) with one setting that is not the paper's on.
     "spaars+offline_ratio": Method("spaars_sac", _UNGUARDED, True, (("offline_ratio", 0.5),)),

@@ -51,11 +51,18 @@ halfcheetah-medium:
   <<: *locomotion
   skill_kwargs: {latent_dim: 3}
 
-# SPAARS-SUPE (gate) on the maze2d tasks, the paper's headline variant: the gate over the OPAL skills SUPE uses (H = 4,
-# k = 8), deciding once per H-step window and holding its choice for the window, pi_z inheriting OPAL-IQL's latent
-# policy (spaars_sac.yml's maze2d comment says how to make both files), K = 5, m = 3, sigma_max = 10, T_warm = 10k: the
-# paper's settings, SUPE's offline relabelling included (as spaars_sac.yml's maze2d entries; none of the locomotion
-# entries' safe-improvement settings: unmeasured here). Measured on maze2d-medium: benchmarks/RESULTS.md, issue 20.
+# SPAARS-SUPE (gate) on the maze2d tasks (`python train.py --algo spaars_sac --env maze2d-medium -conf
+# hyperparams/spaars_gate.yml`): spaars_gate_unguarded.yml's maze2d entries (the paper's: the gate over the OPAL skills
+# SUPE uses, H = 4, k = 8, one decision held per H-step window, pi_z inheriting OPAL-IQL's latent policy, K = 5, m = 3,
+# sigma_max = 10, T_warm = 10k) with the settings measured as the harness row spaars_supe+guarded_early. Not the
+# paper's (each setting's docstring is in help(sb3_spaars.SPAARS)): the lockout runs the KL trust region on mode
+# episodes and its rollback, then pi_z stays frozen (PEX-style) and charges its density in training only; no RND and
+# the dataset's own rewards (offline_reward 'dataset'); the gate's target takes the greedy pick, training's windows go
+# to one ensemble member drawn at random (Thompson), and predict hands a window to pi_raw only where all K members rate
+# it better (gate_rule 'unanimous'), behind the hand-over guard over predict alone, whose windows may pass early once
+# their probes clear pi_z's reference by two standard errors. Measured at 100k (RESULTS.md, issue 20): maze2d-medium
+# 186.1 (n=3, SUPE 180.5) with a dip of -3.0 against the paper's -51.1; maze2d-large 235.1 (n=2, SUPE 221.9), not
+# tuned there.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -65,14 +72,26 @@ maze2d: &maze2d
   critic_pretrain_steps: 5000
   latent_init_steps: 5000
   offline_ratio: 0.5
-  offline_reward: 'optimistic'
-  optimistic_rnd_coef: 1.0
+  offline_reward: 'dataset'
   variant: 'gate'
-  rnd_coef: 0.1
+  rnd_coef: 0.0
   gate_margin: 3.0
   gate_sigma_max: 10.0
   warmup_steps: 10000
   policy_kwargs: "dict(n_critics=5)"
+  latent_divergence: 'prior_kl'
+  latent_kl_ramp: 'returns'
+  latent_kl_tolerance: 2.0
+  latent_kl_evidence: 'mode'
+  latent_kl_rollback: true
+  gate_latent: 'frozen'
+  latent_charge_training_only: true
+  gate_target: 'greedy'
+  gate_exploration: 'thompson'
+  gate_rule: 'unanimous'
+  handover_guard: true
+  handover_guard_scope: 'predict'
+  handover_early_pass: true
 
 maze2d-umaze:
   <<: *maze2d

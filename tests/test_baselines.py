@@ -818,6 +818,20 @@ def test_the_default_gate_entry_is_the_measured_frozen_latent_arm():
         assert default["variant"] == "gate" and default["gate_latent"] == "frozen" and default["handover_guard"] is True
 
 
+def test_the_default_maze_gate_entry_is_the_measured_guarded_early_row():
+    """spaars_gate.yml's maze2d entries are the paper's SPAARS-SUPE (spaars_gate_unguarded.yml, row spaars_supe) with
+    the guarded row's settings, so `train.py -conf hyperparams/spaars_gate.yml` trains what RESULTS.md reports as
+    spaars_supe+guarded_early; the paper's entry keeps the settings its finished runs were made with."""
+    for task in ("maze2d-medium", "maze2d-large"):
+        default = bench.METHODS["spaars_gate"].hyperparams(task)
+        row = bench.METHODS["spaars_supe+guarded_early"].hyperparams(task)
+        assert row.pop("optimistic_rnd_coef") == 1.0 and default["offline_reward"] == "dataset"  # unread without it
+        assert default == row
+        paper = bench.METHODS["spaars_supe"].hyperparams(task)
+        assert paper["offline_reward"] == "optimistic" and paper["rnd_coef"] == 0.1 and "handover_guard" not in paper
+        assert paper["variant"] == "gate" and paper["policy_kwargs"] == "dict(n_critics=5)" and paper["gate_margin"] == 3.0
+
+
 def test_harness_records_spaars_exit_test_inputs_beside_the_run(tmp_path):
     from sb3_spaars import SPAARS
 

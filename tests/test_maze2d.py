@@ -314,7 +314,7 @@ def test_spaars_supe_runs_through_the_harness_on_its_own_opal_with_pi_z_inherite
     from benchmarks import run as bench
 
     harness_workspace(
-        "maze2d-umaze", "spaars_gate.yml",
+        "maze2d-umaze", "spaars_gate_unguarded.yml",
         "maze2d-umaze:\n  n_timesteps: 400\n  policy: 'MlpPolicy'\n  offline_data: true\n  learning_starts: 20\n  batch_size: 32\n"
         "  variant: 'gate'\n  warmup_steps: 100\n  latent_init_steps: 200\n  policy_kwargs: 'dict(n_critics=2, net_arch=[16])'\n"
         "  skill_model: logs/skills/maze2d-umaze_opal4.pt\n  latent_init: logs/skills/maze2d-umaze_opal4_iql.zip\n")
