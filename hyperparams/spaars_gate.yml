@@ -61,7 +61,7 @@ halfcheetah-medium:
 # to one ensemble member drawn at random (Thompson), and predict hands a window to pi_raw only where all K members rate
 # it better (gate_rule 'unanimous'), behind the hand-over guard over predict alone, whose windows may pass early once
 # their probes clear pi_z's reference by two standard errors. Measured at 100k (RESULTS.md, issue 20): maze2d-medium
-# 186.1 (n=3, SUPE 180.5) with a dip of -3.0 against the paper's -51.1; maze2d-large 235.1 (n=2, SUPE 221.9), not
+# 186.1 (n=3, SUPE 182.0) with a dip of -3.0 against the paper's -51.1; maze2d-large 235.1 (n=2, SUPE 230.2), not
 # tuned there.
 maze2d: &maze2d
   n_timesteps: !!float 3e5
