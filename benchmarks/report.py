@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.run import METHODS, RESULTS_DIR, dataset_provenance
-from sb3_spaars.plot import confidence_band, load_runs, plot_curves
+from sb3_spaars.plot import confidence_band, difference_band, load_runs, plot_curves
 from sb3_spaars.tasks import get_task
 
 BUDGETS = (50_000, 100_000, 300_000)
@@ -117,26 +117,35 @@ def cell(values: list[float], digits: int = 1) -> str:
 def against(runs: list, reference: str = "sac", name: str = "SAC", label: str = "SAC from scratch",
             budget: int = 100_000) -> str:
     """One line naming the methods whose mean score at ``budget`` is below ``reference``'s, by how much, and over how
-    many seeds each mean is (one seed against two is a reading, not a verdict).
+    many seeds each mean is, then the plain verdict: which differences the seeds' 95% Welch interval separates from 0
+    (one seed against two is a reading, not a verdict).
 
     :param reference: the harness row to compare against (``"sac"``; ``"supe"`` on the maze tasks, issue 20)
     :param name: how the line names it
     :param label: how the line's head names it
     """
-    means: dict[str, tuple[float, int]] = {}
+    scores: dict[str, list[float]] = {}
     for method in METHODS:
         values = [v for v in (value_at(r, budget) for r in runs if r.method == method) if np.isfinite(v)]
         if values:
-            means[method] = (float(np.mean(values)), len(values))
+            scores[method] = values
     head = f"Against {label} at {budget // 1000}k (means over seeds"
-    if reference not in means:
+    if reference not in scores:
         return head + f"): {name} has no run that reached {budget // 1000}k here yet."
-    base, base_n = means[reference]
-    others = {m: (v - base, n) for m, (v, n) in means.items() if m != reference}
+    base = scores.pop(reference)
+    others = {m: (float(np.mean(v)) - float(np.mean(base)), len(v)) for m, v in scores.items()}
     below = [f"**{m}** ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d < 0]
     above = [f"{m} ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d >= 0]
-    return (f"{head}, {name} {base:.1f}, n={base_n}): loses to {name}: {', '.join(below) or 'none'}; "
-            f"at or above {name}: {', '.join(above) or 'none'}.")
+    separated = []
+    for method, values in scores.items():
+        band = difference_band(values, base)
+        if band is not None and abs(band[0]) > band[1]:
+            side = "above" if band[0] > 0 else "below"
+            separated.append(f"{method} {side} ({band[0]:+.1f} +/- {band[1]:.1f})")
+    verdict = (f"Separated from {name} by the 95% Welch interval of the difference: {', '.join(separated)}; every other"
+               if separated else "No row is separated from " + name + " by the 95% Welch interval of the difference: every")
+    return (f"{head}, {name} {np.mean(base):.1f}, n={len(base)}): loses to {name}: {', '.join(below) or 'none'}; "
+            f"at or above {name}: {', '.join(above) or 'none'}. {verdict} row's interval contains 0 or has one seed.")
 
 
 def run_meta(runs_dir: Path, task: str, method: str, seed_name: str) -> dict:

@@ -140,6 +140,21 @@ def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, 
     return mean, t * values.std(axis=0, ddof=1) / np.sqrt(n)
 
 
+def difference_band(a: list[float], b: list[float]) -> tuple[float, float] | None:
+    """Mean of ``a`` minus mean of ``b`` and the half-width of its 95% Welch interval (unequal variances, the
+    Welch-Satterthwaite degrees of freedom rounded down, so the interval errs wide); None when a side has one value."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if len(x) < 2 or len(y) < 2:
+        return None
+    vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+    diff = float(x.mean() - y.mean())
+    if vx + vy == 0.0:
+        return diff, 0.0
+    dof = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
+    t = T_975[max(int(dof), 1) - 1] if int(dof) <= len(T_975) else 1.96
+    return diff, float(t * np.sqrt(vx + vy))
+
+
 def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(steps, mean, 95% half-width, runs counted) of runs' normalized scores at every step any run evaluated.
 

@@ -338,6 +338,9 @@ def test_report_names_the_methods_that_lose_to_sac(tmp_path):
     report = write_report(tmp_path / "runs", tmp_path / "RESULTS.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith("Against SAC"))
     assert "SAC 25.0, n=2" in line and "loses to SAC: **latent_sac** (-14.0, n=2)" in line and "rlpd (+40.0, n=2)" in line
+    # 40 +/- t(2) * sqrt(25 + 25) separates RLPD; latent_sac's -14 with one seed's worth of dof does not
+    assert line.endswith("Separated from SAC by the 95% Welch interval of the difference: rlpd above (+40.0 +/- 30.4); "
+                         "every other row's interval contains 0 or has one seed.")
     assert not any(x.startswith("Against SUPE") for x in report.splitlines())  # a locomotion task: no SUPE to read
     assert "Command for each run: `python -m benchmarks.run --methods <method> --seeds <seed> --steps 9`;" in report
     assert "| rlpd | 1.0 +/- 0.0 (n=2) | 32.5 +/- 31.8 (n=2) | 65.0 +/- 63.5 (n=2) |" in report

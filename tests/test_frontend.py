@@ -15,7 +15,7 @@ import yaml
 import sb3_spaars
 from sb3_spaars import rendering
 from sb3_spaars.data.generate import main as generate_main
-from sb3_spaars.plot import Run, aggregate, confidence_band, load_runs, plot_logdir
+from sb3_spaars.plot import Run, aggregate, confidence_band, difference_band, load_runs, plot_logdir
 from sb3_spaars.skills import CVAE
 from sb3_spaars.zoo import HYPERPARAMS_DIR, HyperparameterError, load_hyperparams
 
@@ -156,6 +156,16 @@ def test_confidence_band_is_the_student_t_interval():
     np.testing.assert_allclose(mean, [1.0, 10.0])
     np.testing.assert_allclose(half, [12.706, 0.0])  # t(0.975, 1) * sd / sqrt(2) with sd = sqrt(2)
     assert confidence_band([[3.0, 4.0]])[1].tolist() == [0.0, 0.0]
+
+
+def test_difference_band_is_welchs_interval():
+    diff, half = difference_band([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+    assert diff == -3.0
+    assert abs(half - 2.776 * np.sqrt(2 / 3)) < 1e-9  # equal variances 1, n = 3 each: Welch's dof is exactly 4
+    diff, half = difference_band([10.0, 12.0], [20.0, 30.0])  # dof 1.08, rounded down to 1: the interval errs wide
+    assert abs(half - 12.706 * np.sqrt(1 + 25)) < 1e-9
+    assert difference_band([1.0], [4.0, 5.0]) is None  # one seed: no interval
+    assert difference_band([100.0, 100.0], [90.0, 90.0]) == (10.0, 0.0)
 
 
 def test_curves_keep_a_run_extended_past_the_others():

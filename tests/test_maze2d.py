@@ -458,7 +458,8 @@ def test_report_reads_the_steps_each_method_needs_to_hold_supes_final_success_ra
     assert "| iql |" not in report  # the table's IQL is OPAL-IQL fine-tuned
     line = next(x for x in report.splitlines() if x.startswith("Against SUPE"))
     assert line == ("Against SUPE at 100k (means over seeds, SUPE 70.0, n=2): loses to SUPE: **sac** (-40.0, n=2), "
-                    "**opal_iql** (-25.0, n=1); at or above SUPE: none.")
+                    "**opal_iql** (-25.0, n=1); at or above SUPE: none. No row is separated from SUPE by the 95% Welch "
+                    "interval of the difference: every row's interval contains 0 or has one seed.")
 
 
 def test_the_soft_target_charges_pi_z_once_per_h_step_decision_when_asked(tmp_path):
