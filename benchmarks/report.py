@@ -133,18 +133,19 @@ def against(runs: list, reference: str = "sac", name: str = "SAC", label: str = 
     if reference not in scores:
         return head + f"): {name} has no run that reached {budget // 1000}k here yet."
     base = scores.pop(reference)
-    others = {m: (float(np.mean(v)) - float(np.mean(base)), len(v)) for m, v in scores.items()}
+    base_mean = float(np.mean(base))
+    others = {m: (float(np.mean(v)) - base_mean, len(v)) for m, v in scores.items()}
     below = [f"**{m}** ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d < 0]
     above = [f"{m} ({d:+.1f}, n={n})" for m, (d, n) in others.items() if d >= 0]
     separated = []
     for method, values in scores.items():
         band = difference_band(values, base)
         if band is not None and abs(band[0]) > band[1]:
-            side = "above" if band[0] > 0 else "below"
-            separated.append(f"{method} {side} ({band[0]:+.1f} +/- {band[1]:.1f})")
-    verdict = (f"Separated from {name} by the 95% Welch interval of the difference: {', '.join(separated)}; every other"
-               if separated else "No row is separated from " + name + " by the 95% Welch interval of the difference: every")
-    return (f"{head}, {name} {np.mean(base):.1f}, n={len(base)}): loses to {name}: {', '.join(below) or 'none'}; "
+            separated.append(f"{method} {'above' if band[0] > 0 else 'below'} ({band[0]:+.1f} +/- {band[1]:.1f})")
+    welch = "by the 95% Welch interval of the difference"
+    verdict = (f"Separated from {name} {welch}: {', '.join(separated)}; every other" if separated
+               else f"No row is separated from {name} {welch}: every")
+    return (f"{head}, {name} {base_mean:.1f}, n={len(base)}): loses to {name}: {', '.join(below) or 'none'}; "
             f"at or above {name}: {', '.join(above) or 'none'}. {verdict} row's interval contains 0 or has one seed.")
 
 

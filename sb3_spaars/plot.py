@@ -129,6 +129,11 @@ T_975 = (
 )
 
 
+def t_975(dof: int) -> float:
+    """Student t's 97.5% quantile at ``dof`` degrees of freedom (at least 1): the table's, 1.96 beyond it."""
+    return T_975[dof - 1] if dof <= len(T_975) else 1.96
+
+
 def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean over runs (axis 0) and the half-width of its 95% Student-t interval (0 for a single run)."""
     values = np.asarray(curves, dtype=float)
@@ -136,8 +141,7 @@ def confidence_band(curves: list[np.ndarray] | np.ndarray) -> tuple[np.ndarray, 
     n = values.shape[0]
     if n < 2:
         return mean, np.zeros_like(mean)
-    t = T_975[n - 2] if n - 1 <= len(T_975) else 1.96
-    return mean, t * values.std(axis=0, ddof=1) / np.sqrt(n)
+    return mean, t_975(n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
 
 
 def difference_band(a: list[float], b: list[float]) -> tuple[float, float] | None:
@@ -151,8 +155,7 @@ def difference_band(a: list[float], b: list[float]) -> tuple[float, float] | Non
     if vx + vy == 0.0:
         return diff, 0.0
     dof = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
-    t = T_975[max(int(dof), 1) - 1] if int(dof) <= len(T_975) else 1.96
-    return diff, float(t * np.sqrt(vx + vy))
+    return diff, float(t_975(max(int(dof), 1)) * np.sqrt(vx + vy))
 
 
 def aggregate(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
